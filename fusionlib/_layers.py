@@ -1,0 +1,119 @@
+"""Building blocks that several fusions own: input projections, chunked merges, dropout, activations."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from . import functional as F
+
+__all__ = ["ACTIVATIONS", "ChunkedBilinear", "ChunkedLinear", "InputProjections", "activation", "dropout"]
+
+# Names accepted by the activation options, mapped to modules (no getattr on torch.nn.functional).
+ACTIVATIONS: dict[str, type[nn.Module]] = {
+    "relu": nn.ReLU,
+    "tanh": nn.Tanh,
+    "sigmoid": nn.Sigmoid,
+    "gelu": nn.GELU,
+    "silu": nn.SiLU,
+    "elu": nn.ELU,
+    "leaky_relu": nn.LeakyReLU,
+}
+
+
+def activation(name: str | None) -> nn.Module:
+    """The activation module for a validated name; ``None`` gives the identity."""
+    return nn.Identity() if name is None else ACTIVATIONS[name]()
+
+
+def dropout(p: float) -> nn.Module:
+    """Dropout with probability ``p``; the identity when ``p == 0`` so no kernel runs."""
+    return nn.Dropout(p) if p > 0 else nn.Identity()
+
+
+def _uniform_(tensor: Tensor, fan_in: int) -> None:
+    # The init of nn.Linear and nn.Bilinear: U(-1/sqrt(fan_in), 1/sqrt(fan_in)) for weights and biases.
+    bound = 1.0 / math.sqrt(fan_in)
+    nn.init.uniform_(tensor, -bound, bound)
+
+
+class InputProjections(nn.Module):
+    """One ``nn.Linear`` per input to a common width, or a single one applied to every input."""
+
+    def __init__(
+        self, input_dims: Sequence[int], out_features: int, *, shared: bool, **factory: Any
+    ) -> None:
+        super().__init__()
+        dims = input_dims[:1] if shared else input_dims
+        self.linears = nn.ModuleList(nn.Linear(dim, out_features, **factory) for dim in dims)
+        self.shared = shared
+
+    def forward(self, inputs: Sequence[Tensor]) -> list[Tensor]:
+        if self.shared:
+            return [self.linears[0](x) for x in inputs]
+        return [linear(x) for linear, x in zip(self.linears, inputs)]
+
+
+class ChunkedLinear(nn.Module):
+    r"""Per-chunk affine maps $s_c \to \text{expansion}\cdot s_c$, one batched contraction per chunk size.
+
+    Attributes:
+        weight_{g}: ``(count_g, expansion * size_g, size_g)`` for each group of equal-size chunks.
+        bias_{g}: ``(count_g, expansion * size_g)``. Both initialised like ``nn.Linear``.
+    """
+
+    def __init__(self, sizes: Sequence[int], expansion: int, **factory: Any) -> None:
+        super().__init__()
+        self.groups = F.size_groups(sizes)
+        self.expansion = expansion
+        self.weights = nn.ParameterList(
+            torch.empty(count, expansion * size, size, **factory) for count, size in self.groups
+        )
+        self.biases = nn.ParameterList(
+            torch.empty(count, expansion * size, **factory) for count, size in self.groups
+        )
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        for (_, size), weight, bias in zip(self.groups, self.weights, self.biases):
+            _uniform_(weight, size)
+            _uniform_(bias, size)
+
+    def forward(self, x: Tensor) -> list[Tensor]:
+        """``(*, sum of sizes) -> [(*, count_g, expansion * size_g) per group]``."""
+        parts = F.split_last(x, self.groups)
+        return [F.grouped_linear(p, w, b) for p, w, b in zip(parts, self.weights, self.biases)]
+
+
+class ChunkedBilinear(nn.Module):
+    r"""Per-chunk full bilinear cores $z_{c,j} = x_c^\top W_{c,j} y_c + b_{c,j}$, batched per chunk size.
+
+    Attributes:
+        weight_{g}: ``(count_g, size_g, size_g, size_g)`` (output, first input, second input).
+        bias_{g}: ``(count_g, size_g)``. Both initialised like ``nn.Bilinear``.
+    """
+
+    def __init__(self, sizes: Sequence[int], **factory: Any) -> None:
+        super().__init__()
+        self.groups = F.size_groups(sizes)
+        self.weights = nn.ParameterList(
+            torch.empty(count, size, size, size, **factory) for count, size in self.groups
+        )
+        self.biases = nn.ParameterList(torch.empty(count, size, **factory) for count, size in self.groups)
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        for (_, size), weight, bias in zip(self.groups, self.weights, self.biases):
+            _uniform_(weight, size)
+            _uniform_(bias, size)
+
+    def forward(self, x: Tensor, y: Tensor) -> list[Tensor]:
+        """``(*, sum of sizes)`` twice -> ``[(*, count_g, size_g) per group]``."""
+        pairs = zip(F.split_last(x, self.groups), F.split_last(y, self.groups))
+        return [
+            F.grouped_bilinear(xg, yg, w, b) for (xg, yg), w, b in zip(pairs, self.weights, self.biases)
+        ]

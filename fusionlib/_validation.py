@@ -1,0 +1,92 @@
+"""Argument checks shared by every fusion.
+
+Each check raises ``TypeError`` or ``ValueError`` naming the owner, the argument, the value received and
+what is allowed, and returns the normalised value so constructors can write ``x = check_...(...)``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+__all__ = [
+    "check_activation",
+    "check_bool",
+    "check_choice",
+    "check_dims",
+    "check_input_dims",
+    "check_positive_int",
+    "check_probability",
+]
+
+
+def _describe(value: Any) -> str:
+    return f"{value!r} (type {type(value).__name__})"
+
+
+def check_positive_int(owner: str, name: str, value: Any, *, minimum: int = 1) -> int:
+    """Return ``value`` if it is an ``int`` (not a bool) of at least ``minimum``."""
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise TypeError(f"{owner}: {name} must be an int, got {_describe(value)}")
+    if value < minimum:
+        raise ValueError(f"{owner}: {name} must be >= {minimum}, got {value}")
+    return int(value)
+
+
+def check_bool(owner: str, name: str, value: Any) -> bool:
+    """Return ``value`` if it is a ``bool``."""
+    if not isinstance(value, bool):
+        raise TypeError(f"{owner}: {name} must be a bool, got {_describe(value)}")
+    return value
+
+
+def check_probability(owner: str, name: str, value: Any) -> float:
+    """Return ``value`` as a float if it is a dropout probability in [0, 1)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise TypeError(f"{owner}: {name} must be a float in [0, 1), got {_describe(value)}")
+    if not (0.0 <= value < 1.0) or math.isnan(value):
+        raise ValueError(f"{owner}: {name} must be in [0, 1), got {value}")
+    return float(value)
+
+
+def check_choice(owner: str, name: str, value: Any, choices: Sequence[str]) -> str:
+    """Return ``value`` if it is one of ``choices``."""
+    if value not in choices:
+        allowed = ", ".join(repr(choice) for choice in choices)
+        raise ValueError(f"{owner}: {name} must be one of {allowed}, got {value!r}")
+    return str(value)
+
+
+def check_activation(owner: str, name: str, value: Any, choices: Sequence[str]) -> str | None:
+    """Return ``value`` if it is ``None`` or one of the activation names in ``choices``."""
+    if value is None:
+        return None
+    if not isinstance(value, str) or value not in choices:
+        allowed = ", ".join(repr(choice) for choice in (None, *choices))
+        raise ValueError(f"{owner}: {name} must be one of {allowed}, got {value!r}")
+    return value
+
+
+def check_dims(owner: str, name: str, value: Any, *, min_length: int = 0) -> tuple[int, ...]:
+    """Return ``value`` as a tuple of positive ints, with at least ``min_length`` entries."""
+    if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
+        raise TypeError(f"{owner}: {name} must be a sequence of ints, got {_describe(value)}")
+    dims = tuple(check_positive_int(owner, f"{name}[{index}]", dim) for index, dim in enumerate(value))
+    if len(dims) < min_length:
+        raise ValueError(
+            f"{owner}: {name} must have at least {min_length} entries, got {len(dims)} ({list(dims)})"
+        )
+    return dims
+
+
+def check_input_dims(owner: str, input_dims: Any, max_inputs: int | None) -> tuple[int, ...]:
+    """Return ``input_dims`` as a tuple of at least two positive ints (at most ``max_inputs``)."""
+    dims = check_dims(owner, "input_dims", input_dims, min_length=2)
+    if max_inputs is not None and len(dims) > max_inputs:
+        raise ValueError(
+            f"{owner}: fuses exactly {max_inputs} inputs, got input_dims={list(dims)} "
+            f"({len(dims)} inputs); use an n-ary fusion such as Block, Mutan, MLB, MFB, MFH, MCB, "
+            "LinearSum or ConcatMLP for more"
+        )
+    return dims

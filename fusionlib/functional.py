@@ -1,0 +1,201 @@
+"""The math of the fusions, as pure functions on tensors.
+
+Axis legend used in the shapes below: ``*`` any leading (broadcast) dims, ``g`` chunks of one size,
+``s`` chunk size, ``r`` rank, ``k`` pooling factor, ``m`` fused (``mm_dim``) features, ``o`` outputs.
+Every function works on the last dimension(s) only, so any number of leading dims is accepted.
+"""
+
+from __future__ import annotations
+
+import functools
+import operator
+from collections.abc import Sequence
+
+import torch
+from einops import rearrange, reduce
+from torch import Tensor
+
+__all__ = [
+    "bilinear",
+    "chunk_sizes",
+    "circular_convolution",
+    "count_sketch",
+    "factor_pool",
+    "grouped_bilinear",
+    "grouped_linear",
+    "hadamard",
+    "l2_normalize",
+    "power_normalize",
+    "rank_pool",
+    "signed_sqrt",
+    "size_groups",
+    "split_last",
+    "merge_last",
+]
+
+_LOW_PRECISION = (torch.float16, torch.bfloat16)
+
+
+def _accumulation_dtype(dtype: torch.dtype) -> torch.dtype:
+    """Reductions and square roots of half-precision tensors run in float32."""
+    return torch.float32 if dtype in _LOW_PRECISION else dtype
+
+
+def signed_sqrt(z: Tensor, eps: float = 1e-12) -> Tensor:
+    r"""Signed square root $\operatorname{sign}(z)\sqrt{|z|}$ with a bounded gradient.
+
+    Equal to $\operatorname{sign}(z)\sqrt{|z|}$ wherever $|z| \ge \varepsilon$ and linear,
+    $z / \sqrt{\varepsilon}$, below, so the value is continuous and the gradient never exceeds
+    $1/\sqrt{\varepsilon}$ (the plain form has an infinite gradient at 0 and ``sign * sqrt`` gives NaN).
+    Computed in float32 for half-precision inputs.
+
+    Shape: any; elementwise.
+    """
+    work = z.to(_accumulation_dtype(z.dtype))
+    magnitude = work.abs()
+    # The clamp keeps the unused branch of `where` finite, so its gradient is 0 and not NaN.
+    root = torch.sqrt(magnitude.clamp_min(eps))
+    out = torch.where(magnitude < eps, work / eps**0.5, torch.sign(work) * root)
+    return out.to(z.dtype)
+
+
+def l2_normalize(z: Tensor, eps: float = 1e-12) -> Tensor:
+    r"""$z / \max(\lVert z \rVert_2, \varepsilon)$ over the last dimension, in float32 for half precision.
+
+    Shape: ``(*, d) -> (*, d)``.
+    """
+    work = z.to(_accumulation_dtype(z.dtype))
+    norm = torch.linalg.vector_norm(work, dim=-1, keepdim=True).clamp_min(eps)
+    return (work / norm).to(z.dtype)
+
+
+def power_normalize(z: Tensor) -> Tensor:
+    """Signed square root, then L2 normalisation over the last dimension (the papers' "SSQ + L2")."""
+    return l2_normalize(signed_sqrt(z))
+
+
+def hadamard(tensors: Sequence[Tensor]) -> Tensor:
+    """Elementwise product of the tensors, broadcasting their shapes."""
+    return functools.reduce(operator.mul, tensors)
+
+
+def rank_pool(z: Tensor, rank: int) -> Tensor:
+    r"""Sum the ``rank`` slices of the last dimension, rank being the slow index: $\sum_r z_{(r, d)}$.
+
+    Shape: ``(*, r * d) -> (*, d)``.
+    """
+    pooled = reduce(z.to(_accumulation_dtype(z.dtype)), "... (r d) -> ... d", "sum", r=rank)
+    return pooled.to(z.dtype)
+
+
+def factor_pool(z: Tensor, factor: int) -> Tensor:
+    r"""Sum-pool groups of ``factor`` consecutive features (MFB), the factor being the fast index.
+
+    Shape: ``(*, d * k) -> (*, d)``.
+    """
+    pooled = reduce(z.to(_accumulation_dtype(z.dtype)), "... (d k) -> ... d", "sum", k=factor)
+    return pooled.to(z.dtype)
+
+
+def chunk_sizes(dim: int, chunks: int) -> tuple[int, ...]:
+    """Split ``dim`` features into ``chunks`` contiguous chunks, as block.bootstrap.pytorch does.
+
+    Every chunk has ``ceil(dim / chunks)`` features and the last one absorbs the remainder
+    (256 in 5 chunks gives ``(52, 52, 52, 52, 48)``). Where that would leave the last chunk empty or
+    negative (10 in 7 chunks), which the reference rejects, the split is balanced instead: sizes
+    differ by at most one, larger chunks first.
+    """
+    if not 1 <= chunks <= dim:
+        raise ValueError(f"chunk_sizes: chunks must be in [1, dim={dim}], got {chunks}")
+    size = -(-dim // chunks)
+    last = dim - size * (chunks - 1)
+    if last >= 1:
+        return (size,) * (chunks - 1) + (last,)
+    base, extra = divmod(dim, chunks)
+    return (base + 1,) * extra + (base,) * (chunks - extra)
+
+
+def size_groups(sizes: Sequence[int]) -> tuple[tuple[int, int], ...]:
+    """Runs of equal consecutive sizes as ``(count, size)`` pairs: ``(52, 52, 48) -> ((2, 52), (1, 48))``.
+
+    Chunks of one size are computed in one batched contraction, so a split has at most two groups.
+    """
+    groups: list[list[int]] = []
+    for size in sizes:
+        if groups and groups[-1][1] == size:
+            groups[-1][0] += 1
+        else:
+            groups.append([1, size])
+    return tuple((count, size) for count, size in groups)
+
+
+def grouped_linear(x: Tensor, weight: Tensor, bias: Tensor | None = None) -> Tensor:
+    r"""One affine map per chunk, all chunks in one batched contraction: $y_g = W_g x_g + b_g$.
+
+    Shape: ``x (*, g, i)``, ``weight (g, o, i)``, ``bias (g, o)`` -> ``(*, g, o)``.
+    """
+    out = torch.einsum("...gi,goi->...go", x, weight)
+    return out if bias is None else out + bias
+
+
+def bilinear(x: Tensor, y: Tensor, weight: Tensor, bias: Tensor | None = None) -> Tensor:
+    r"""Full bilinear map $z_o = x^\top W_o y + b_o$, broadcasting the leading dims of ``x`` and ``y``.
+
+    Unlike ``torch.nn.functional.bilinear`` the leading dims broadcast. The larger input is contracted
+    first, so the intermediate is ``(*, o, min(i, j))`` and no outer product is formed.
+
+    Shape: ``x (*, i)``, ``y (*, j)``, ``weight (o, i, j)``, ``bias (o,)`` -> ``(*, o)``.
+    """
+    out = grouped_bilinear(x.unsqueeze(-2), y.unsqueeze(-2), weight.unsqueeze(0)).squeeze(-2)
+    return out if bias is None else out + bias
+
+
+def grouped_bilinear(x: Tensor, y: Tensor, weight: Tensor, bias: Tensor | None = None) -> Tensor:
+    r"""One full bilinear core per chunk: $z_{g,o} = x_g^\top W_{g,o}\, y_g + b_{g,o}$.
+
+    Shape: ``x (*, g, i)``, ``y (*, g, j)``, ``weight (g, o, i, j)``, ``bias (g, o)`` -> ``(*, g, o)``.
+    """
+    _, _, in_x, in_y = weight.shape
+    if in_y >= in_x:
+        partial = torch.einsum("...gj,goij->...goi", y, weight)
+        out = torch.matmul(partial, x.unsqueeze(-1)).squeeze(-1)
+    else:
+        partial = torch.einsum("...gi,goij->...goj", x, weight)
+        out = torch.matmul(partial, y.unsqueeze(-1)).squeeze(-1)
+    return out if bias is None else out + bias
+
+
+def count_sketch(x: Tensor, hashes: Tensor, signs: Tensor, sketch_dim: int) -> Tensor:
+    r"""Count sketch $\psi(x)_k = \sum_{j : h_j = k} s_j x_j$ (Charikar et al., 2002).
+
+    Shape: ``x (*, d)``, ``hashes (d,)`` integer in ``[0, sketch_dim)``, ``signs (d,)`` of +-1
+    -> ``(*, sketch_dim)``.
+    """
+    signed = x * signs.to(x.dtype)
+    out = signed.new_zeros((*x.shape[:-1], sketch_dim))
+    return out.index_add(-1, hashes, signed)
+
+
+def circular_convolution(sketches: Sequence[Tensor]) -> Tensor:
+    r"""Circular convolution $\psi_1 * \dots * \psi_n$ of same-length signals, through the real FFT.
+
+    Runs in float32 for half-precision inputs (CPU FFTs have no half-precision kernels) and returns
+    the inputs' dtype. Shape: each ``(*, m)``, broadcast -> ``(*, m)``.
+    """
+    dtype = sketches[0].dtype
+    length = sketches[0].shape[-1]
+    spectra = [torch.fft.rfft(s.to(_accumulation_dtype(dtype)), dim=-1) for s in sketches]
+    return torch.fft.irfft(hadamard(spectra), n=length, dim=-1).to(dtype)
+
+
+def split_last(x: Tensor, groups: Sequence[tuple[int, int]]) -> list[Tensor]:
+    """Split the last dim into the chunk groups of :func:`size_groups`, each viewed ``(*, g, s)``."""
+    widths = [count * size for count, size in groups]
+    parts = torch.split(x, widths, dim=-1)
+    return [rearrange(part, "... (g s) -> ... g s", g=count) for part, (count, _) in zip(parts, groups)]
+
+
+def merge_last(parts: Sequence[Tensor]) -> Tensor:
+    """Inverse of :func:`split_last`: flatten each ``(*, g, s)`` and concatenate on the last dim."""
+    flat = [rearrange(part, "... g s -> ... (g s)") for part in parts]
+    return flat[0] if len(flat) == 1 else torch.cat(flat, dim=-1)
