@@ -1,0 +1,38 @@
+"""A testing kit for fusions: the generic contract and hypothesis strategies.
+
+``assert_fusion_contract(factory)`` runs the checks that every fusion must pass (shapes and
+broadcasting, input errors, dtypes, factory kwargs, meta device, repr, pickle, gradients, compile).
+The strategies (``fusion_configs``, ``fusion_inputs``, ...) need the ``test`` extra (hypothesis).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from ._inputs import make_inputs
+from .contract import assert_fusion_contract
+
+__all__ = [
+    "assert_fusion_contract",
+    "broadcastable_shapes",
+    "fusion_configs",
+    "fusion_inputs",
+    "fusions",
+    "input_dims",
+    "make_inputs",
+]
+
+_STRATEGIES = ("broadcastable_shapes", "fusion_configs", "fusion_inputs", "fusions", "input_dims")
+
+
+def __getattr__(name: str) -> Any:
+    # The strategies import hypothesis, a test dependency: load them only when asked for.
+    if name in _STRATEGIES:
+        try:
+            from . import strategies
+        except ModuleNotFoundError as error:  # pragma: no cover - depends on the environment
+            raise ModuleNotFoundError(
+                f"fusionlib.testing.{name} needs hypothesis: pip install 'torch-fusionlib[test]'"
+            ) from error
+        return getattr(strategies, name)
+    raise AttributeError(f"module 'fusionlib.testing' has no attribute {name!r}")

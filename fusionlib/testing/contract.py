@@ -1,0 +1,293 @@
+"""``assert_fusion_contract``: the generic checks every fusion must pass, usable on users' own fusions."""
+
+from __future__ import annotations
+
+import copy
+import io
+import json
+import pickle
+from collections.abc import Callable, Sequence
+
+
+import torch
+from torch import Tensor, nn
+
+from .._registry import create
+from ..analytics import count_parameters
+from ._inputs import make_inputs
+
+__all__ = ["CHECKS", "assert_fusion_contract"]
+
+Factory = Callable[..., nn.Module]
+
+
+def _close(actual: Tensor, expected: Tensor, what: str, *, rtol: float = 1e-4, atol: float = 1e-5) -> None:
+    __tracebackhide__ = True
+    torch.testing.assert_close(actual, expected, rtol=rtol, atol=atol, msg=lambda m: f"{what}: {m}")
+
+
+def _eval(module: nn.Module) -> nn.Module:
+    return module.eval()
+
+
+def check_attributes(factory: Factory) -> None:
+    """``input_dims`` is a tuple of ints (two or more) and ``output_dim`` an int."""
+    fusion = factory()
+    dims = getattr(fusion, "input_dims", None)
+    assert isinstance(dims, tuple) and len(dims) >= 2, f"input_dims must be a tuple of >= 2 ints, got {dims!r}"
+    assert all(isinstance(d, int) for d in dims), f"input_dims must hold ints, got {dims!r}"
+    assert isinstance(getattr(fusion, "output_dim", None), int), "output_dim must be an int"
+
+
+def check_shapes_and_broadcasting(factory: Factory) -> None:
+    """Output shapes for 0-3 leading dims, broadcasting against explicit expansion, batch consistency."""
+    fusion = _eval(factory())
+    n, out_dim = len(fusion.input_dims), fusion.output_dim
+    with torch.no_grad():
+        for leading in [(), (5,), (2, 3), (2, 1, 3)]:
+            inputs = make_inputs(fusion, leading, seed=len(leading))
+            originals = [x.clone() for x in inputs]
+            out = fusion(*inputs)
+            assert out.shape == (*leading, out_dim), f"leading {leading}: got output shape {tuple(out.shape)}"
+            for x, original in zip(inputs, originals):
+                assert torch.equal(x, original), "the fusion modified its input in place"
+        # (B, N, d_0) with (B, 1, d_i) broadcasts to (B, N, output_dim), as if expanded.
+        shapes = [(2, 4)] + [(2, 1)] * (n - 1)
+        inputs = make_inputs(fusion, shapes, seed=7)
+        out = fusion(*inputs)
+        assert out.shape == (2, 4, out_dim), f"broadcast (2, 4) with (2, 1): got {tuple(out.shape)}"
+        expanded = [x.expand(2, 4, x.shape[-1]) for x in inputs]
+        _close(out, fusion(*expanded), "broadcast output differs from the expanded inputs' output")
+        # An unbatched input beside batched ones broadcasts too.
+        mixed = make_inputs(fusion, [(3,)] + [()] * (n - 1), seed=8)
+        out = fusion(*mixed)
+        assert out.shape == (3, out_dim), f"(3, d_0) with unbatched others: got {tuple(out.shape)}"
+        for row in range(3):
+            _close(out[row], fusion(mixed[0][row], *mixed[1:]), f"row {row} of a broadcast batch")
+        # Batch consistency: each row alone gives the same values as in the batch.
+        batch = make_inputs(fusion, (4,), seed=9)
+        out = fusion(*batch)
+        for row in range(4):
+            _close(out[row], fusion(*(x[row] for x in batch)), f"batch row {row} computed alone")
+
+
+def check_input_errors(factory: Factory) -> None:
+    """Wrong number of inputs, wrong last dimension and non-broadcasting leading dims raise ValueError."""
+    fusion = _eval(factory())
+    dims = fusion.input_dims
+    inputs = make_inputs(fusion, (2,))
+    for count in (len(dims) - 1, len(dims) + 1):
+        wrong = (inputs + inputs)[:count]
+        _expect_value_error(fusion, wrong, f"expected {len(dims)} inputs")
+    for index, dim in enumerate(dims):
+        wrong = list(inputs)
+        wrong[index] = torch.randn(2, dim + 1)
+        _expect_value_error(fusion, wrong, f"input {index} must have last dimension {dim}")
+    leading = make_inputs(fusion, [(2, 3)] + [(4,)] * (len(dims) - 1))
+    _expect_value_error(fusion, leading, "broadcast")
+
+
+def _expect_value_error(fusion: nn.Module, inputs: Sequence[Tensor], fragment: str) -> None:
+    __tracebackhide__ = True
+    try:
+        fusion(*inputs)
+    except ValueError as error:
+        assert fragment in str(error), f"error message {str(error)!r} should contain {fragment!r}"
+        return
+    raise AssertionError(f"expected ValueError containing {fragment!r} for shapes {[tuple(x.shape) for x in inputs]}")
+
+
+def check_dtypes(factory: Factory) -> None:
+    """float64 and bfloat16 reach every parameter and buffer and give outputs close to float32's."""
+    reference = _eval(factory())
+    inputs = make_inputs(reference, (3,))
+    with torch.no_grad():
+        expected = reference(*inputs)
+        # float32 is the less precise side here; square roots near 0 amplify its rounding.
+        for dtype, rtol, atol in [(torch.float64, 1e-3, 1e-4), (torch.bfloat16, 0.1, 0.1)]:
+            fusion = _eval(factory(dtype=dtype))
+            for name, tensor in [*fusion.named_parameters(), *fusion.named_buffers()]:
+                if tensor.is_floating_point():
+                    assert tensor.dtype == dtype, f"{name} is {tensor.dtype}, expected {dtype}"
+            fusion.load_state_dict(reference.state_dict())
+            out = fusion(*(x.to(dtype) for x in inputs))
+            assert out.dtype == dtype, f"output is {out.dtype} for a {dtype} fusion"
+            scale = max(1.0, float(expected.abs().max()))
+            _close(out.float(), expected, f"{dtype} output against float32", rtol=rtol, atol=atol * scale)
+
+
+def check_meta_device(factory: Factory) -> None:
+    """Construction on the meta device allocates nothing and the forward gives meta outputs."""
+    fusion = _eval(factory(device="meta"))
+    for name, tensor in [*fusion.named_parameters(), *fusion.named_buffers()]:
+        assert tensor.is_meta, f"{name} is on {tensor.device}, expected meta"
+    out = fusion(*make_inputs(fusion, (2,), device="meta"))
+    assert out.is_meta and out.shape == (2, fusion.output_dim), f"meta forward gave {out.shape}"
+
+
+def check_repr(factory: Factory) -> None:
+    """``extra_repr`` names the sizes, so ``repr`` tells how the fusion was built."""
+    fusion = factory()
+    extra = fusion.extra_repr()
+    assert extra, "extra_repr() is empty"
+    assert str(fusion.output_dim) in extra and str(fusion.input_dims[0]) in extra, (
+        f"extra_repr() should name input_dims and output_dim, got {extra!r}"
+    )
+    assert repr(fusion).startswith(type(fusion).__name__), "repr should start with the class name"
+
+
+def check_serialization(factory: Factory) -> None:
+    """pickle, ``state_dict`` and (for registered fusions) ``config`` round trips keep the outputs."""
+    fusion = _eval(factory())
+    inputs = make_inputs(fusion, (3,))
+    with torch.no_grad():
+        expected = fusion(*inputs)
+        _close(_eval(pickle.loads(pickle.dumps(fusion)))(*inputs), expected, "after a pickle round trip")
+        buffer = io.BytesIO()
+        torch.save(fusion.state_dict(), buffer)
+        buffer.seek(0)
+        with torch.random.fork_rng():
+            torch.manual_seed(12345)
+            other = _eval(factory())
+        other.load_state_dict(torch.load(buffer, weights_only=True))
+        _close(other(*inputs), expected, "after a state_dict round trip into a new fusion")
+        if hasattr(fusion, "config"):
+            config = json.loads(json.dumps(fusion.config()))
+            rebuilt = _eval(create(**config))
+            rebuilt.load_state_dict(fusion.state_dict())
+            _close(rebuilt(*inputs), expected, "after a config() round trip through fusionlib.create")
+
+
+def check_gradients(factory: Factory) -> None:
+    """Every trainable parameter and every input receive a finite, non-zero gradient."""
+    fusion = factory().train()
+    inputs = make_inputs(fusion, (32,), requires_grad=True)
+    out = fusion(*inputs)
+    weights = torch.randn(out.shape, generator=torch.Generator().manual_seed(1))
+    (out * weights).sum().backward()
+    for name, parameter in fusion.named_parameters():
+        if parameter.requires_grad:
+            assert parameter.grad is not None, f"parameter {name} received no gradient"
+            assert torch.isfinite(parameter.grad).all(), f"parameter {name} has a non-finite gradient"
+            assert parameter.grad.abs().sum() > 0, f"parameter {name} received an all-zero gradient"
+    for index, x in enumerate(inputs):
+        assert x.grad is not None and torch.isfinite(x.grad).all(), f"input {index} has no finite gradient"
+
+
+def check_determinism(factory: Factory) -> None:
+    """Same seed, same ``state_dict``; ``reset_parameters`` re-draws; eval mode is deterministic."""
+    with torch.random.fork_rng():
+        torch.manual_seed(3)
+        first = factory()
+        torch.manual_seed(3)
+        second = factory()
+        for key, value in first.state_dict().items():
+            assert torch.equal(value, second.state_dict()[key]), f"{key} differs under the same seed"
+        before = copy.deepcopy(first.state_dict())
+        torch.manual_seed(4)
+        first.reset_parameters()
+        changed = [k for k, v in first.state_dict().items() if v.is_floating_point() and not torch.equal(v, before[k])]
+        assert changed, "reset_parameters() changed no parameter"
+        torch.manual_seed(4)
+        second.reset_parameters()
+        for key, value in first.state_dict().items():
+            assert torch.equal(value, second.state_dict()[key]), f"{key} differs after a seeded reset"
+    fusion = _eval(first)
+    inputs = make_inputs(fusion, (4,))
+    with torch.no_grad():
+        assert torch.equal(fusion(*inputs), fusion(*inputs)), "eval mode is not deterministic (dropout on?)"
+
+
+def check_autocast(factory: Factory) -> None:
+    """The fusion runs under ``torch.autocast("cpu", dtype=torch.bfloat16)`` with finite outputs."""
+    fusion = _eval(factory())
+    inputs = make_inputs(fusion, (3,))
+    with torch.no_grad():
+        expected = fusion(*inputs)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            out = fusion(*inputs)
+    assert out.shape == expected.shape, f"autocast output shape {tuple(out.shape)}"
+    assert torch.isfinite(out).all(), "autocast output is not finite"
+    scale = max(1.0, float(expected.abs().max()))
+    _close(out.float(), expected, "autocast output against float32", rtol=0.1, atol=0.1 * scale)
+
+
+def check_compile(factory: Factory) -> None:
+    """``torch.compile(fullgraph=True)`` (aot_eager) matches eager; compiled input errors stay ValueError."""
+    import torch._dynamo
+
+    fusion = _eval(factory())
+    torch._dynamo.reset()
+    compiled = torch.compile(fusion, backend="aot_eager", fullgraph=True)
+    with torch.no_grad():
+        for leading in [(3,), (2, 5)]:
+            inputs = make_inputs(fusion, leading)
+            _close(compiled(*inputs), fusion(*inputs), f"compiled output for leading dims {leading}")
+    torch._dynamo.reset()
+    lenient = torch.compile(fusion, backend="aot_eager")
+    wrong = make_inputs(fusion, (2,))
+    wrong[0] = torch.randn(2, fusion.input_dims[0] + 1)
+    _expect_value_error(lenient, wrong, "input 0 must have last dimension")
+    torch._dynamo.reset()
+
+
+def check_parameter_count(factory: Factory) -> None:
+    """The class's closed-form ``num_parameters`` equals the count of the built module."""
+    fusion = factory()
+    if not hasattr(fusion, "config") or not hasattr(type(fusion), "num_parameters"):
+        return
+    config = fusion.config()
+    hyperparameters = {k: v for k, v in config.items() if k not in ("name", "input_dims", "output_dim")}
+    try:
+        expected = type(fusion).num_parameters(fusion.input_dims, fusion.output_dim, **hyperparameters)
+    except NotImplementedError:
+        return
+    counted = count_parameters(fusion)
+    assert counted == expected, f"num_parameters() says {expected}, the module has {counted}"
+
+
+CHECKS: dict[str, Callable[[Factory], None]] = {
+    "attributes": check_attributes,
+    "shapes": check_shapes_and_broadcasting,
+    "input_errors": check_input_errors,
+    "dtypes": check_dtypes,
+    "meta": check_meta_device,
+    "repr": check_repr,
+    "serialization": check_serialization,
+    "gradients": check_gradients,
+    "determinism": check_determinism,
+    "autocast": check_autocast,
+    "parameter_count": check_parameter_count,
+    "compile": check_compile,
+}
+
+
+def assert_fusion_contract(factory: Factory, *, skip: Sequence[str] = ()) -> None:
+    """Run every generic check on the fusion that ``factory(**factory_kwargs)`` builds.
+
+    Args:
+        factory: a callable returning a new fusion; it must accept ``device=`` and ``dtype=`` keywords
+            (``functools.partial(MyFusion, (16, 8), 4)`` or a lambda taking ``**kwargs``).
+        skip: names of checks to leave out (keys of :data:`CHECKS`), for a fusion that cannot support one.
+
+    Raises:
+        AssertionError: naming the first check that failed and why.
+
+    Examples:
+        >>> import functools, fusionlib as fl
+        >>> from fusionlib.testing import assert_fusion_contract
+        >>> assert_fusion_contract(functools.partial(fl.MLB, (6, 5), 3, mm_dim=8), skip=("compile",))
+    """
+    __tracebackhide__ = True
+    unknown = sorted(set(skip) - set(CHECKS))
+    if unknown:
+        raise ValueError(f"assert_fusion_contract: unknown checks {unknown}; choose from {sorted(CHECKS)}")
+    with torch.random.fork_rng():
+        torch.manual_seed(0)
+        for name, check in CHECKS.items():
+            if name in skip:
+                continue
+            try:
+                check(factory)
+            except AssertionError as error:
+                raise AssertionError(f"fusion contract check {name!r} failed: {error}") from error
