@@ -36,7 +36,7 @@ class ConcatMLP(Fusion):
         output_dim: last dimension of the output.
         dimensions: hidden widths (default ``(500, 500)``, as block.bootstrap.pytorch: three linear
             layers); ``()`` gives a single linear layer.
-        activation: activation after each hidden layer (default ``"relu"``).
+        activation: activation after each hidden layer (default ``"relu"``; ``None`` for none).
         dropout: dropout after each hidden activation.
 
     Shape:
@@ -58,7 +58,7 @@ class ConcatMLP(Fusion):
         output_dim: int,
         *,
         dimensions: Sequence[int] = (500, 500),
-        activation: str = "relu",
+        activation: str | None = "relu",
         dropout: float = 0.0,
         device: torch.device | str | None = None,
         dtype: torch.dtype | None = None,
