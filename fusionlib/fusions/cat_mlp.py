@@ -83,7 +83,7 @@ class ConcatMLP(Fusion):
 
     def _first_layer(self, inputs: Sequence[Tensor]) -> Tensor:
         first = self.linears[0]
-        if len({x.shape[:-1] for x in inputs}) == 1:
+        if all(x.shape[:-1] == inputs[0].shape[:-1] for x in inputs[1:]):
             return first(torch.cat(list(inputs), dim=-1))
         # Leading dims differ: W [x_1; x_2] = W_1 x_1 + W_2 x_2, which broadcasts without expanding.
         slices = torch.split(first.weight, list(self.input_dims), dim=-1)
