@@ -55,9 +55,7 @@ class Fusion(nn.Module):
     def hyperparameter_names(cls) -> tuple[str, ...]:
         """The keyword-only constructor arguments, ``device`` and ``dtype`` excepted."""
         parameters = inspect.signature(cls.__init__).parameters.values()
-        return tuple(
-            p.name for p in parameters if p.kind is p.KEYWORD_ONLY and p.name not in _FACTORY_KWARGS
-        )
+        return tuple(p.name for p in parameters if p.kind is p.KEYWORD_ONLY and p.name not in _FACTORY_KWARGS)
 
     @classmethod
     def resolve_hyperparameters(
@@ -114,8 +112,9 @@ class Fusion(nn.Module):
     def reset_parameters(self) -> None:
         """Re-initialise every parameter and buffer of the fusion, as at construction."""
         for module in self.modules():
-            if module is not self and hasattr(module, "reset_parameters"):
-                module.reset_parameters()
+            reset = getattr(module, "reset_parameters", None)
+            if module is not self and callable(reset):
+                reset()
 
     def extra_repr(self) -> str:
         items = [f"input_dims={self.input_dims}", f"output_dim={self.output_dim}"]
@@ -141,9 +140,7 @@ class Fusion(nn.Module):
         raise NotImplementedError(f"{cls.__name__} does not define num_parameters")
 
     @classmethod
-    def flops(
-        cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any
-    ) -> int:
+    def flops(cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any) -> int:
         """Closed-form forward FLOPs for ``batch`` rows: 2 per multiply-accumulate of a contraction."""
         raise NotImplementedError(f"{cls.__name__} does not define flops")
 

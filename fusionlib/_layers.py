@@ -44,9 +44,7 @@ def _uniform_(tensor: Tensor, fan_in: int) -> None:
 class InputProjections(nn.Module):
     """One ``nn.Linear`` per input to a common width, or a single one applied to every input."""
 
-    def __init__(
-        self, input_dims: Sequence[int], out_features: int, *, shared: bool, **factory: Any
-    ) -> None:
+    def __init__(self, input_dims: Sequence[int], out_features: int, *, shared: bool, **factory: Any) -> None:
         super().__init__()
         dims = input_dims[:1] if shared else input_dims
         self.linears = nn.ModuleList(nn.Linear(dim, out_features, **factory) for dim in dims)
@@ -114,6 +112,4 @@ class ChunkedBilinear(nn.Module):
     def forward(self, x: Tensor, y: Tensor) -> list[Tensor]:
         """``(*, sum of sizes)`` twice -> ``[(*, count_g, size_g) per group]``."""
         pairs = zip(F.split_last(x, self.groups), F.split_last(y, self.groups))
-        return [
-            F.grouped_bilinear(xg, yg, w, b) for (xg, yg), w, b in zip(pairs, self.weights, self.biases)
-        ]
+        return [F.grouped_bilinear(xg, yg, w, b) for (xg, yg), w, b in zip(pairs, self.weights, self.biases)]

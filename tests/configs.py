@@ -7,8 +7,21 @@ from typing import Any
 # Small but non-trivial: uneven chunks, rank > 1, normalisations and dropouts on.
 SMALL: dict[str, dict[str, Any]] = {
     "bilinear": {"input_dims": (6, 9), "output_dim": 5, "dropout_input": 0.1},
-    "block": {"input_dims": (6, 9), "output_dim": 5, "mm_dim": 22, "chunks": 4, "rank": 3, "dropout_pre_lin": 0.1},
-    "block_tucker": {"input_dims": (6, 9), "output_dim": 5, "mm_dim": 14, "chunks": 3, "pos_norm": "after_cat"},
+    "block": {
+        "input_dims": (6, 9),
+        "output_dim": 5,
+        "mm_dim": 22,
+        "chunks": 4,
+        "rank": 3,
+        "dropout_pre_lin": 0.1,
+    },
+    "block_tucker": {
+        "input_dims": (6, 9),
+        "output_dim": 5,
+        "mm_dim": 14,
+        "chunks": 3,
+        "pos_norm": "after_cat",
+    },
     "cat_mlp": {"input_dims": (6, 9), "output_dim": 5, "dimensions": (12, 7), "dropout": 0.1},
     "linear_sum": {"input_dims": (6, 9), "output_dim": 5, "mm_dim": 16, "normalize": True},
     "mcb": {"input_dims": (6, 9), "output_dim": 5, "mm_dim": 32, "normalize": True},

@@ -20,7 +20,7 @@ settings.load_profile("ci" if os.environ.get("CI") else "dev")
 REQUIRED_EXTRAS = {e.strip() for e in os.environ.get("FUSIONLIB_REQUIRE_EXTRAS", "").split(",") if e.strip()}
 
 
-def import_extra(module: str, extra: str):  # noqa: ANN201 - returns a module
+def import_extra(module: str, extra: str):
     """Import a module of an optional extra: skip the test if absent, fail if CI asked for the extra."""
     try:
         return importlib.import_module(module)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import pytest
@@ -43,7 +44,7 @@ def reference_count(name, d0, d1, out, mm=None, chunks=None, rank=None, factor=N
         return (mm + 1) * out
     if name == "cat_mlp":
         widths = [d0 + d1, *dims, out]
-        return sum((i + 1) * o for i, o in zip(widths[:-1], widths[1:]))
+        return sum((i + 1) * o for i, o in itertools.pairwise(widths))
     if name == "bilinear":
         return d0 * d1 * out + out
     raise AssertionError(name)
@@ -97,7 +98,9 @@ def test_tucker_default_is_small_and_the_reference_default_is_not():
 
 def test_count_parameters_counts_shared_weights_once_and_can_skip_frozen_ones():
     fusion = fl.Block((8, 8), 3, mm_dim=12, chunks=2, rank=2, shared=True)
-    assert fl.count_parameters(fusion) == fl.Block.num_parameters((8, 8), 3, mm_dim=12, chunks=2, rank=2, shared=True)
+    assert fl.count_parameters(fusion) == fl.Block.num_parameters(
+        (8, 8), 3, mm_dim=12, chunks=2, rank=2, shared=True
+    )
     fusion.linear_out.weight.requires_grad_(False)
     assert fl.count_parameters(fusion, trainable_only=True) == fl.count_parameters(fusion) - 12 * 3
 
@@ -129,7 +132,9 @@ def test_flops_match_what_torch_counts_in_the_forward(name, config, batch):
     cls = fl.get_fusion_class(name)
     fusion = cls(**config).eval()
     hp = {k: v for k, v in config.items() if k not in ("input_dims", "output_dim")}
-    assert cls.flops(config["input_dims"], config["output_dim"], batch=batch, **hp) == counted_flops(fusion, batch)
+    assert cls.flops(config["input_dims"], config["output_dim"], batch=batch, **hp) == counted_flops(
+        fusion, batch
+    )
 
 
 def test_mcb_flops_add_the_fft_estimate_to_the_counted_linear_layer():

@@ -54,7 +54,9 @@ def test_compiled_fullgraph_input_errors_carry_the_message():
 @pytest.mark.parametrize("name", fl.list_fusions())
 def test_torch_export_with_a_dynamic_batch(name):
     fusion = build(name)
-    program = torch.export.export(fusion, tuple(make_inputs(fusion, (4,))), dynamic_shapes=dynamic_batch(fusion))
+    program = torch.export.export(
+        fusion, tuple(make_inputs(fusion, (4,))), dynamic_shapes=dynamic_batch(fusion)
+    )
     exported = program.module()
     for batch in (1, 7):
         inputs = make_inputs(fusion, (batch,), seed=batch)

@@ -100,7 +100,10 @@ def test_bilinear_broadcasts_and_matches_einsum(i, j):
 
 def test_count_sketch_against_a_loop():
     x = torch.randn(3, 7, dtype=torch.float64)
-    hashes, signs = torch.tensor([0, 2, 2, 4, 1, 0, 3]), torch.tensor([1.0, -1, 1, 1, -1, -1, 1], dtype=torch.float64)
+    hashes, signs = (
+        torch.tensor([0, 2, 2, 4, 1, 0, 3]),
+        torch.tensor([1.0, -1, 1, 1, -1, -1, 1], dtype=torch.float64),
+    )
     expected = torch.zeros(3, 5, dtype=torch.float64)
     for j in range(7):
         expected[:, hashes[j]] += signs[j] * x[:, j]
@@ -110,8 +113,12 @@ def test_count_sketch_against_a_loop():
 @pytest.mark.parametrize("length", [8, 9])
 def test_circular_convolution_against_the_definition(length):
     a, b, c = (torch.randn(2, length, dtype=torch.float64) for _ in range(3))
-    ab = torch.stack([sum(a[:, j] * b[:, (k - j) % length] for j in range(length)) for k in range(length)], -1)
-    abc = torch.stack([sum(ab[:, j] * c[:, (k - j) % length] for j in range(length)) for k in range(length)], -1)
+    ab = torch.stack(
+        [sum(a[:, j] * b[:, (k - j) % length] for j in range(length)) for k in range(length)], -1
+    )
+    abc = torch.stack(
+        [sum(ab[:, j] * c[:, (k - j) % length] for j in range(length)) for k in range(length)], -1
+    )
     torch.testing.assert_close(F.circular_convolution([a, b]), ab)
     torch.testing.assert_close(F.circular_convolution([a, b, c]), abc)
     assert F.circular_convolution([a.bfloat16(), b.bfloat16()]).dtype == torch.bfloat16

@@ -23,7 +23,9 @@ LEADING = [[(5,), (5,)], [(2, 3), (2, 1)], [(), (4,)]]
 
 def inputs_for(dims, leading, seed=0):
     generator = torch.Generator().manual_seed(seed)
-    return [torch.randn(*shape, d, generator=generator, dtype=torch.float64) for shape, d in zip(leading, dims)]
+    return [
+        torch.randn(*shape, d, generator=generator, dtype=torch.float64) for shape, d in zip(leading, dims)
+    ]
 
 
 def cat_last(parts):
@@ -43,7 +45,10 @@ def chunk_params(chunked):
 
 def projection_matrices(fusion, n):
     linears = fusion.projections.linears
-    return [affine_matrix(linears[min(i, len(linears) - 1)].weight, linears[min(i, len(linears) - 1)].bias) for i in range(n)]
+    return [
+        affine_matrix(linears[min(i, len(linears) - 1)].weight, linears[min(i, len(linears) - 1)].bias)
+        for i in range(n)
+    ]
 
 
 def block_reference(fusion, inputs):
@@ -53,7 +58,7 @@ def block_reference(fusion, inputs):
     merges = [chunk_params(fusion.merges[min(i, len(fusion.merges) - 1)]) for i in range(n)]
     chunks, offset = [], 0
     for c, size in enumerate(fusion.chunk_sizes):
-        rows = list(range(offset, offset + size)) + [fusion.mm_dim]  # this chunk's features and the 1
+        rows = [*range(offset, offset + size), fusion.mm_dim]  # this chunk's features and the 1
         core = rank_core([linear_rows(*merges[i][c]) for i in range(n)], rank)
         tensor = change_modes(core, [p[rows] for p in projections])
         chunks.append(apply_tensor(tensor, [augment(x) for x in inputs]))
@@ -103,7 +108,9 @@ def test_block_with_one_chunk_is_mutan():
 
 
 @pytest.mark.parametrize("leading", LEADING)
-@pytest.mark.parametrize("options", [{}, {"normalize": True}, {"input_dims": (5, 5, 5)}, {"input_dims": (5, 5), "shared": True}])
+@pytest.mark.parametrize(
+    "options", [{}, {"normalize": True}, {"input_dims": (5, 5, 5)}, {"input_dims": (5, 5), "shared": True}]
+)
 def test_mutan_against_its_tucker_tensor(options, leading):
     options = {"input_dims": (4, 6), "mm_dim": 8, "rank": 3, **options}
     fusion = fl.Mutan(output_dim=3, dtype=torch.float64, **options)
@@ -138,14 +145,16 @@ def test_tucker_against_its_dense_tensor(options, leading):
 
 
 @pytest.mark.parametrize("leading", LEADING)
-@pytest.mark.parametrize("options", [{"normalize": False}, {"pos_norm": "before_cat"}, {"pos_norm": "after_cat"}])
+@pytest.mark.parametrize(
+    "options", [{"normalize": False}, {"pos_norm": "before_cat"}, {"pos_norm": "after_cat"}]
+)
 def test_block_tucker_against_its_block_diagonal_tensor(options, leading):
     fusion = fl.BlockTucker((4, 6), 3, mm_dim=10, chunks=3, dtype=torch.float64, **options)
     inputs = inputs_for((4, 6), leading)
     projections = projection_matrices(fusion, 2)
     chunks, offset = [], 0
     for (weight, bias), size in zip(chunk_params(fusion.cores), fusion.chunk_sizes):
-        rows = list(range(offset, offset + size)) + [fusion.mm_dim]
+        rows = [*list(range(offset, offset + size)), fusion.mm_dim]
         tensor = change_modes(full_core(weight, bias), [p[rows] for p in projections])
         chunks.append(apply_tensor(tensor, [augment(x) for x in inputs]))
         offset += size
@@ -185,7 +194,9 @@ def test_mlb_without_activation_is_a_rank_mm_dim_tensor(options, leading):
     inputs = inputs_for(options["input_dims"], leading + [leading[-1]] * (n - 2))
     rows = [linear_rows(lin.weight, lin.bias) for lin in fusion.projections.linears]
     core = rank_core(rows, 1)  # z_m = prod_i (W_i x_i + b_i)_m
-    torch.testing.assert_close(fusion(*inputs), output_layer(fusion, apply_tensor(core, [augment(x) for x in inputs])))
+    torch.testing.assert_close(
+        fusion(*inputs), output_layer(fusion, apply_tensor(core, [augment(x) for x in inputs]))
+    )
 
 
 @pytest.mark.parametrize("leading", LEADING)
@@ -196,7 +207,9 @@ def test_mfb_without_activation_is_a_sum_pooled_tensor(leading):
     rows = [linear_rows(lin.weight, lin.bias) for lin in fusion.stages[0].linears]
     expanded = rank_core(rows, 1)  # (mm_dim * factor, d0 + 1, d1 + 1), factor the fast index
     core = expanded.reshape(mm_dim, factor, *expanded.shape[1:]).sum(1)
-    torch.testing.assert_close(fusion(*inputs), output_layer(fusion, apply_tensor(core, [augment(x) for x in inputs])))
+    torch.testing.assert_close(
+        fusion(*inputs), output_layer(fusion, apply_tensor(core, [augment(x) for x in inputs]))
+    )
 
 
 def numpy_params(linear):
@@ -226,8 +239,13 @@ def test_linear_sum_against_a_per_sample_loop():
     inputs = inputs_for((4, 6, 3), [(4,), (4,), (4,)])
     w, b = numpy_params(fusion.linear_out)
     for row in range(4):
-        total = sum(np.maximum(lw @ x[row].numpy() + lb, 0) for (lw, lb), x in zip(map(numpy_params, fusion.projections.linears), inputs))
-        torch.testing.assert_close(fusion(*(x[row] for x in inputs)), torch.tensor(np.maximum(w @ total + b, 0)))
+        total = sum(
+            np.maximum(lw @ x[row].numpy() + lb, 0)
+            for (lw, lb), x in zip(map(numpy_params, fusion.projections.linears), inputs)
+        )
+        torch.testing.assert_close(
+            fusion(*(x[row] for x in inputs)), torch.tensor(np.maximum(w @ total + b, 0))
+        )
 
 
 def brute_force_mcb(fusion, inputs, row):

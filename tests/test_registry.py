@@ -13,7 +13,19 @@ from fusionlib.testing import assert_fusion_contract
 
 from .configs import SMALL
 
-BUILT_IN = ["bilinear", "block", "block_tucker", "cat_mlp", "linear_sum", "mcb", "mfb", "mfh", "mlb", "mutan", "tucker"]
+BUILT_IN = [
+    "bilinear",
+    "block",
+    "block_tucker",
+    "cat_mlp",
+    "linear_sum",
+    "mcb",
+    "mfb",
+    "mfh",
+    "mlb",
+    "mutan",
+    "tucker",
+]
 
 
 def test_list_fusions_is_sorted_and_complete():
@@ -30,7 +42,9 @@ def test_names_and_aliases_are_normalised(name, cls):
 
 
 def test_unknown_names_list_the_choices_and_close_matches():
-    with pytest.raises(ValueError, match=r"unknown fusion 'blok'; choose one of bilinear, block, .*did you mean 'block'"):
+    with pytest.raises(
+        ValueError, match=r"unknown fusion 'blok'; choose one of bilinear, block, .*did you mean 'block'"
+    ):
         fl.create("blok", (3, 4), 2)
 
 
@@ -119,7 +133,7 @@ def test_unregister_removes_the_aliases_too(gated):
 
 
 def test_register_rejects_what_is_not_a_module_class():
-    with pytest.raises(TypeError, match="expected an nn.Module subclass"):
+    with pytest.raises(TypeError, match=r"expected an nn\.Module subclass"):
         fl.register("thing")(lambda: None)
 
 

@@ -8,25 +8,55 @@ import torch
 import fusionlib as fl
 
 WRONG = [
-    (fl.Block, {"chunks": 30, "mm_dim": 20}, ValueError, r"Block: chunks must be at most mm_dim=20 .*got chunks=30"),
+    (
+        fl.Block,
+        {"chunks": 30, "mm_dim": 20},
+        ValueError,
+        r"Block: chunks must be at most mm_dim=20 .*got chunks=30",
+    ),
     (fl.Block, {"rank": 0}, ValueError, r"Block: rank must be >= 1, got 0"),
     (fl.Block, {"mm_dim": 2.5}, TypeError, r"Block: mm_dim must be an int, got 2.5 \(type float\)"),
     (fl.Block, {"mm_dim": True}, TypeError, r"Block: mm_dim must be an int, got True \(type bool\)"),
-    (fl.Block, {"pos_norm": "middle"}, ValueError, r"pos_norm must be one of 'before_cat', 'after_cat', got 'middle'"),
+    (
+        fl.Block,
+        {"pos_norm": "middle"},
+        ValueError,
+        r"pos_norm must be one of 'before_cat', 'after_cat', got 'middle'",
+    ),
     (fl.Block, {"shared": True}, ValueError, r"shared=True .* input_dims must be equal, got \[3, 4\]"),
     (fl.Block, {"shared": 1}, TypeError, r"Block: shared must be a bool, got 1"),
     (fl.Block, {"dropout_input": 1.0}, ValueError, r"Block: dropout_input must be in \[0, 1\), got 1.0"),
-    (fl.Block, {"dropout_output": "0.1"}, TypeError, r"dropout_output must be a float in \[0, 1\), got '0.1'"),
+    (
+        fl.Block,
+        {"dropout_output": "0.1"},
+        TypeError,
+        r"dropout_output must be a float in \[0, 1\), got '0.1'",
+    ),
     (fl.BlockTucker, {"chunks": 0}, ValueError, r"BlockTucker: chunks must be >= 1, got 0"),
     (fl.Mutan, {"normalize": "yes"}, TypeError, r"Mutan: normalize must be a bool"),
     (fl.Tucker, {"shared": True}, ValueError, r"Tucker: shared=True"),
-    (fl.MLB, {"activ_input": "swish"}, ValueError, r"MLB: activ_input must be one of None, 'relu', .*got 'swish'"),
+    (
+        fl.MLB,
+        {"activ_input": "swish"},
+        ValueError,
+        r"MLB: activ_input must be one of None, 'relu', .*got 'swish'",
+    ),
     (fl.MFB, {"factor": 0}, ValueError, r"MFB: factor must be >= 1, got 0"),
     (fl.MFH, {"order": 0}, ValueError, r"MFH: order must be >= 1, got 0"),
     (fl.MCB, {"mm_dim": 0}, ValueError, r"MCB: mm_dim must be >= 1, got 0"),
-    (fl.ConcatMLP, {"dimensions": 500}, TypeError, r"ConcatMLP: dimensions must be a sequence of ints, got 500"),
+    (
+        fl.ConcatMLP,
+        {"dimensions": 500},
+        TypeError,
+        r"ConcatMLP: dimensions must be a sequence of ints, got 500",
+    ),
     (fl.ConcatMLP, {"dimensions": (500, 0)}, ValueError, r"ConcatMLP: dimensions\[1\] must be >= 1, got 0"),
-    (fl.ConcatMLP, {"activation": "swish"}, ValueError, r"ConcatMLP: activation must be one of None, .relu., .*got .swish."),
+    (
+        fl.ConcatMLP,
+        {"activation": "swish"},
+        ValueError,
+        r"ConcatMLP: activation must be one of None, .relu., .*got .swish.",
+    ),
     (fl.Bilinear, {"bias": None}, TypeError, r"Bilinear: bias must be a bool"),
 ]
 
@@ -67,10 +97,19 @@ def test_hyperparameters_are_keyword_only():
     [
         ([torch.randn(2, 3)], r"Block: expected 2 inputs \(input_dims=\[3, 4\]\), got 1"),
         ([torch.randn(2, 3)] * 3, r"Block: expected 2 inputs \(input_dims=\[3, 4\]\), got 3"),
-        ([torch.randn(8, 20, 3), torch.randn(8, 20, 5)], r"input 1 must have last dimension 4 \(input_dims\[1\]\), got shape \(8, 20, 5\)"),
-        ([torch.randn(4), torch.randn(4)], r"input 0 must have last dimension 3 \(input_dims\[0\]\), got shape \(4,\)"),
+        (
+            [torch.randn(8, 20, 3), torch.randn(8, 20, 5)],
+            r"input 1 must have last dimension 4 \(input_dims\[1\]\), got shape \(8, 20, 5\)",
+        ),
+        (
+            [torch.randn(4), torch.randn(4)],
+            r"input 0 must have last dimension 3 \(input_dims\[0\]\), got shape \(4,\)",
+        ),
         ([torch.tensor(1.0), torch.randn(4)], r"input 0 must have last dimension 3 .*got shape \(\)"),
-        ([torch.randn(2, 3), torch.randn(3, 4)], r"leading dims of the inputs must broadcast, got shapes \[\(2, 3\), \(3, 4\)\]"),
+        (
+            [torch.randn(2, 3), torch.randn(3, 4)],
+            r"leading dims of the inputs must broadcast, got shapes \[\(2, 3\), \(3, 4\)\]",
+        ),
     ],
 )
 def test_bad_inputs_raise_value_errors_naming_the_input(inputs, message):

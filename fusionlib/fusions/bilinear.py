@@ -55,6 +55,11 @@ class Bilinear(Fusion):
         torch.Size([8, 7])
     """
 
+    bias: bool
+    activ_output: str | None
+    dropout_input: float
+    dropout_output: float
+
     max_inputs = 2
 
     def __init__(
@@ -73,7 +78,7 @@ class Bilinear(Fusion):
             input_dims, output_dim, bias=bias, activ_output=activ_output,
             dropout_input=dropout_input, dropout_output=dropout_output,
         )  # fmt: skip
-        factory = {"device": device, "dtype": dtype}
+        factory: dict[str, Any] = {"device": device, "dtype": dtype}
         self.weight = nn.Parameter(torch.empty(self.output_dim, *self.input_dims, **factory))
         self.bias_vector = nn.Parameter(torch.empty(self.output_dim, **factory)) if self.bias else None
         self.input_dropout = dropout(self.dropout_input)
@@ -106,9 +111,7 @@ class Bilinear(Fusion):
         return out * d0 * d1 + (out if hp["bias"] else 0)
 
     @classmethod
-    def flops(
-        cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any
-    ) -> int:
+    def flops(cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any) -> int:
         (d0, d1), out, _ = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
         # The larger input is contracted with the tensor first, then the smaller with the result.
         return 2 * batch * (out * d0 * d1 + out * min(d0, d1))

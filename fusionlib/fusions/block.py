@@ -41,6 +41,15 @@ def check_chunks(owner: str, hp: dict[str, Any]) -> dict[str, Any]:
 class _ChunkedFusion(Fusion):
     """What Block and BlockTucker share: projections, chunk normalisation, output layer, dropouts."""
 
+    mm_dim: int
+    chunks: int
+    shared: bool
+    normalize: bool
+    pos_norm: str
+    dropout_input: float
+    dropout_pre_lin: float
+    dropout_output: float
+
     def _build_common(self, factory: dict[str, Any]) -> None:
         self.projections = InputProjections(self.input_dims, self.mm_dim, shared=self.shared, **factory)
         self.linear_out = nn.Linear(self.mm_dim, self.output_dim, **factory)
@@ -110,6 +119,8 @@ class Block(_ChunkedFusion):
         208263
     """
 
+    rank: int
+
     def __init__(
         self,
         input_dims: Sequence[int],
@@ -132,7 +143,7 @@ class Block(_ChunkedFusion):
             normalize=normalize, pos_norm=pos_norm, dropout_input=dropout_input,
             dropout_pre_lin=dropout_pre_lin, dropout_output=dropout_output,
         )  # fmt: skip
-        factory = {"device": device, "dtype": dtype}
+        factory: dict[str, Any] = {"device": device, "dtype": dtype}
         self._build_common(factory)
         merge_count = 1 if self.shared else len(self.input_dims)
         self.merges = nn.ModuleList(
@@ -167,9 +178,7 @@ class Block(_ChunkedFusion):
         )
 
     @classmethod
-    def flops(
-        cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any
-    ) -> int:
+    def flops(cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any) -> int:
         dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
         mm_dim, rank = hp["mm_dim"], hp["rank"]
         merge = sum(linear_flops(s, rank * s, batch) for s in F.chunk_sizes(mm_dim, hp["chunks"]))
@@ -236,7 +245,7 @@ class BlockTucker(_ChunkedFusion):
             pos_norm=pos_norm, dropout_input=dropout_input, dropout_pre_lin=dropout_pre_lin,
             dropout_output=dropout_output,
         )  # fmt: skip
-        factory = {"device": device, "dtype": dtype}
+        factory: dict[str, Any] = {"device": device, "dtype": dtype}
         self._build_common(factory)
         self.cores = ChunkedBilinear(self.chunk_sizes, **factory)
 
@@ -257,15 +266,11 @@ class BlockTucker(_ChunkedFusion):
         mm_dim = hp["mm_dim"]
         cores = sum(s**3 + s for s in F.chunk_sizes(mm_dim, hp["chunks"]))
         return (
-            projection_parameters(dims, mm_dim, shared=hp["shared"])
-            + cores
-            + linear_parameters(mm_dim, out)
+            projection_parameters(dims, mm_dim, shared=hp["shared"]) + cores + linear_parameters(mm_dim, out)
         )
 
     @classmethod
-    def flops(
-        cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any
-    ) -> int:
+    def flops(cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any) -> int:
         dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
         mm_dim = hp["mm_dim"]
         # Per chunk: contract one input with the core (s -> s * s), then the other (s -> 1 per output).

@@ -5,15 +5,16 @@ Axis legend: ``*`` broadcast leading dims, ``h`` hidden features.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, cast
 
 import torch
 from torch import Tensor, nn
 from torch.nn import functional as torch_F
 
-from .._base import Fusion
 from .. import _layers as layers
+from .._base import Fusion
 from .._layers import ACTIVATIONS
 from .._registry import register
 from .._validation import check_activation, check_dims, check_probability
@@ -52,6 +53,10 @@ class ConcatMLP(Fusion):
         torch.Size([4, 5, 7])
     """
 
+    dimensions: tuple[int, ...]
+    activation: str | None
+    dropout: float
+
     def __init__(
         self,
         input_dims: Sequence[int],
@@ -63,10 +68,12 @@ class ConcatMLP(Fusion):
         device: torch.device | str | None = None,
         dtype: torch.dtype | None = None,
     ) -> None:
-        super().__init__(input_dims, output_dim, dimensions=dimensions, activation=activation, dropout=dropout)
+        super().__init__(
+            input_dims, output_dim, dimensions=dimensions, activation=activation, dropout=dropout
+        )
         widths = (sum(self.input_dims), *self.dimensions, self.output_dim)
         self.linears = nn.ModuleList(
-            nn.Linear(i, o, device=device, dtype=dtype) for i, o in zip(widths[:-1], widths[1:])
+            nn.Linear(i, o, device=device, dtype=dtype) for i, o in itertools.pairwise(widths)
         )
         self.hidden_activation = layers.activation(self.activation)
         self.hidden_dropout = layers.dropout(self.dropout)
@@ -82,7 +89,7 @@ class ConcatMLP(Fusion):
         return hp
 
     def _first_layer(self, inputs: Sequence[Tensor]) -> Tensor:
-        first = self.linears[0]
+        first = cast(nn.Linear, self.linears[0])
         if all(x.shape[:-1] == inputs[0].shape[:-1] for x in inputs[1:]):
             return first(torch.cat(list(inputs), dim=-1))
         # Leading dims differ: W [x_1; x_2] = W_1 x_1 + W_2 x_2, which broadcasts without expanding.
@@ -100,13 +107,10 @@ class ConcatMLP(Fusion):
     def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:
         dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
         widths = (sum(dims), *hp["dimensions"], out)
-        return sum(linear_parameters(i, o) for i, o in zip(widths[:-1], widths[1:]))
+        return sum(linear_parameters(i, o) for i, o in itertools.pairwise(widths))
 
     @classmethod
-    def flops(
-        cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any
-    ) -> int:
+    def flops(cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any) -> int:
         dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
         widths = (sum(dims), *hp["dimensions"], out)
-        return sum(linear_flops(i, o, batch) for i, o in zip(widths[:-1], widths[1:]))
-
+        return sum(linear_flops(i, o, batch) for i, o in itertools.pairwise(widths))

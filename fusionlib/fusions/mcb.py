@@ -59,6 +59,11 @@ class MCB(Fusion):
         torch.Size([3, 7])
     """
 
+    mm_dim: int
+    activ_output: str | None
+    normalize: bool
+    dropout_output: float
+
     def __init__(
         self,
         input_dims: Sequence[int],
@@ -109,8 +114,7 @@ class MCB(Fusion):
 
     def fusion_forward(self, *inputs: Tensor) -> Tensor:
         sketched = [
-            F.count_sketch(x, hashes, signs, self.mm_dim)
-            for x, (hashes, signs) in zip(inputs, self.sketches)
+            F.count_sketch(x, hashes, signs, self.mm_dim) for x, (hashes, signs) in zip(inputs, self.sketches)
         ]
         pooled = F.circular_convolution(sketched)
         if self.normalize:
@@ -124,9 +128,7 @@ class MCB(Fusion):
         return linear_parameters(hp["mm_dim"], out)
 
     @classmethod
-    def flops(
-        cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any
-    ) -> int:
+    def flops(cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any) -> int:
         dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
         mm_dim = hp["mm_dim"]
         # The usual estimate of a real FFT of length m, 2.5 m log2 m, for n forward and one inverse.

@@ -26,6 +26,14 @@ __all__ = ["MFB", "MFH"]
 class _FactorizedFusion(Fusion):
     """Activations and dropouts of MFB and MFH, and the ``factor`` check."""
 
+    mm_dim: int
+    factor: int
+    activ_input: str | None
+    activ_output: str | None
+    normalize: bool
+    dropout_input: float
+    dropout_output: float
+
     def _build_common(self, stages: int, factory: dict[str, Any]) -> None:
         expanded = self.mm_dim * self.factor
         self.stages = nn.ModuleList(
@@ -67,9 +75,7 @@ class _FactorizedFusion(Fusion):
         )
 
     @classmethod
-    def flops(
-        cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any
-    ) -> int:
+    def flops(cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any) -> int:
         dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
         stages = hp.get("order", 1)
         expanded = hp["mm_dim"] * hp["factor"]
@@ -109,6 +115,8 @@ class MFB(_FactorizedFusion):
         >>> fl.MFB((26, 256), 7, mm_dim=64, factor=5)(torch.randn(3, 26), torch.randn(3, 256)).shape
         torch.Size([3, 7])
     """
+
+    dropout_pre_norm: float
 
     def __init__(
         self,
@@ -171,6 +179,9 @@ class MFH(_FactorizedFusion):
         >>> fl.MFH((26, 256), 7, mm_dim=32, factor=2)(torch.randn(3, 26), torch.randn(3, 256)).shape
         torch.Size([3, 7])
     """
+
+    order: int
+    dropout_pre_lin: float
 
     def __init__(
         self,

@@ -24,6 +24,14 @@ __all__ = ["MLB", "LinearSum"]
 class _ElementwiseFusion(Fusion):
     """Project, activate, drop out, combine elementwise, normalise, output layer, activate, drop out."""
 
+    mm_dim: int
+    activ_input: str | None
+    activ_output: str | None
+    normalize: bool
+    dropout_input: float
+    dropout_pre_lin: float
+    dropout_output: float
+
     def __init__(
         self,
         input_dims: Sequence[int],
@@ -44,7 +52,7 @@ class _ElementwiseFusion(Fusion):
             normalize=normalize, dropout_input=dropout_input, dropout_pre_lin=dropout_pre_lin,
             dropout_output=dropout_output,
         )  # fmt: skip
-        factory = {"device": device, "dtype": dtype}
+        factory: dict[str, Any] = {"device": device, "dtype": dtype}
         self.projections = InputProjections(self.input_dims, self.mm_dim, shared=False, **factory)
         self.linear_out = nn.Linear(self.mm_dim, self.output_dim, **factory)
         self.input_activation = activation(self.activ_input)
@@ -77,9 +85,7 @@ class _ElementwiseFusion(Fusion):
         return projection_parameters(dims, mm_dim, shared=False) + linear_parameters(mm_dim, out)
 
     @classmethod
-    def flops(
-        cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any
-    ) -> int:
+    def flops(cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any) -> int:
         dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
         mm_dim = hp["mm_dim"]
         projections = sum(linear_flops(d, mm_dim, batch) for d in dims)

@@ -26,6 +26,13 @@ __all__ = ["Mutan", "Tucker"]
 class _ProjectedFusion(Fusion):
     """Projections to ``mm_dim``, optional power normalisation, output layer and the three dropouts."""
 
+    mm_dim: int
+    shared: bool
+    normalize: bool
+    dropout_input: float
+    dropout_pre_lin: float
+    dropout_output: float
+
     def _build_common(self, factory: dict[str, Any]) -> None:
         self.projections = InputProjections(self.input_dims, self.mm_dim, shared=self.shared, **factory)
         self.linear_out = nn.Linear(self.mm_dim, self.output_dim, **factory)
@@ -78,6 +85,8 @@ class Mutan(_ProjectedFusion):
         torch.Size([7])
     """
 
+    rank: int
+
     def __init__(
         self,
         input_dims: Sequence[int],
@@ -97,7 +106,7 @@ class Mutan(_ProjectedFusion):
             input_dims, output_dim, mm_dim=mm_dim, rank=rank, shared=shared, normalize=normalize,
             dropout_input=dropout_input, dropout_pre_lin=dropout_pre_lin, dropout_output=dropout_output,
         )  # fmt: skip
-        factory = {"device": device, "dtype": dtype}
+        factory: dict[str, Any] = {"device": device, "dtype": dtype}
         self._build_common(factory)
         merge_count = 1 if self.shared else len(self.input_dims)
         self.merges = nn.ModuleList(
@@ -130,9 +139,7 @@ class Mutan(_ProjectedFusion):
         )
 
     @classmethod
-    def flops(
-        cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any
-    ) -> int:
+    def flops(cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any) -> int:
         dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
         mm_dim = hp["mm_dim"]
         per_input = linear_flops(mm_dim, hp["rank"] * mm_dim, batch)
@@ -196,7 +203,7 @@ class Tucker(_ProjectedFusion):
             input_dims, output_dim, mm_dim=mm_dim, shared=shared, normalize=normalize,
             dropout_input=dropout_input, dropout_pre_lin=dropout_pre_lin, dropout_output=dropout_output,
         )  # fmt: skip
-        factory = {"device": device, "dtype": dtype}
+        factory: dict[str, Any] = {"device": device, "dtype": dtype}
         self._build_common(factory)
         self.core = nn.Parameter(torch.empty(self.mm_dim, self.mm_dim, self.mm_dim, **factory))
         self.core_bias = nn.Parameter(torch.empty(self.mm_dim, **factory))
@@ -233,9 +240,7 @@ class Tucker(_ProjectedFusion):
         )
 
     @classmethod
-    def flops(
-        cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any
-    ) -> int:
+    def flops(cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any) -> int:
         dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
         mm_dim = hp["mm_dim"]
         core = 2 * batch * (mm_dim**3 + mm_dim**2)

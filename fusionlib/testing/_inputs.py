@@ -28,5 +28,7 @@ def make_inputs(
     else:
         shapes = [tuple(leading_shapes)] * len(dims)  # type: ignore[arg-type]
     generator = torch.Generator().manual_seed(seed)
-    tensors = [torch.randn(*shape, dim, generator=generator, dtype=torch.float64) for shape, dim in zip(shapes, dims)]
+    tensors = [
+        torch.randn(*shape, dim, generator=generator, dtype=torch.float64) for shape, dim in zip(shapes, dims)
+    ]
     return [t.to(dtype=dtype, device=device).requires_grad_(requires_grad) for t in tensors]

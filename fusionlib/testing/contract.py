@@ -7,10 +7,10 @@ import io
 import json
 import pickle
 from collections.abc import Callable, Sequence
-
+from typing import Any
 
 import torch
-from torch import Tensor, nn
+from torch import Tensor
 
 from .._registry import create
 from ..analytics import count_parameters
@@ -18,7 +18,8 @@ from ._inputs import make_inputs
 
 __all__ = ["CHECKS", "assert_fusion_contract"]
 
-Factory = Callable[..., nn.Module]
+# Any: the checks read attributes (input_dims, output_dim, config) that a bare nn.Module does not declare.
+Factory = Callable[..., Any]
 
 
 def _close(actual: Tensor, expected: Tensor, what: str, *, rtol: float = 1e-4, atol: float = 1e-5) -> None:
@@ -26,7 +27,7 @@ def _close(actual: Tensor, expected: Tensor, what: str, *, rtol: float = 1e-4, a
     torch.testing.assert_close(actual, expected, rtol=rtol, atol=atol, msg=lambda m: f"{what}: {m}")
 
 
-def _eval(module: nn.Module) -> nn.Module:
+def _eval(module: Any) -> Any:
     return module.eval()
 
 
@@ -34,7 +35,9 @@ def check_attributes(factory: Factory) -> None:
     """``input_dims`` is a tuple of ints (two or more) and ``output_dim`` an int."""
     fusion = factory()
     dims = getattr(fusion, "input_dims", None)
-    assert isinstance(dims, tuple) and len(dims) >= 2, f"input_dims must be a tuple of >= 2 ints, got {dims!r}"
+    assert isinstance(dims, tuple) and len(dims) >= 2, (
+        f"input_dims must be a tuple of >= 2 ints, got {dims!r}"
+    )
     assert all(isinstance(d, int) for d in dims), f"input_dims must hold ints, got {dims!r}"
     assert isinstance(getattr(fusion, "output_dim", None), int), "output_dim must be an int"
 
@@ -87,14 +90,16 @@ def check_input_errors(factory: Factory) -> None:
     _expect_value_error(fusion, leading, "broadcast")
 
 
-def _expect_value_error(fusion: nn.Module, inputs: Sequence[Tensor], fragment: str) -> None:
+def _expect_value_error(fusion: Callable[..., Any], inputs: Sequence[Tensor], fragment: str) -> None:
     __tracebackhide__ = True
     try:
         fusion(*inputs)
     except ValueError as error:
         assert fragment in str(error), f"error message {str(error)!r} should contain {fragment!r}"
         return
-    raise AssertionError(f"expected ValueError containing {fragment!r} for shapes {[tuple(x.shape) for x in inputs]}")
+    raise AssertionError(
+        f"expected ValueError containing {fragment!r} for shapes {[tuple(x.shape) for x in inputs]}"
+    )
 
 
 def check_dtypes(factory: Factory) -> None:
@@ -186,7 +191,11 @@ def check_determinism(factory: Factory) -> None:
         before = copy.deepcopy(first.state_dict())
         torch.manual_seed(4)
         first.reset_parameters()
-        changed = [k for k, v in first.state_dict().items() if v.is_floating_point() and not torch.equal(v, before[k])]
+        changed = [
+            k
+            for k, v in first.state_dict().items()
+            if v.is_floating_point() and not torch.equal(v, before[k])
+        ]
         assert changed, "reset_parameters() changed no parameter"
         torch.manual_seed(4)
         second.reset_parameters()

@@ -139,7 +139,9 @@ def input_dims(draw: Draw, *, min_inputs: int = 2, max_inputs: int = 3, max_dim:
 
 
 @st.composite
-def broadcastable_shapes(draw: Draw, count: int, *, max_dims: int = 3, max_side: int = 3) -> list[tuple[int, ...]]:
+def broadcastable_shapes(
+    draw: Draw, count: int, *, max_dims: int = 3, max_side: int = 3
+) -> list[tuple[int, ...]]:
     """``count`` leading shapes of 0..``max_dims`` dims that broadcast together (some dims 1 or dropped)."""
     full = draw(st.lists(st.integers(1, max_side), max_size=max_dims))
     shapes = []
