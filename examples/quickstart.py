@@ -55,7 +55,9 @@ def train_block(steps: int = 600) -> None:
         if step % 150 == 0:
             with torch.no_grad():
                 accuracy = (fusion(test_x, test_v).argmax(-1) == test_y).float().mean()
-            print(f"step {step:>4}  loss {loss.item():.3f}  test accuracy {accuracy:.1%} (chance {1 / 7:.1%})")
+            print(
+                f"step {step:>4}  loss {loss.item():.3f}  test accuracy {accuracy:.1%} (chance {1 / 7:.1%})"
+            )
 
 
 if __name__ == "__main__":
