@@ -38,6 +38,16 @@ def output_layer(fusion, z):
     return z @ fusion.linear_out.weight.T + fusion.linear_out.bias
 
 
+def normalize_and_output(fusion, chunks):
+    """The chunked fusions' tail: normalise per chunk or after concatenation, then the output layer."""
+    if fusion.normalize and fusion.pos_norm == "before_cat":
+        chunks = [signed_sqrt_l2(z) for z in chunks]
+    z = cat_last(chunks)
+    if fusion.normalize and fusion.pos_norm == "after_cat":
+        z = signed_sqrt_l2(z)
+    return output_layer(fusion, z)
+
+
 def chunk_params(chunked):
     """Per chunk (in order) the ``(weight, bias)`` of a ChunkedLinear / ChunkedBilinear."""
     return [(w[i], b[i]) for w, b in zip(chunked.weights, chunked.biases) for i in range(w.shape[0])]
@@ -63,12 +73,7 @@ def block_reference(fusion, inputs):
         tensor = change_modes(core, [p[rows] for p in projections])
         chunks.append(apply_tensor(tensor, [augment(x) for x in inputs]))
         offset += size
-    if fusion.normalize and fusion.pos_norm == "before_cat":
-        chunks = [signed_sqrt_l2(z) for z in chunks]
-    z = cat_last(chunks)
-    if fusion.normalize and fusion.pos_norm == "after_cat":
-        z = signed_sqrt_l2(z)
-    return output_layer(fusion, z)
+    return normalize_and_output(fusion, chunks)
 
 
 @pytest.mark.parametrize("leading", LEADING)
@@ -154,16 +159,11 @@ def test_block_tucker_against_its_block_diagonal_tensor(options, leading):
     projections = projection_matrices(fusion, 2)
     chunks, offset = [], 0
     for (weight, bias), size in zip(chunk_params(fusion.cores), fusion.chunk_sizes):
-        rows = [*list(range(offset, offset + size)), fusion.mm_dim]
+        rows = [*range(offset, offset + size), fusion.mm_dim]
         tensor = change_modes(full_core(weight, bias), [p[rows] for p in projections])
         chunks.append(apply_tensor(tensor, [augment(x) for x in inputs]))
         offset += size
-    if fusion.normalize and fusion.pos_norm == "before_cat":
-        chunks = [signed_sqrt_l2(z) for z in chunks]
-    z = cat_last(chunks)
-    if fusion.normalize and fusion.pos_norm == "after_cat":
-        z = signed_sqrt_l2(z)
-    torch.testing.assert_close(fusion(*inputs), output_layer(fusion, z))
+    torch.testing.assert_close(fusion(*inputs), normalize_and_output(fusion, chunks))
 
 
 @pytest.mark.parametrize("leading", LEADING)
