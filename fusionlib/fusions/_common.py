@@ -2,12 +2,22 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
-from .._layers import ACTIVATIONS
+from torch import Tensor, nn
+
+from .. import functional as F
+from .._base import Fusion
+from .._layers import ACTIVATIONS, InputProjections, dropout
 from .._validation import check_activation, check_bool, check_positive_int, check_probability
 
-__all__ = ["check_activations", "check_dropouts", "check_projected_hyperparameters"]
+__all__ = [
+    "ProjectedFusion",
+    "check_activations",
+    "check_dropouts",
+    "check_projected_hyperparameters",
+]
 
 
 def check_dropouts(owner: str, hp: dict[str, Any]) -> dict[str, Any]:
@@ -39,3 +49,29 @@ def check_projected_hyperparameters(
     if "normalize" in hp:
         hp["normalize"] = check_bool(owner, "normalize", hp["normalize"])
     return check_activations(owner, check_dropouts(owner, hp))
+
+
+class ProjectedFusion(Fusion):
+    """Projections to ``mm_dim``, optional power normalisation, output layer and the three dropouts."""
+
+    mm_dim: int
+    shared: bool
+    normalize: bool
+    dropout_input: float
+    dropout_pre_lin: float
+    dropout_output: float
+
+    def _build_common(self, factory: dict[str, Any]) -> None:
+        self.projections = InputProjections(self.input_dims, self.mm_dim, shared=self.shared, **factory)
+        self.linear_out = nn.Linear(self.mm_dim, self.output_dim, **factory)
+        self.input_dropout = dropout(self.dropout_input)
+        self.pre_lin_dropout = dropout(self.dropout_pre_lin)
+        self.output_dropout = dropout(self.dropout_output)
+
+    def _project(self, inputs: Sequence[Tensor]) -> list[Tensor]:
+        return [self.input_dropout(p) for p in self.projections(inputs)]
+
+    def _finish(self, fused: Tensor) -> Tensor:
+        if self.normalize:
+            fused = F.power_normalize(fused)
+        return self.output_dropout(self.linear_out(self.pre_lin_dropout(fused)))

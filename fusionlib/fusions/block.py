@@ -15,12 +15,11 @@ import torch
 from torch import Tensor, nn
 
 from .. import functional as F
-from .._base import Fusion
-from .._layers import ChunkedBilinear, ChunkedLinear, InputProjections, dropout
+from .._layers import ChunkedBilinear, ChunkedLinear
 from .._registry import register
 from .._validation import check_choice, check_positive_int
 from ..analytics import linear_flops, linear_parameters, projection_parameters
-from ._common import check_projected_hyperparameters
+from ._common import ProjectedFusion, check_projected_hyperparameters
 
 __all__ = ["Block", "BlockTucker"]
 
@@ -38,34 +37,18 @@ def check_chunks(owner: str, hp: dict[str, Any]) -> dict[str, Any]:
     return hp
 
 
-class _ChunkedFusion(Fusion):
-    """What Block and BlockTucker share: projections, chunk normalisation, output layer, dropouts."""
+class _ChunkedFusion(ProjectedFusion):
+    """ProjectedFusion with the chunk split and per-chunk or after-concatenation normalisation."""
 
-    mm_dim: int
     chunks: int
-    shared: bool
-    normalize: bool
     pos_norm: str
-    dropout_input: float
-    dropout_pre_lin: float
-    dropout_output: float
-
-    def _build_common(self, factory: dict[str, Any]) -> None:
-        self.projections = InputProjections(self.input_dims, self.mm_dim, shared=self.shared, **factory)
-        self.linear_out = nn.Linear(self.mm_dim, self.output_dim, **factory)
-        self.input_dropout = dropout(self.dropout_input)
-        self.pre_lin_dropout = dropout(self.dropout_pre_lin)
-        self.output_dropout = dropout(self.dropout_output)
 
     @property
     def chunk_sizes(self) -> tuple[int, ...]:
         """The size of each chunk, in order."""
         return F.chunk_sizes(self.mm_dim, self.chunks)
 
-    def _project(self, inputs: Sequence[Tensor]) -> list[Tensor]:
-        return [self.input_dropout(p) for p in self.projections(inputs)]
-
-    def _finish(self, groups: list[Tensor]) -> Tensor:
+    def _finish(self, groups: list[Tensor]) -> Tensor:  # type: ignore[override]
         """Normalise per chunk or after concatenation, then the output layer."""
         if self.normalize and self.pos_norm == "before_cat":
             groups = [F.power_normalize(group) for group in groups]

@@ -13,44 +13,16 @@ import torch
 from torch import Tensor, nn
 
 from .. import functional as F
-from .._base import Fusion
-from .._layers import InputProjections, dropout
 from .._registry import register
 from .._validation import check_positive_int
 from ..analytics import linear_flops, linear_parameters, projection_parameters
-from ._common import check_projected_hyperparameters
+from ._common import ProjectedFusion, check_projected_hyperparameters
 
 __all__ = ["Mutan", "Tucker"]
 
 
-class _ProjectedFusion(Fusion):
-    """Projections to ``mm_dim``, optional power normalisation, output layer and the three dropouts."""
-
-    mm_dim: int
-    shared: bool
-    normalize: bool
-    dropout_input: float
-    dropout_pre_lin: float
-    dropout_output: float
-
-    def _build_common(self, factory: dict[str, Any]) -> None:
-        self.projections = InputProjections(self.input_dims, self.mm_dim, shared=self.shared, **factory)
-        self.linear_out = nn.Linear(self.mm_dim, self.output_dim, **factory)
-        self.input_dropout = dropout(self.dropout_input)
-        self.pre_lin_dropout = dropout(self.dropout_pre_lin)
-        self.output_dropout = dropout(self.dropout_output)
-
-    def _project(self, inputs: Sequence[Tensor]) -> list[Tensor]:
-        return [self.input_dropout(p) for p in self.projections(inputs)]
-
-    def _finish(self, fused: Tensor) -> Tensor:
-        if self.normalize:
-            fused = F.power_normalize(fused)
-        return self.output_dropout(self.linear_out(self.pre_lin_dropout(fused)))
-
-
 @register("mutan")
-class Mutan(_ProjectedFusion):
+class Mutan(ProjectedFusion):
     r"""MUTAN fusion: a Tucker core constrained to rank ``R`` slices.
 
     $$\tilde x_i = W_i x_i + b_i,\qquad
@@ -148,7 +120,7 @@ class Mutan(_ProjectedFusion):
 
 
 @register("tucker")
-class Tucker(_ProjectedFusion):
+class Tucker(ProjectedFusion):
     r"""Tucker fusion: projections followed by a full ``mm_dim``³ bilinear core.
 
     $$\tilde x = W_1 x + b_1,\quad \tilde y = W_2 y + b_2,\quad
