@@ -9,21 +9,10 @@ import torch
 
 import fusionlib as fl
 
+from .fusion_settings import SETTINGS
+
 # The BEEF explanation module fuses a 26-d trajectory with a 256-d feature into 7 cause logits.
 INPUT_DIMS, OUTPUT_DIM = (26, 256), 7
-SETTINGS = {
-    "bilinear": {},
-    "block": {"mm_dim": 256, "chunks": 5, "rank": 5, "pos_norm": "after_cat"},
-    "block_tucker": {"mm_dim": 256, "chunks": 5},
-    "mutan": {"mm_dim": 256, "rank": 5},
-    "tucker": {"mm_dim": 64},
-    "mlb": {"mm_dim": 256},
-    "mfb": {"mm_dim": 256, "factor": 5},
-    "mfh": {"mm_dim": 256, "factor": 5},
-    "mcb": {"mm_dim": 1024},
-    "linear_sum": {"mm_dim": 256},
-    "cat_mlp": {"dimensions": (256, 256)},
-}
 
 
 def print_table() -> None:
@@ -32,7 +21,9 @@ def print_table() -> None:
         cls = fl.get_fusion_class(name)
         fusion = fl.create(name, INPUT_DIMS, OUTPUT_DIM, **SETTINGS[name])
         out = fusion(torch.randn(12, 26), torch.randn(1, 256))
-        flops = cls.flops(INPUT_DIMS, OUTPUT_DIM, **SETTINGS[name]) / 1e6
+        flops = (
+            cls.flops(INPUT_DIMS, OUTPUT_DIM, **SETTINGS[name]) / 1e6 if issubclass(cls, fl.Fusion) else 0.0
+        )
         n_ary = "no" if getattr(cls, "max_inputs", None) == 2 else "yes"
         print(f"{name:<13}{fl.count_parameters(fusion):>12,}{flops:>11.2f}  {n_ary:<5}  {tuple(out.shape)}")
 

@@ -90,7 +90,9 @@ class Fusion(nn.Module):
                     f"{owner}: input {index} must have last dimension {dim} (input_dims[{index}]), "
                     f"got shape {tuple(x.shape)}"
                 )
-        leading = [tuple(x.shape[:-1]) for x in inputs]
+        leading = [x.shape[:-1] for x in inputs]
+        if all(shape == leading[0] for shape in leading[1:]):
+            return  # the usual case, and broadcast_shapes costs microseconds per call
         try:
             torch.broadcast_shapes(*leading)
         except RuntimeError:

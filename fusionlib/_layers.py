@@ -35,6 +35,12 @@ def dropout(p: float) -> nn.Module:
     return nn.Dropout(p) if p > 0 else nn.Identity()
 
 
+def apply_layer(layer: nn.Module, x: Tensor) -> Tensor:
+    """``layer(x)``, skipped when the layer is an identity: at small batch a module call costs as much as
+    a small kernel, and the dropouts and activations are identities by default."""
+    return x if type(layer) is nn.Identity else layer(x)
+
+
 def _uniform_(tensor: Tensor, fan_in: int) -> None:
     # The init of nn.Linear and nn.Bilinear: U(-1/sqrt(fan_in), 1/sqrt(fan_in)) for weights and biases.
     bound = 1.0 / math.sqrt(fan_in)

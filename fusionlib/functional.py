@@ -12,8 +12,9 @@ import operator
 from collections.abc import Sequence
 
 import torch
-from einops import rearrange, reduce
 from torch import Tensor
+
+from ._contractions import grouped_bilinear_contraction
 
 __all__ = [
     "bilinear",
@@ -52,11 +53,9 @@ def signed_sqrt(z: Tensor, eps: float = 1e-12) -> Tensor:
     Shape: any; elementwise.
     """
     work = z.to(_accumulation_dtype(z.dtype))
-    magnitude = work.abs()
-    # The clamp keeps the unused branch of `where` finite, so its gradient is 0 and not NaN.
-    root = torch.sqrt(magnitude.clamp_min(eps))
-    out = torch.where(magnitude < eps, work / eps**0.5, torch.sign(work) * root)
-    return out.to(z.dtype)
+    # z / sqrt(max(|z|, eps)) is sign(z) sqrt(|z|) above eps and z / sqrt(eps) below, in 4 kernels; the
+    # clamp stops the gradient of the denominator below eps, so the gradient there is 1 / sqrt(eps).
+    return (work * work.abs().clamp_min(eps).rsqrt()).to(z.dtype)
 
 
 def l2_normalize(z: Tensor, eps: float = 1e-12) -> Tensor:
@@ -84,7 +83,8 @@ def rank_pool(z: Tensor, rank: int) -> Tensor:
 
     Shape: ``(*, r * d) -> (*, d)``.
     """
-    pooled = reduce(z.to(_accumulation_dtype(z.dtype)), "... (r d) -> ... d", "sum", r=rank)
+    # "... (r d) -> ... d" with a sum; a view and a native sum, as this runs on every forward.
+    pooled = z.to(_accumulation_dtype(z.dtype)).unflatten(-1, (rank, -1)).sum(-2)
     return pooled.to(z.dtype)
 
 
@@ -93,7 +93,8 @@ def factor_pool(z: Tensor, factor: int) -> Tensor:
 
     Shape: ``(*, d * k) -> (*, d)``.
     """
-    pooled = reduce(z.to(_accumulation_dtype(z.dtype)), "... (d k) -> ... d", "sum", k=factor)
+    # "... (d k) -> ... d" with a sum.
+    pooled = z.to(_accumulation_dtype(z.dtype)).unflatten(-1, (-1, factor)).sum(-1)
     return pooled.to(z.dtype)
 
 
@@ -132,10 +133,18 @@ def size_groups(sizes: Sequence[int]) -> tuple[tuple[int, int], ...]:
 def grouped_linear(x: Tensor, weight: Tensor, bias: Tensor | None = None) -> Tensor:
     r"""One affine map per chunk, all chunks in one batched contraction: $y_g = W_g x_g + b_g$.
 
+    Runs as one ``baddbmm`` with the chunk as the batch dimension; the result is a chunk-major tensor
+    seen through a transposed view, which the elementwise ops that follow read as it is.
+
     Shape: ``x (*, g, i)``, ``weight (g, o, i)``, ``bias (g, o)`` -> ``(*, g, o)``.
     """
-    out = torch.einsum("...gi,goi->...go", x, weight)
-    return out if bias is None else out + bias
+    leading, (groups, features) = x.shape[:-2], x.shape[-2:]
+    rows = x.reshape(-1, groups, features).transpose(0, 1)  # (g, b, i)
+    if bias is None:
+        out = torch.bmm(rows, weight.transpose(1, 2))
+    else:
+        out = torch.baddbmm(bias.unsqueeze(1), rows, weight.transpose(1, 2))
+    return out.transpose(0, 1).reshape(*leading, groups, -1)
 
 
 def bilinear(x: Tensor, y: Tensor, weight: Tensor, bias: Tensor | None = None) -> Tensor:
@@ -153,15 +162,15 @@ def bilinear(x: Tensor, y: Tensor, weight: Tensor, bias: Tensor | None = None) -
 def grouped_bilinear(x: Tensor, y: Tensor, weight: Tensor, bias: Tensor | None = None) -> Tensor:
     r"""One full bilinear core per chunk: $z_{g,o} = x_g^\top W_{g,o}\, y_g + b_{g,o}$.
 
+    The larger input is contracted first; the intermediate is recomputed in backward rather than stored,
+    so training keeps only the inputs (see :mod:`fusionlib._contractions`).
+
     Shape: ``x (*, g, i)``, ``y (*, g, j)``, ``weight (g, o, i, j)``, ``bias (g, o)`` -> ``(*, g, o)``.
     """
-    _, _, in_x, in_y = weight.shape
-    if in_y >= in_x:
-        partial = torch.einsum("...gj,goij->...goi", y, weight)
-        out = torch.matmul(partial, x.unsqueeze(-1)).squeeze(-1)
+    if weight.shape[2] > weight.shape[3]:
+        out = grouped_bilinear_contraction(y, x, weight.transpose(2, 3))
     else:
-        partial = torch.einsum("...gi,goij->...goj", x, weight)
-        out = torch.matmul(partial, y.unsqueeze(-1)).squeeze(-1)
+        out = grouped_bilinear_contraction(x, y, weight)
     return out if bias is None else out + bias
 
 
@@ -191,11 +200,12 @@ def circular_convolution(sketches: Sequence[Tensor]) -> Tensor:
 def split_last(x: Tensor, groups: Sequence[tuple[int, int]]) -> list[Tensor]:
     """Split the last dim into the chunk groups of :func:`size_groups`, each viewed ``(*, g, s)``."""
     widths = [count * size for count, size in groups]
-    parts = torch.split(x, widths, dim=-1)
-    return [rearrange(part, "... (g s) -> ... g s", g=count) for part, (count, _) in zip(parts, groups)]
+    parts = torch.split(x, widths, dim=-1) if len(widths) > 1 else (x,)
+    # "... (g s) -> ... g s" for each part.
+    return [part.unflatten(-1, (count, size)) for part, (count, size) in zip(parts, groups)]
 
 
 def merge_last(parts: Sequence[Tensor]) -> Tensor:
     """Inverse of :func:`split_last`: flatten each ``(*, g, s)`` and concatenate on the last dim."""
-    flat = [rearrange(part, "... g s -> ... (g s)") for part in parts]
+    flat = [part.flatten(-2) for part in parts]  # "... g s -> ... (g s)"
     return flat[0] if len(flat) == 1 else torch.cat(flat, dim=-1)

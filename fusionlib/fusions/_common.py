@@ -9,7 +9,7 @@ from torch import Tensor, nn
 
 from .. import functional as F
 from .._base import Fusion
-from .._layers import ACTIVATIONS, InputProjections, dropout
+from .._layers import ACTIVATIONS, InputProjections, apply_layer, dropout
 from .._validation import check_activation, check_bool, check_positive_int, check_probability
 
 __all__ = [
@@ -69,9 +69,9 @@ class ProjectedFusion(Fusion):
         self.output_dropout = dropout(self.dropout_output)
 
     def _project(self, inputs: Sequence[Tensor]) -> list[Tensor]:
-        return [self.input_dropout(p) for p in self.projections(inputs)]
+        return [apply_layer(self.input_dropout, p) for p in self.projections(inputs)]
 
     def _finish(self, fused: Tensor) -> Tensor:
         if self.normalize:
             fused = F.power_normalize(fused)
-        return self.output_dropout(self.linear_out(self.pre_lin_dropout(fused)))
+        return apply_layer(self.output_dropout, self.linear_out(apply_layer(self.pre_lin_dropout, fused)))

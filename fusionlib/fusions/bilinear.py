@@ -14,7 +14,7 @@ from torch import Tensor, nn
 
 from .. import functional as F
 from .._base import Fusion
-from .._layers import activation, dropout
+from .._layers import activation, apply_layer, dropout
 from .._registry import register
 from .._validation import check_bool
 from ._common import check_activations, check_dropouts
@@ -101,9 +101,9 @@ class Bilinear(Fusion):
         return hp
 
     def fusion_forward(self, *inputs: Tensor) -> Tensor:
-        x, y = (self.input_dropout(t) for t in inputs)
+        x, y = (apply_layer(self.input_dropout, t) for t in inputs)
         out = F.bilinear(x, y, self.weight, self.bias_vector)
-        return self.output_dropout(self.output_activation(out))
+        return apply_layer(self.output_dropout, apply_layer(self.output_activation, out))
 
     @classmethod
     def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:

@@ -15,7 +15,7 @@ import torch
 from torch import Tensor, nn
 
 from .. import functional as F
-from .._layers import ChunkedBilinear, ChunkedLinear
+from .._layers import ChunkedBilinear, ChunkedLinear, apply_layer
 from .._registry import register
 from .._validation import check_choice, check_positive_int
 from ..analytics import linear_flops, linear_parameters, projection_parameters
@@ -55,7 +55,7 @@ class _ChunkedFusion(ProjectedFusion):
         fused = F.merge_last(groups)
         if self.normalize and self.pos_norm == "after_cat":
             fused = F.power_normalize(fused)
-        return self.output_dropout(self.linear_out(self.pre_lin_dropout(fused)))
+        return apply_layer(self.output_dropout, self.linear_out(apply_layer(self.pre_lin_dropout, fused)))
 
 
 @register("block")

@@ -100,7 +100,9 @@ class ConcatMLP(Fusion):
     def fusion_forward(self, *inputs: Tensor) -> Tensor:
         hidden = self._first_layer(inputs)
         for layer in self.linears[1:]:
-            hidden = layer(self.hidden_dropout(self.hidden_activation(hidden)))
+            hidden = layer(
+                layers.apply_layer(self.hidden_dropout, layers.apply_layer(self.hidden_activation, hidden))
+            )
         return hidden
 
     @classmethod

@@ -14,7 +14,7 @@ from torch import Tensor, nn
 
 from .. import functional as F
 from .._base import Fusion
-from .._layers import activation, dropout
+from .._layers import activation, apply_layer, dropout
 from .._registry import register
 from ..analytics import linear_flops, linear_parameters
 from ._common import check_projected_hyperparameters
@@ -120,7 +120,7 @@ class MCB(Fusion):
         if self.normalize:
             pooled = F.power_normalize(pooled)
         out = self.linear_out(pooled.to(self.linear_out.weight.dtype))
-        return self.output_dropout(self.output_activation(out))
+        return apply_layer(self.output_dropout, apply_layer(self.output_activation, out))
 
     @classmethod
     def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:

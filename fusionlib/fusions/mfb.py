@@ -14,7 +14,7 @@ from torch import Tensor, nn
 
 from .. import functional as F
 from .._base import Fusion
-from .._layers import InputProjections, activation, dropout
+from .._layers import InputProjections, activation, apply_layer, dropout
 from .._registry import register
 from .._validation import check_positive_int
 from ..analytics import linear_flops, linear_parameters, projection_parameters
@@ -56,14 +56,14 @@ class _FactorizedFusion(Fusion):
         return hp
 
     def _expand(self, stage: nn.Module, inputs: Sequence[Tensor]) -> list[Tensor]:
-        return [self.input_dropout(self.input_activation(p)) for p in stage(inputs)]
+        return [apply_layer(self.input_dropout, apply_layer(self.input_activation, p)) for p in stage(inputs)]
 
     def _pool(self, expanded: Tensor) -> Tensor:
         pooled = F.factor_pool(expanded, self.factor)
         return F.power_normalize(pooled) if self.normalize else pooled
 
     def _output(self, fused: Tensor) -> Tensor:
-        return self.output_dropout(self.output_activation(self.linear_out(fused)))
+        return apply_layer(self.output_dropout, apply_layer(self.output_activation, self.linear_out(fused)))
 
     @classmethod
     def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:
@@ -144,7 +144,7 @@ class MFB(_FactorizedFusion):
 
     def fusion_forward(self, *inputs: Tensor) -> Tensor:
         expanded = F.hadamard(self._expand(self.stages[0], inputs))
-        return self._output(self._pool(self.pre_norm_dropout(expanded)))
+        return self._output(self._pool(apply_layer(self.pre_norm_dropout, expanded)))
 
 
 @register("mfh")
@@ -214,6 +214,6 @@ class MFH(_FactorizedFusion):
         for stage in self.stages:
             factors = self._expand(stage, inputs)
             expanded = F.hadamard(factors if previous is None else [*factors, previous])
-            previous = self.pre_lin_dropout(expanded)
+            previous = apply_layer(self.pre_lin_dropout, expanded)
             pooled.append(self._pool(previous))
         return self._output(torch.cat(pooled, dim=-1))

@@ -13,7 +13,7 @@ from torch import Tensor, nn
 
 from .. import functional as F
 from .._base import Fusion
-from .._layers import InputProjections, activation, dropout
+from .._layers import InputProjections, activation, apply_layer, dropout
 from .._registry import register
 from ..analytics import linear_flops, linear_parameters, projection_parameters
 from ._common import check_projected_hyperparameters
@@ -71,12 +71,15 @@ class _ElementwiseFusion(Fusion):
         raise NotImplementedError
 
     def fusion_forward(self, *inputs: Tensor) -> Tensor:
-        projected = [self.input_dropout(self.input_activation(p)) for p in self.projections(inputs)]
+        projected = [
+            apply_layer(self.input_dropout, apply_layer(self.input_activation, p))
+            for p in self.projections(inputs)
+        ]
         fused = self.combine(projected)
         if self.normalize:
             fused = F.power_normalize(fused)
-        out = self.linear_out(self.pre_lin_dropout(fused))
-        return self.output_dropout(self.output_activation(out))
+        out = self.linear_out(apply_layer(self.pre_lin_dropout, fused))
+        return apply_layer(self.output_dropout, apply_layer(self.output_activation, out))
 
     @classmethod
     def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:

@@ -1,0 +1,7 @@
+"""``python -m examples.driving``: see :mod:`examples.driving.cli`."""
+
+import sys
+
+from .cli import main
+
+sys.exit(main())

@@ -1,0 +1,127 @@
+"""R(2+1)D video backbone in plain PyTorch, returning its intermediate activations.
+
+Axis legend: ``b`` batch, ``c`` channels, ``t`` time, ``h`` height, ``w`` width.
+
+The architecture follows Tran et al. (2018) as torchvision's ``r2plus1d_18`` builds it (which the BEEF code
+uses): a (2+1)D stem, then four stages of residual blocks whose 3-D convolutions are factorised into a
+spatial ``1x3x3`` and a temporal ``3x1x1`` convolution. The number of intermediate channels of a factorised
+convolution is chosen so that it has as many parameters as the full ``3x3x3`` one it replaces:
+``mid = floor(27·in·out / (9·in + 3·out))``; like torchvision, both convolutions of a block use the value
+computed from (in, out) of the block.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+LAYER_NAMES = ("stem", "layer1", "layer2", "layer3", "layer4")
+
+
+@dataclass(frozen=True)
+class BackboneSpec:
+    """Sizes of an R(2+1)D network: channels of the stem and of each stage, blocks per stage."""
+
+    stem_mid: int
+    widths: tuple[int, int, int, int]
+    blocks: tuple[int, int, int, int]
+
+    def layer_dims(self) -> dict[str, int]:
+        """Channels of each exposed activation (the dim of its pooled vector)."""
+        return dict(zip(LAYER_NAMES, (self.widths[0], *self.widths)))
+
+
+def factorized_mid_channels(in_channels: int, out_channels: int) -> int:
+    """Channels between the spatial and temporal convs so the pair matches a 3x3x3 conv's parameters."""
+    return (in_channels * out_channels * 27) // (in_channels * 9 + out_channels * 3)
+
+
+class Conv2Plus1d(nn.Sequential):
+    """Spatial ``1x3x3`` conv, BN, ReLU, temporal ``3x1x1`` conv: a factorised ``3x3x3`` convolution."""
+
+    def __init__(self, in_channels: int, out_channels: int, mid_channels: int, stride: int = 1) -> None:
+        super().__init__(
+            nn.Conv3d(in_channels, mid_channels, (1, 3, 3), (1, stride, stride), (0, 1, 1), bias=False),
+            nn.BatchNorm3d(mid_channels),
+            nn.ReLU(inplace=True),
+            nn.Conv3d(mid_channels, out_channels, (3, 1, 1), (stride, 1, 1), (1, 0, 0), bias=False),
+        )
+
+
+class BasicBlock(nn.Module):
+    """Two (2+1)D convolutions with a residual connection (1x1x1 conv shortcut when the shape changes)."""
+
+    def __init__(self, in_channels: int, out_channels: int, stride: int) -> None:
+        super().__init__()
+        mid = factorized_mid_channels(in_channels, out_channels)
+        self.conv1 = nn.Sequential(
+            Conv2Plus1d(in_channels, out_channels, mid, stride), nn.BatchNorm3d(out_channels), nn.ReLU(True)
+        )
+        self.conv2 = nn.Sequential(Conv2Plus1d(out_channels, out_channels, mid), nn.BatchNorm3d(out_channels))
+        self.shortcut: nn.Module = nn.Identity()
+        if stride != 1 or in_channels != out_channels:
+            self.shortcut = nn.Sequential(
+                nn.Conv3d(in_channels, out_channels, 1, stride, bias=False), nn.BatchNorm3d(out_channels)
+            )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.relu(self.conv2(self.conv1(x)) + self.shortcut(x))
+
+
+class R2Plus1D(nn.Module):
+    """R(2+1)D backbone; ``forward`` returns the 5-D activations of the stem and the four stages.
+
+    Args:
+        spec: the network's sizes (see :data:`PRESET_BACKBONES`).
+
+    Shape:
+        - Input: ``(b, 3, t, h, w)`` normalised frames, oldest first.
+        - Output: ``{"stem": (b, c0, t, h/2, w/2), "layer1": ..., "layer4": (b, c4, t/8, h/16, w/16)}``
+          (each stride-2 stage rounds its sizes up).
+    """
+
+    def __init__(self, spec: BackboneSpec) -> None:
+        super().__init__()
+        self.spec = spec
+        first = spec.widths[0]
+        self.stem = nn.Sequential(
+            nn.Conv3d(3, spec.stem_mid, (1, 7, 7), (1, 2, 2), (0, 3, 3), bias=False),
+            nn.BatchNorm3d(spec.stem_mid),
+            nn.ReLU(True),
+            nn.Conv3d(spec.stem_mid, first, (3, 1, 1), 1, (1, 0, 0), bias=False),
+            nn.BatchNorm3d(first),
+            nn.ReLU(True),
+        )
+        stages = []
+        in_channels = first
+        for index, (width, count) in enumerate(zip(spec.widths, spec.blocks)):
+            stride = 1 if index == 0 else 2
+            blocks = [BasicBlock(in_channels, width, stride)]
+            blocks += [BasicBlock(width, width, 1) for _ in range(count - 1)]
+            stages.append(nn.Sequential(*blocks))
+            in_channels = width
+        self.layer1, self.layer2, self.layer3, self.layer4 = stages
+
+    def forward(self, frames: torch.Tensor) -> dict[str, torch.Tensor]:
+        activations = {"stem": self.stem(frames)}
+        x = activations["stem"]
+        for name in LAYER_NAMES[1:]:
+            x = getattr(self, name)(x)
+            activations[name] = x
+        return activations
+
+
+def pool_activations(activations: dict[str, torch.Tensor], names: Sequence[str]) -> dict[str, torch.Tensor]:
+    """Space-time average pooling of 5-D activations: ``(b, c, t, h, w) -> (b, c)`` (the paper's $v_t^L$)."""
+    return {name: activations[name].mean(dim=(2, 3, 4)) for name in names}
+
+
+def output_size(size: int, stages: int = 3) -> int:
+    """Size of one spatial axis after the stem and ``stages`` stride-2 stages (each halves, rounding up)."""
+    size = (size + 1) // 2
+    for _ in range(stages):
+        size = (size + 1) // 2
+    return size

@@ -1,0 +1,142 @@
+"""Splits of drives, cut into HDD-style samples: a window of past frames ending at each frame.
+
+Every frame of every drive is the target of one sample: the window holds it and the ``context`` frames
+before it; at the start of a drive the missing past frames are zeros in normalised space, as in the
+official HDD loader. Train, validation and test drives come from disjoint seeds: drive ``i`` of split
+``k`` is seeded by ``SeedSequence(seed, spawn_key=(k, i))``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .labels import CAUSES
+from .world import Drive, WorldConfig, simulate_drive
+
+SPLITS = ("train", "val", "test")
+# Kinetics-400 statistics, used by the official code to normalise HDD frames.
+MEAN = np.array([0.43216, 0.394666, 0.37645], np.float32)
+STD = np.array([0.22803, 0.22145, 0.216989], np.float32)
+
+
+@dataclass(frozen=True)
+class DrivingData:
+    """All frames of a split, concatenated, with per-frame labels and the drive each belongs to."""
+
+    frames: np.ndarray
+    causes: np.ndarray
+    blinkers: np.ndarray
+    trajectories: np.ndarray
+    speeds: np.ndarray
+    drive_index: np.ndarray
+    drive_start: np.ndarray
+    context: int
+
+    def __len__(self) -> int:
+        return len(self.causes)
+
+    @property
+    def num_drives(self) -> int:
+        return int(self.drive_index.max()) + 1 if len(self) else 0
+
+    def window_indices(self, indices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Frame indices ``(b, context+1)`` of each sample's window and whether each frame exists."""
+        offsets = np.arange(-self.context, 1)
+        frames = indices[:, None] + offsets[None]
+        valid = frames >= self.drive_start[indices][:, None]
+        return np.where(valid, frames, indices[:, None]), valid
+
+    def batch(self, indices: Sequence[int] | np.ndarray) -> dict[str, torch.Tensor]:
+        """Tensors for the samples ``indices``: ``frames (b, 3, t, h, w)`` normalised, oldest first,
+        ``blinker (b,)``, ``trajectory (b, 13, 2)``, ``cause (b,)``."""
+        indices = np.asarray(indices, dtype=np.int64)
+        frame_indices, valid = self.window_indices(indices)
+        frames = (self.frames[frame_indices].astype(np.float32) / 255.0 - MEAN) / STD
+        frames *= valid[:, :, None, None, None]
+        return {
+            "frames": torch.from_numpy(frames).permute(0, 4, 1, 2, 3),
+            "blinker": torch.from_numpy(self.blinkers[indices]),
+            "trajectory": torch.from_numpy(self.trajectories[indices]),
+            "cause": torch.from_numpy(self.causes[indices]),
+        }
+
+    def class_frequencies(self) -> np.ndarray:
+        """Fraction of samples of each cause class."""
+        return np.bincount(self.causes, minlength=len(CAUSES)) / max(len(self), 1)
+
+    def drive(self, index: int) -> np.ndarray:
+        """Sample indices of drive ``index``, in time order."""
+        if not 0 <= index < self.num_drives:
+            raise ValueError(f"drive must be in [0, {self.num_drives}), got {index}")
+        return np.flatnonzero(self.drive_index == index)
+
+
+def concatenate(drives: list[Drive], context: int) -> DrivingData:
+    lengths = np.array([len(drive.causes) for drive in drives])
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    return DrivingData(
+        frames=np.concatenate([drive.frames for drive in drives]),
+        causes=np.concatenate([drive.causes for drive in drives]),
+        blinkers=np.concatenate([drive.blinkers for drive in drives]),
+        trajectories=np.concatenate([drive.trajectories for drive in drives]),
+        speeds=np.concatenate([drive.speeds for drive in drives]),
+        drive_index=np.repeat(np.arange(len(drives)), lengths),
+        drive_start=np.repeat(starts, lengths),
+        context=context,
+    )
+
+
+def drive_seed(seed: int, split: str, index: int) -> np.random.SeedSequence:
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+    return np.random.SeedSequence(seed, spawn_key=(SPLITS.index(split), index))
+
+
+def generate_split(
+    world: WorldConfig,
+    split: str,
+    drives: int,
+    context: int,
+    seed: int = 0,
+    cache_dir: Path | None = None,
+    progress: bool = False,
+) -> DrivingData:
+    """Render ``drives`` drives of a split (or load them from ``cache_dir`` if generated before)."""
+    if drives < 1:
+        raise ValueError(f"{split} split: drives must be at least 1, got {drives}")
+    cache = None
+    if cache_dir is not None:
+        key = json.dumps(
+            {"world": asdict(world), "split": split, "drives": drives, "seed": seed}, sort_keys=True
+        )
+        cache = Path(cache_dir) / f"{split}-{hashlib.sha256(key.encode()).hexdigest()[:16]}.npz"
+        if cache.exists():
+            with np.load(cache, allow_pickle=False) as stored:
+                return DrivingData(**{name: stored[name] for name in stored.files}, context=context)
+    iterator = range(drives)
+    if progress:
+        from tqdm.auto import tqdm
+
+        iterator = tqdm(iterator, desc=f"rendering {split} drives", unit="drive", leave=False)
+    data = concatenate([simulate_drive(world, drive_seed(seed, split, index)) for index in iterator], context)
+    if cache is not None:
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        arrays = {field.name: getattr(data, field.name) for field in fields(data) if field.name != "context"}
+        temporary = cache.with_suffix(".tmp.npz")
+        np.savez(temporary, **arrays)
+        temporary.replace(cache)
+    return data
+
+
+def describe(data: DrivingData, name: str) -> str:
+    """One line: the split's size and its class frequencies."""
+    counts = np.bincount(data.causes, minlength=len(CAUSES))
+    parts = ", ".join(f"{cause} {count / len(data):.1%}" for cause, count in zip(CAUSES, counts))
+    return f"{name}: {data.num_drives} drives, {len(data)} frames ({parts})"

@@ -1,0 +1,192 @@
+"""The paper's studies on the synthetic world: the fusion table and the choice of the fused layer.
+
+Each study trains every method over several seeds, either jointly end to end (as the paper does) or on
+a frozen driver's features (``frozen=True``: one driver trained, its features cached, only the
+explainers trained), and writes a Markdown table, a CSV of every run, and a plot.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .backbone import LAYER_NAMES
+from .dataset import DrivingData
+from .features import explainer_probabilities, extract_features, train_explainer
+from .metrics import FOREGROUND, average_precisions, driver_error, mean_average_precision
+from .model import ModelConfig
+from .training import RunConfig, predict, score, train
+
+
+@dataclass(frozen=True)
+class Study:
+    """The runs of one study: which model configurations, how many seeds, which mode."""
+
+    name: str
+    configs: list[ModelConfig]
+    seeds: Sequence[int]
+    frozen: bool
+    explainer_steps: int = 3000
+
+
+def run_study(
+    study: Study,
+    base: RunConfig,
+    train_data: DrivingData,
+    test_data: DrivingData,
+    log: Callable[[str], None] = print,
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    """One row per (configuration, seed): the method's label, the seed, mAP, per-cause AP, driver error."""
+    rows = []
+    started = time.perf_counter()
+    if study.frozen:
+        driver_run = replace(base, model=ModelConfig(method="driver"))
+        log(
+            f"training the driver once ({driver_run.preset.steps} steps), then the explainers on its features"
+        )
+        driver = train(driver_run, train_data, progress=progress, log=log).model
+        train_features = extract_features(driver, train_data)
+        test_features = extract_features(driver, test_data)
+        error = driver_error(test_features.outputs["trajectory"].numpy(), test_data.trajectories)
+        for config in study.configs:
+            for seed in study.seeds:
+                if config.method == "driver":
+                    rows.append(row(config, seed, None, error))
+                    continue
+                explainer = train_explainer(
+                    config, base.preset.backbone, train_features, seed=seed, steps=study.explainer_steps
+                )
+                probabilities = explainer_probabilities(explainer, test_features)
+                rows.append(row(config, seed, average_precisions(test_data.causes, probabilities), error))
+                log(f"{config.label:<28} seed {seed}: mAP {rows[-1]['map']:.2f}")
+    else:
+        for config in study.configs:
+            for seed in study.seeds:
+                trained = train(
+                    replace(base, model=config, seed=seed), train_data, progress=progress, log=log
+                )
+                result = score(test_data, predict(trained.model, test_data))
+                rows.append(row(config, seed, result.get("ap"), result["driver_error_m"]))
+                log(
+                    f"{config.label:<28} seed {seed}: mAP {rows[-1]['map']:.2f}, driver error {result['driver_error_m']:.2f} m"
+                )
+    log(f"{study.name}: {len(rows)} runs in {time.perf_counter() - started:.0f} s")
+    return rows
+
+
+def row(config: ModelConfig, seed: int, precisions: dict[str, float] | None, error: float) -> dict[str, Any]:
+    values: dict[str, Any] = {"method": config.label, "layer": config.layer, "seed": seed}
+    values["map"] = mean_average_precision(precisions) if precisions else float("nan")
+    for cause in FOREGROUND:
+        values[cause] = precisions[cause] if precisions else float("nan")
+    values["driver_error_m"] = error
+    return values
+
+
+def summarize(rows: list[dict[str, Any]], key: str = "method") -> list[dict[str, Any]]:
+    """Mean and standard deviation over seeds of every metric, per ``key``, in first-seen order."""
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for values in rows:
+        groups.setdefault(values[key], []).append(values)
+    summary = []
+    for name, group in groups.items():
+        entry: dict[str, Any] = {key: name, "seeds": len(group)}
+        for metric in ("map", *FOREGROUND, "driver_error_m"):
+            samples = np.array([values[metric] for values in group], dtype=np.float64)
+            entry[metric] = (float(np.mean(samples)), float(np.std(samples)))
+        summary.append(entry)
+    return summary
+
+
+def markdown_table(summary: list[dict[str, Any]], key: str = "method") -> str:
+    header = [key, "mAP", *FOREGROUND, "driver error (m)"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for entry in summary:
+        cells = [entry[key]] + [
+            format_mean_std(*entry[metric]) for metric in ("map", *FOREGROUND, "driver_error_m")
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def format_mean_std(mean: float, std: float) -> str:
+    return "n/a" if np.isnan(mean) else f"{mean:.2f} ± {std:.2f}"
+
+
+def write_outputs(
+    rows: list[dict[str, Any]], out: Path, name: str, key: str = "method", note: str = ""
+) -> str:
+    """Write ``NAME.csv`` (every run), ``NAME.md`` (mean ± std) and ``NAME.json``; return the table."""
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / f"{name}.csv", "w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    summary = summarize(rows, key)
+    table = markdown_table(summary, key)
+    (out / f"{name}.md").write_text((note + "\n\n" if note else "") + table + "\n")
+    (out / f"{name}.json").write_text(json.dumps({"runs": rows, "summary": summary}, indent=2))
+    return table
+
+
+def plot_methods(summary: list[dict[str, Any]], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    entries = [entry for entry in summary if not np.isnan(entry["map"][0])]
+    figure, axis = plt.subplots(figsize=(7, 0.4 * len(entries) + 1.2))
+    names = [entry["method"] for entry in entries]
+    axis.barh(names, [e["map"][0] for e in entries], xerr=[e["map"][1] for e in entries], color="tab:blue")
+    axis.invert_yaxis()
+    axis.set_xlabel("mAP (6 causes, %)")
+    axis.set_title(title)
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+
+
+def plot_layers(
+    summary: list[dict[str, Any]], baseline: tuple[float, float] | None, path: Path, title: str
+) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axis = plt.subplots(figsize=(6, 3.5))
+    layers = [entry["layer"] for entry in summary]
+    axis.errorbar(
+        layers, [e["map"][0] for e in summary], yerr=[e["map"][1] for e in summary], marker="o", label="BEEF"
+    )
+    if baseline is not None:
+        axis.axhline(baseline[0], linestyle=":", color="tab:red", label="multi-head")
+    axis.set_xlabel("fused layer L")
+    axis.set_ylabel("mAP (%)")
+    axis.set_title(title)
+    axis.legend()
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+
+
+def fusion_study_configs(fusions: Sequence[str], layer: str) -> list[ModelConfig]:
+    """The paper's fusion table: the baselines, then BEEF with each fusion."""
+    baselines = [
+        ModelConfig(method=method, layer=layer)
+        for method in ("driver", "multihead", "multihead_blinker", "layer")
+    ]
+    return baselines + [ModelConfig(method="beef", fusion=fusion, layer=layer) for fusion in fusions]
+
+
+def layer_study_configs(fusion: str, layers: Sequence[str] = LAYER_NAMES) -> list[ModelConfig]:
+    return [ModelConfig(method="beef", fusion=fusion, layer=layer) for layer in layers]

@@ -1,0 +1,80 @@
+"""Frozen-backbone experiments: the driver's outputs computed once, explainers trained on them alone.
+
+With the driver frozen, an explainer sees fixed vectors (the pooled layers, the predicted trajectory,
+the blinker embedding), so comparing ten explainers over three seeds takes seconds per run instead of
+a full training each.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from .backbone import BackboneSpec
+from .dataset import DrivingData
+from .losses import class_weights, explanation_loss
+from .model import DrivingModel, ModelConfig, build_explainer
+
+
+@dataclass(frozen=True)
+class Features:
+    """The frozen driver's outputs for every sample of a split, and the labels."""
+
+    outputs: dict[str, torch.Tensor]
+    causes: torch.Tensor
+
+    def __len__(self) -> int:
+        return len(self.causes)
+
+    def take(self, indices: np.ndarray) -> dict[str, torch.Tensor]:
+        index = torch.from_numpy(indices)
+        return {name: value[index] for name, value in self.outputs.items()}
+
+
+@torch.no_grad()
+def extract_features(model: DrivingModel, data: DrivingData, batch_size: int = 64) -> Features:
+    model.eval()
+    chunks: dict[str, list[torch.Tensor]] = {}
+    for start in range(0, len(data), batch_size):
+        batch = data.batch(np.arange(start, min(start + batch_size, len(data))))
+        for name, value in model.driver(batch["frames"], batch["blinker"]).items():
+            chunks.setdefault(name, []).append(value)
+    return Features(
+        {name: torch.cat(values) for name, values in chunks.items()}, torch.from_numpy(data.causes)
+    )
+
+
+def train_explainer(
+    config: ModelConfig,
+    spec: BackboneSpec,
+    train: Features,
+    *,
+    seed: int,
+    steps: int = 3000,
+    batch_size: int = 64,
+    learning_rate: float = 1e-3,
+) -> torch.nn.Module:
+    """Train only an explainer on frozen features, with the same class-weighted loss as joint training."""
+    torch.manual_seed(seed)
+    explainer = build_explainer(config, spec)
+    if explainer is None:
+        raise ValueError(f"method {config.method!r} has no explainer to train")
+    weights = class_weights(np.bincount(train.causes.numpy(), minlength=7) / len(train))
+    optimizer = torch.optim.Adam(explainer.parameters(), lr=learning_rate)
+    explainer.train()
+    for step in range(steps):
+        indices = np.random.default_rng([seed, step]).integers(len(train), size=batch_size)
+        loss = explanation_loss(
+            explainer(train.take(indices)), train.causes[torch.from_numpy(indices)], weights
+        )
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+    return explainer.eval()
+
+
+@torch.no_grad()
+def explainer_probabilities(explainer: torch.nn.Module, features: Features) -> np.ndarray:
+    return explainer(features.outputs).softmax(-1).numpy()

@@ -1,0 +1,205 @@
+"""Joint training of the driver and its explainer, evaluation, and the run's configuration.
+
+Batches are drawn with replacement, as the official code's sampler does, from a generator seeded by
+``(seed, step)``: a resumed run draws the batches the uninterrupted run would have drawn, and under
+``torchrun`` each process takes its share of the same global batch.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.nn.parallel import DistributedDataParallel
+
+from .backbone import BackboneSpec
+from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from .config import Preset, get_preset
+from .dataset import DrivingData
+from .distributed import Process
+from .losses import class_weights, explanation_loss, trajectory_loss
+from .metrics import average_precisions, chance_average_precisions, driver_error, mean_average_precision
+from .model import DrivingModel, ModelConfig
+
+CHECKPOINT = "checkpoint.pt"
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything that determines a training run (saved in its checkpoint)."""
+
+    preset: Preset = field(default_factory=lambda: get_preset("tiny"))
+    model: ModelConfig = field(default_factory=ModelConfig)
+    seed: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-safe values (tuples become lists), as they come back from a checkpoint."""
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> RunConfig:
+        preset = dict(values["preset"])
+        backbone = preset.pop("backbone")
+        spec = BackboneSpec(
+            stem_mid=backbone["stem_mid"], widths=tuple(backbone["widths"]), blocks=tuple(backbone["blocks"])
+        )
+        return cls(Preset(backbone=spec, **preset), ModelConfig(**values["model"]), values["seed"])
+
+
+@dataclass
+class Trained:
+    model: DrivingModel
+    losses: list[list[float]]
+    """Per step: ``[driving loss, explanation loss]`` (the second is 0 for the driver alone)."""
+    class_weights: torch.Tensor
+
+
+def batch_indices(seed: int, step: int, size: int, population: int) -> np.ndarray:
+    return np.random.default_rng([seed, step]).integers(population, size=size)
+
+
+def train(
+    run: RunConfig,
+    data: DrivingData,
+    out: Path | None = None,
+    *,
+    process: Process | None = None,
+    resume: bool = True,
+    checkpoint_every: int = 200,
+    progress: bool = True,
+    log: Callable[[str], None] = print,
+) -> Trained:
+    """Train for ``run.preset.steps`` steps; with ``out``, checkpoint there and resume from it."""
+    process = process or Process()
+    preset = run.preset
+    torch.manual_seed(run.seed)
+    model = DrivingModel(preset.backbone, run.model)
+    weights = class_weights(data.class_frequencies()) if model.explainer is not None else torch.ones(1)
+    optimizer = torch.optim.Adam(model.parameters(), lr=preset.learning_rate)
+    losses: list[list[float]] = []
+    start = 0
+    path = Path(out) / CHECKPOINT if out is not None else None
+    if path is not None and resume and path.exists():
+        start, losses = restore(path, run, model, optimizer)
+        if process.is_main:
+            log(f"resuming from {path} at step {start}")
+    network: torch.nn.Module = model
+    if process.distributed:
+        network = DistributedDataParallel(model)
+    model.train()
+    steps = range(start, preset.steps)
+    if progress and process.is_main:
+        from tqdm.auto import tqdm
+
+        steps = tqdm(
+            steps, desc=f"training {run.model.label}", unit="step", initial=start, total=preset.steps
+        )
+    for step in steps:
+        indices = batch_indices(run.seed, step, preset.batch_size, len(data))[
+            process.rank :: process.world_size
+        ]
+        batch = data.batch(indices)
+        outputs = network(batch["frames"], batch["blinker"])
+        driving = trajectory_loss(outputs["trajectory"], batch["trajectory"])
+        explaining = (
+            explanation_loss(outputs["logits"], batch["cause"], weights) if "logits" in outputs else None
+        )
+        loss = driving if explaining is None else driving + explaining
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        losses.append([driving.item(), 0.0 if explaining is None else explaining.item()])
+        if hasattr(steps, "set_postfix") and step % 10 == 0:
+            recent = np.mean(losses[-50:], axis=0)
+            steps.set_postfix(drive=f"{recent[0]:.2f} m", explain=f"{recent[1]:.3f}")
+        if (
+            path is not None
+            and process.is_main
+            and ((step + 1) % checkpoint_every == 0 or step + 1 == preset.steps)
+        ):
+            state = {
+                "model": model.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "losses": torch.tensor(losses),
+            }
+            save_checkpoint(path, config=run.to_dict(), step=step + 1, state=state)
+    model.eval()
+    return Trained(model, losses, weights)
+
+
+def restore(
+    path: Path, run: RunConfig, model: DrivingModel, optimizer: torch.optim.Optimizer
+) -> tuple[int, list[list[float]]]:
+    saved, contents = load_checkpoint(path)
+    # A run may be resumed to train longer: every setting but the number of steps must match.
+    wanted = without_steps(run.to_dict())
+    if without_steps(saved) != wanted:
+        changed = sorted(key for key in wanted if without_steps(saved).get(key) != wanted[key])
+        raise CheckpointError(
+            f"checkpoint {path} was trained with another configuration (differs in {changed}); "
+            "use another --out or --no-resume"
+        )
+    model.load_state_dict(contents["model"])
+    optimizer.load_state_dict(contents["optimizer"])
+    return int(contents["step"]), contents["losses"].tolist()
+
+
+def without_steps(config: dict[str, Any]) -> dict[str, Any]:
+    preset = {name: value for name, value in config.get("preset", {}).items() if name != "steps"}
+    return {**config, "preset": preset}
+
+
+def load_model(path: Path) -> tuple[RunConfig, DrivingModel]:
+    """Rebuild a trained model from its checkpoint (in eval mode)."""
+    saved, contents = load_checkpoint(path)
+    try:
+        run = RunConfig.from_dict(saved)
+        model = DrivingModel(run.preset.backbone, run.model)
+        model.load_state_dict(contents["model"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as error:
+        raise CheckpointError(f"checkpoint {path} does not match this code's model: {error}") from None
+    return run, model.eval()
+
+
+@torch.no_grad()
+def predict(
+    model: DrivingModel, data: DrivingData, batch_size: int = 64, progress: bool = False
+) -> dict[str, np.ndarray]:
+    """Softmax scores ``(n, 7)`` (absent for the driver alone) and trajectories ``(n, 13, 2)``."""
+    model.eval()
+    starts = range(0, len(data), batch_size)
+    if progress:
+        from tqdm.auto import tqdm
+
+        starts = tqdm(starts, desc="evaluating", unit="batch", leave=False)
+    probabilities, trajectories = [], []
+    for start in starts:
+        batch = data.batch(np.arange(start, min(start + batch_size, len(data))))
+        outputs = model(batch["frames"], batch["blinker"])
+        trajectories.append(outputs["trajectory"].numpy())
+        if "logits" in outputs:
+            probabilities.append(outputs["logits"].softmax(-1).numpy())
+    result = {"trajectories": np.concatenate(trajectories)}
+    if probabilities:
+        result["probabilities"] = np.concatenate(probabilities)
+    return result
+
+
+def score(data: DrivingData, predictions: dict[str, np.ndarray]) -> dict[str, Any]:
+    """The paper's metrics: per-cause AP, mAP (with chance levels) and the driver's error."""
+    result: dict[str, Any] = {
+        "frames": len(data),
+        "driver_error_m": driver_error(predictions["trajectories"], data.trajectories),
+        "chance_ap": chance_average_precisions(data.causes),
+    }
+    result["chance_map"] = mean_average_precision(result["chance_ap"])
+    if "probabilities" in predictions:
+        result["ap"] = average_precisions(data.causes, predictions["probabilities"])
+        result["map"] = mean_average_precision(result["ap"])
+    return result

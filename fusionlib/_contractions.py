@@ -1,0 +1,95 @@
+r"""Full bilinear contractions that keep only their inputs for backward.
+
+$z_{b,g,o} = \sum_{i,j} x_{b,g,i}\, W_{g,o,i,j}\, y_{b,g,j}$ costs one matrix multiply of
+$b \cdot o \cdot i \cdot j$ multiply-adds, through the intermediate $P_{b,g,o,i} = \sum_j W_{g,o,i,j}\,
+y_{b,g,j}$ — as large as the outer product $x \otimes y$ times $o / j$. Autograd would keep $P$ for
+backward (``nn.Bilinear`` keeps worse); this function recomputes it instead, so training memory is the
+inputs', and computes all four terms (forward, and the gradients of ``x``, ``y`` and ``W``) as matrix
+multiplies. The batch is processed in tiles so that $P$ stays in cache.
+
+Axis legend: ``b`` batch (flattened leading dims), ``g`` chunks, ``o`` outputs, ``i``/``j`` input features.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from torch import Tensor
+
+TILE_BYTES = 1 << 21
+"""Size of the intermediate of one batch tile (2 MiB: it stays in a core's L2 cache)."""
+
+
+def batch_tiles(batch: int, per_row_elements: int, element_size: int) -> list[tuple[int, int]]:
+    """Row ranges covering the batch, each small enough for its intermediate to fit ``TILE_BYTES``.
+
+    Under ``torch.compile`` and ``torch.export`` there is one tile, so a symbolic batch stays symbolic.
+    """
+    if torch.compiler.is_compiling():
+        return [(0, batch)]
+    rows = max(1, TILE_BYTES // max(per_row_elements * element_size, 1))
+    return [(start, min(start + rows, batch)) for start in range(0, batch, rows)]
+
+
+def _project_right(y: Tensor, weight: Tensor) -> Tensor:
+    """$P_{g,b,o,i} = \\sum_j W_{g,o,i,j} y_{b,g,j}$ as one batched GEMM: ``(g, b, o, i)``."""
+    groups, out, left, right = weight.shape
+    product = torch.matmul(y.transpose(0, 1), weight.reshape(groups, out * left, right).transpose(1, 2))
+    return product.view(groups, y.shape[0], out, left)
+
+
+class GroupedBilinear(torch.autograd.Function):
+    """``x (b, g, i)``, ``y (b, g, j)``, ``weight (g, o, i, j)`` -> ``(b, g, o)``; saves x, y, weight only.
+
+    The backward is written with differentiable operations, so double backward works too.
+    """
+
+    @staticmethod
+    def forward(x: Tensor, y: Tensor, weight: Tensor) -> Tensor:
+        groups, out, left, _ = weight.shape
+        outputs = []
+        for start, stop in batch_tiles(x.shape[0], groups * out * left, x.element_size()):
+            partial = _project_right(y[start:stop], weight)  # (g, t, o, i)
+            tile = torch.matmul(partial, x[start:stop].transpose(0, 1).unsqueeze(-1)).squeeze(-1)
+            outputs.append(tile.transpose(0, 1))
+        return outputs[0] if len(outputs) == 1 else torch.cat(outputs)
+
+    @staticmethod
+    def setup_context(ctx: Any, inputs: tuple[Tensor, Tensor, Tensor], output: Tensor) -> None:
+        ctx.save_for_backward(*inputs)
+
+    @staticmethod
+    def backward(ctx: Any, grad: Tensor) -> tuple[Tensor | None, Tensor | None, Tensor | None]:
+        x, y, weight = ctx.saved_tensors
+        groups, out, left, right = weight.shape
+        need_x, need_y, need_w = ctx.needs_input_grad
+        flat_weight = weight.reshape(groups, out * left, right)
+        grads_x, grads_y = [], []
+        grad_w = None
+        for start, stop in batch_tiles(x.shape[0], groups * out * left, x.element_size()):
+            g = grad[start:stop].transpose(0, 1)  # (g, t, o)
+            xs, ys = x[start:stop].transpose(0, 1), y[start:stop].transpose(0, 1)
+            if need_x:
+                partial = _project_right(y[start:stop], weight)  # recomputed, not stored
+                grads_x.append(torch.matmul(g.unsqueeze(-2), partial).squeeze(-2).transpose(0, 1))
+            if need_y or need_w:
+                outer = (g.unsqueeze(-1) * xs.unsqueeze(-2)).reshape(groups, stop - start, out * left)
+                if need_y:
+                    grads_y.append(torch.matmul(outer, flat_weight).transpose(0, 1))
+                if need_w:
+                    tile_w = torch.matmul(outer.transpose(1, 2), ys)
+                    grad_w = tile_w if grad_w is None else grad_w + tile_w
+        grad_x = torch.cat(grads_x) if need_x else None
+        grad_y = torch.cat(grads_y) if need_y else None
+        return grad_x, grad_y, None if grad_w is None else grad_w.view_as(weight)
+
+
+def grouped_bilinear_contraction(x: Tensor, y: Tensor, weight: Tensor) -> Tensor:
+    """:class:`GroupedBilinear` on inputs with any broadcastable leading dims ``(*, g, i)``, ``(*, g, j)``."""
+    leading = torch.broadcast_shapes(x.shape[:-2], y.shape[:-2])
+    groups, _, left, right = weight.shape
+    x = x.expand(*leading, groups, left).reshape(-1, groups, left)
+    y = y.expand(*leading, groups, right).reshape(-1, groups, right)
+    out = GroupedBilinear.apply(x, y, weight)
+    return out.reshape(*leading, groups, weight.shape[1])

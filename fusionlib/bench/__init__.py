@@ -1,0 +1,83 @@
+"""Microbenchmarks of fusion cost on CPU: parameters, FLOPs, latency, memory, side by side.
+
+Run ``python -m fusionlib.bench --help`` (or the ``fusionlib-bench`` script), or from Python:
+
+>>> from fusionlib.bench import run_benchmark
+>>> report = run_benchmark(["mlb"], preset="beef", batches=[2], passes=["forward"], min_run_time=0.01,
+...                        measure_peak=False, progress=False)
+>>> report.rows[0]["fusion"], report.rows[0]["parameters"]
+('mlb', 74503)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+from .machine import describe_machine, gemm_peak, has_amx
+from .presets import PRESETS, Preset, get_preset
+from .reference import reference_for
+from .report import Report
+from .runner import DTYPES, Case, build_cases, iterate, run_case
+
+__all__ = [
+    "PRESETS",
+    "Case",
+    "Preset",
+    "Report",
+    "describe_machine",
+    "gemm_peak",
+    "get_preset",
+    "has_amx",
+    "reference_for",
+    "run_benchmark",
+]
+
+
+def run_benchmark(
+    fusions: Sequence[str] | None = None,
+    *,
+    preset: str | None = "beef",
+    batches: Sequence[int] = (1, 16, 256),
+    dtypes: Sequence[str] = ("float32",),
+    passes: Sequence[str] = ("forward", "backward"),
+    threads: Sequence[int] = (1,),
+    mode: str = "auto",
+    input_dims: Sequence[int] | None = None,
+    output_dim: int | None = None,
+    hyperparameters: dict[str, Any] | None = None,
+    compare_naive: bool = False,
+    min_run_time: float = 0.3,
+    measure_peak: bool = True,
+    progress: bool = True,
+) -> Report:
+    """Measure every combination of fusions, batch sizes, dtypes, passes and thread counts.
+
+    Args:
+        fusions: registered names (default: all).
+        preset: ``"beef"``, ``"vqa"`` or None (then ``input_dims``/``output_dim``/``hyperparameters``).
+        batches, dtypes, passes, threads: the grid (``passes``: ``"forward"``, ``"backward"`` = both).
+        mode: ``"inference"`` (eval + inference mode), ``"training"``, or ``"auto"`` (inference for a
+            forward pass, training for forward + backward).
+        compare_naive: also time the reference formulation and check it gives the same output.
+        min_run_time: seconds of timing per case (more gives a stabler median).
+        measure_peak: measure the GEMM peak of each (dtype, threads) first, for the fraction of peak.
+    """
+    cases, skipped = build_cases(
+        fusions, preset, batches, dtypes, passes, threads, mode, input_dims, output_dim, hyperparameters
+    )
+    peaks: dict[tuple[str, int], float] = {}
+    if measure_peak:
+        for dtype in dtypes:
+            for count in threads:
+                peaks[(dtype, count)] = gemm_peak(DTYPES[dtype], count)
+    report = Report(
+        describe_machine(),
+        {f"{dtype}@{count}t": value for (dtype, count), value in peaks.items()},
+        skipped=skipped,
+    )
+    for case in iterate(cases, progress):
+        report.rows.append(
+            run_case(case, compare_naive=compare_naive, min_run_time=min_run_time, peaks=peaks)
+        )
+    return report

@@ -1,0 +1,148 @@
+"""``python -m fusionlib.bench``: measure fusions side by side and write the results."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from .. import list_fusions
+from . import run_benchmark
+from .presets import PRESETS
+from .runner import DTYPES, MODES, PASSES
+
+
+def parse_hyperparameter(text: str) -> tuple[str, Any]:
+    """``name=value`` with value read as JSON when it parses (numbers, booleans, lists), else a string."""
+    if "=" not in text:
+        raise argparse.ArgumentTypeError(f"hyperparameters look like name=value, got {text!r}")
+    name, raw = text.split("=", 1)
+    try:
+        return name, json.loads(raw)
+    except json.JSONDecodeError:
+        return name, raw
+
+
+def parse_sweep(text: str) -> tuple[str, list[Any]]:
+    """``name=v1,v2,...``: one run per value of a hyperparameter (for cost-versus-size plots)."""
+    name, raw = parse_hyperparameter(text)
+    values = (
+        raw if isinstance(raw, list) else [parse_hyperparameter(f"x={v}")[1] for v in str(raw).split(",")]
+    )
+    return name, values
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m fusionlib.bench", description=__doc__)
+    parser.add_argument(
+        "fusions", nargs="*", help=f"registered names (default: all of {', '.join(list_fusions())})"
+    )
+    parser.add_argument("--preset", default="beef", help=f"{', '.join(PRESETS)}, or 'none' to give the sizes")
+    parser.add_argument(
+        "--input-dims", type=int, nargs="+", help="input sizes (with --preset none, or to override)"
+    )
+    parser.add_argument("--output-dim", type=int, help="output size")
+    parser.add_argument(
+        "--set",
+        dest="settings",
+        type=parse_hyperparameter,
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a hyperparameter for every fusion (repeatable), e.g. --set mm_dim=512",
+    )
+    parser.add_argument(
+        "--sweep", type=parse_sweep, metavar="NAME=V1,V2", help="one run per value of a hyperparameter"
+    )
+    parser.add_argument("--batch", type=int, nargs="+", default=[1, 16, 256], help="batch sizes")
+    parser.add_argument("--threads", type=int, nargs="+", default=[1], help="thread counts")
+    parser.add_argument("--dtype", nargs="+", default=["float32"], choices=list(DTYPES), help="dtypes")
+    parser.add_argument(
+        "--pass",
+        dest="passes",
+        nargs="+",
+        default=list(PASSES),
+        choices=PASSES,
+        help="forward, or backward (forward + backward)",
+    )
+    parser.add_argument(
+        "--mode",
+        default="auto",
+        choices=MODES,
+        help="module mode (auto: inference for forward, training for backward)",
+    )
+    parser.add_argument(
+        "--compare-naive",
+        action="store_true",
+        help="also time the reference formulation, check outputs, print the ratio",
+    )
+    parser.add_argument("--min-run-time", type=float, default=0.3, help="seconds of timing per case")
+    parser.add_argument("--no-peak", action="store_true", help="skip the GEMM-peak measurement")
+    parser.add_argument("--json", type=Path, help="write the results (with the machine description) as JSON")
+    parser.add_argument("--csv", type=Path, help="write the results as CSV")
+    parser.add_argument(
+        "--plot", type=Path, help="folder for plots: latency vs batch (and vs the --sweep value)"
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        report = run_from_args(args)
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    print(report.header())
+    print(report.table())
+    for line in report.skipped:
+        print(f"not measured: {line}")
+    if args.json:
+        report.write_json(args.json)
+    if args.csv:
+        report.write_csv(args.csv)
+    if args.plot:
+        from .plots import plot_report
+
+        for path in plot_report(report, args.plot, sweep=args.sweep):
+            print(f"plot: {path}")
+    return 0
+
+
+def run_from_args(args: argparse.Namespace) -> Any:
+    preset = None if args.preset == "none" else args.preset
+    if preset is None and not (args.input_dims and args.output_dim):
+        raise ValueError("--preset none needs --input-dims and --output-dim")
+    common: dict[str, Any] = {
+        "fusions": args.fusions or None,
+        "preset": preset,
+        "batches": args.batch,
+        "dtypes": args.dtype,
+        "passes": args.passes,
+        "threads": args.threads,
+        "mode": args.mode,
+        "input_dims": args.input_dims,
+        "output_dim": args.output_dim,
+        "compare_naive": args.compare_naive,
+        "min_run_time": args.min_run_time,
+        "measure_peak": not args.no_peak,
+        "progress": not args.no_progress,
+    }
+    settings = dict(args.settings)
+    if not args.sweep:
+        return run_benchmark(hyperparameters=settings, **common)
+    name, values = args.sweep
+    report = None
+    for value in values:
+        part = run_benchmark(hyperparameters={**settings, name: value}, **common)
+        for row in part.rows:
+            row["sweep"], row["sweep_value"] = name, value
+        if report is None:
+            report = part
+        else:
+            report.rows += part.rows
+    return report

@@ -1,0 +1,226 @@
+"""Benchmark cases: build a fusion, time it (and its reference formulation), count its cost.
+
+Timing uses ``torch.utils.benchmark`` (``blocked_autorange``: enough runs for ``min_run_time`` seconds,
+median and interquartile range over blocks). FLOPs are each fusion's closed form (forward; a forward +
+backward pass counts three times the forward, the usual estimate); GFLOP/s are compared with the GEMM
+peak measured in the same run at the same thread count and dtype.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import nn
+
+from .._registry import create, get_fusion_class, list_fusions
+from ..analytics import count_parameters
+from .memory import peak_step_memory, saved_for_backward
+from .presets import get_preset
+from .reference import reference_for
+
+DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float64": torch.float64}
+PASSES = ("forward", "backward")
+MODES = ("auto", "inference", "training")
+# Outputs of the two formulations must agree to this relative error (bfloat16 rounds at 2^-8).
+TOLERANCE = {torch.float32: 1e-4, torch.float64: 1e-10, torch.bfloat16: 3e-2}
+
+
+@dataclass(frozen=True)
+class Case:
+    """One measurement: a fusion at a setting, batch, dtype, pass and thread count."""
+
+    fusion: str
+    input_dims: tuple[int, ...]
+    output_dim: int
+    hyperparameters: dict[str, Any]
+    batch: int
+    dtype: str
+    pass_name: str
+    mode: str
+    threads: int
+    preset: str = "custom"
+
+    @property
+    def training(self) -> bool:
+        return self.mode == "training" or (self.mode == "auto" and self.pass_name == "backward")
+
+
+def timed(fn: Callable[[], Any], threads: int, min_run_time: float) -> tuple[float, float]:
+    """Median and interquartile range of ``fn()`` in seconds."""
+    from torch.utils.benchmark import Timer
+
+    measurement = Timer("fn()", globals={"fn": fn}, num_threads=threads).blocked_autorange(
+        min_run_time=min_run_time
+    )
+    return measurement.median, measurement.iqr
+
+
+def make_inputs(case: Case, requires_grad: bool, seed: int = 0) -> list[torch.Tensor]:
+    generator = torch.Generator().manual_seed(seed)
+    dtype = DTYPES[case.dtype]
+    inputs = [torch.randn(case.batch, dim, generator=generator).to(dtype) for dim in case.input_dims]
+    return [x.requires_grad_(requires_grad) for x in inputs]
+
+
+def step_function(module: nn.Module, inputs: list[torch.Tensor], case: Case) -> Callable[[], Any]:
+    """The timed step: a forward (in inference mode unless training), or a forward and a backward."""
+    if case.pass_name == "forward":
+        if case.training:
+            return lambda: module(*inputs)
+
+        def inference() -> Any:
+            with torch.inference_mode():
+                return module(*inputs)
+
+        return inference
+    with torch.no_grad():
+        grad = torch.randn_like(module(*inputs))
+
+    def forward_backward() -> None:
+        for parameter in module.parameters():
+            parameter.grad = None
+        for x in inputs:
+            x.grad = None
+        module(*inputs).backward(grad)
+
+    return forward_backward
+
+
+def measure_module(module: nn.Module, case: Case, min_run_time: float) -> dict[str, Any]:
+    module.train(case.training)
+    inputs = make_inputs(case, requires_grad=case.pass_name == "backward")
+    step = step_function(module, inputs, case)
+    step()  # warm-up: lazy initialisation, oneDNN primitive caches
+    median, iqr = timed(step, case.threads, min_run_time)
+    result: dict[str, Any] = {"median_ms": median * 1e3, "iqr_ms": iqr * 1e3}
+    if case.pass_name == "backward":
+        existing = [*module.parameters(), *module.buffers(), *inputs]
+        result["peak_mb"] = peak_step_memory(step, existing) / 2**20
+        result["saved_mb"] = saved_for_backward(lambda: module(*inputs), existing) / 2**20
+    return result
+
+
+def outputs_agree(module: nn.Module, reference: nn.Module, case: Case) -> tuple[float, bool]:
+    """Largest difference of the two formulations' outputs, relative to the output's scale."""
+    inputs = make_inputs(case, requires_grad=False, seed=1)
+    with torch.no_grad():
+        ours, theirs = module.eval()(*inputs).float(), reference.eval()(*inputs).float()
+    scale = theirs.abs().max().clamp_min(1e-30)
+    error = float((ours - theirs).abs().max() / scale)
+    return error, error <= TOLERANCE[DTYPES[case.dtype]]
+
+
+def run_case(
+    case: Case, *, compare_naive: bool, min_run_time: float, peaks: dict[tuple[str, int], float]
+) -> dict[str, Any]:
+    """Measure one case; with ``compare_naive``, the reference formulation too, in the same process."""
+    cls = get_fusion_class(case.fusion)
+    torch.manual_seed(0)
+    module = create(case.fusion, case.input_dims, case.output_dim, **case.hyperparameters).to(
+        DTYPES[case.dtype]
+    )
+    flops = cls.flops(case.input_dims, case.output_dim, batch=case.batch, **case.hyperparameters)  # type: ignore[attr-defined]
+    flops *= 3 if case.pass_name == "backward" else 1
+    row: dict[str, Any] = {
+        "fusion": case.fusion,
+        "preset": case.preset,
+        "input_dims": "x".join(map(str, case.input_dims)),
+        "output_dim": case.output_dim,
+        "hyperparameters": json.dumps(case.hyperparameters, sort_keys=True),
+        "batch": case.batch,
+        "dtype": case.dtype,
+        "pass": case.pass_name,
+        "mode": "training" if case.training else "inference",
+        "threads": case.threads,
+        "parameters": count_parameters(module),
+        "gflop": flops / 1e9,
+    }
+    row.update(measure_module(module, case, min_run_time))
+    row["gflops_per_s"] = flops / (row["median_ms"] / 1e3) / 1e9
+    peak = peaks.get((case.dtype, case.threads))
+    row["peak_fraction"] = row["gflops_per_s"] / peak if peak else None
+    reference = reference_for(module) if compare_naive else None
+    if reference is not None:
+        error, agree = outputs_agree(module, reference, case)
+        naive = measure_module(reference, case, min_run_time)
+        row.update({f"naive_{key}": value for key, value in naive.items()})
+        row["speedup"] = naive["median_ms"] / row["median_ms"]
+        row["max_relative_difference"], row["outputs_match"] = error, agree
+    return row
+
+
+def build_cases(
+    fusions: Sequence[str] | None,
+    preset: str | None,
+    batches: Sequence[int],
+    dtypes: Sequence[str],
+    passes: Sequence[str],
+    threads: Sequence[int],
+    mode: str = "auto",
+    input_dims: Sequence[int] | None = None,
+    output_dim: int | None = None,
+    hyperparameters: dict[str, Any] | None = None,
+) -> tuple[list[Case], list[str]]:
+    """Every combination of the arguments, and the fusions left out (with why)."""
+    for name, values, choices in (
+        ("dtype", dtypes, DTYPES),
+        ("pass", passes, PASSES),
+        ("mode", [mode], MODES),
+    ):
+        for value in values:
+            if value not in choices:
+                raise ValueError(f"unknown {name} {value!r}; choose one of {list(choices)}")
+    for name, sizes in (("batch", batches), ("threads", threads)):
+        if not sizes or any(int(size) < 1 for size in sizes):
+            raise ValueError(f"{name} sizes must be positive integers, got {list(sizes)}")
+    settings = get_preset(preset) if preset else None
+    names = list(fusions) if fusions else list_fusions()
+    skipped = []
+    cases = []
+    for name in names:
+        get_fusion_class(name)
+        if settings and name in settings.unsupported:
+            skipped.append(f"{name}: {settings.unsupported[name]}")
+            continue
+        dims = tuple(input_dims) if input_dims else (settings.input_dims if settings else (26, 256))
+        out = output_dim or (settings.output_dim if settings else 7)
+        hp = {**(settings.hyperparameters(name) if settings else {}), **(hyperparameters or {})}
+        for batch in batches:
+            for dtype in dtypes:
+                for pass_name in passes:
+                    for count in threads:
+                        case = Case(
+                            name,
+                            dims,
+                            out,
+                            hp,
+                            int(batch),
+                            dtype,
+                            pass_name,
+                            mode,
+                            int(count),
+                            preset or "custom",
+                        )
+                        cases.append(case)
+    return cases, skipped
+
+
+def iterate(cases: list[Case], progress: bool) -> Iterator[Case]:
+    if not progress:
+        yield from cases
+        return
+    try:
+        from tqdm.auto import tqdm
+    except ModuleNotFoundError:  # the bench extra brings tqdm; without it, no bar
+        yield from cases
+        return
+    with tqdm(cases, desc="benchmarking", unit="case") as bar:
+        for case in bar:
+            bar.set_postfix_str(
+                f"{case.fusion} b={case.batch} {case.pass_name} {case.dtype} t={case.threads}"
+            )
+            yield case

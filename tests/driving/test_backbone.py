@@ -1,0 +1,56 @@
+"""R(2+1)D shapes at both presets, against the conv arithmetic worked out in the BEEF code notes."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from examples.driving.backbone import LAYER_NAMES, R2Plus1D, factorized_mid_channels, pool_activations
+from examples.driving.config import get_preset
+
+# From the notes on the official code: a 3x21x90x160 clip through R(2+1)D-18.
+PAPER_SHAPES = {
+    "stem": (64, 21, 45, 80),
+    "layer1": (64, 21, 45, 80),
+    "layer2": (128, 11, 23, 40),
+    "layer3": (256, 6, 12, 20),
+    "layer4": (512, 3, 6, 10),
+}
+# torchvision's r2plus1d_18 has 31,505,325 parameters, of which its 512→400 classifier holds 205,200.
+R2PLUS1D_18_BACKBONE_PARAMETERS = 31_505_325 - (512 * 400 + 400)
+
+
+def test_mid_channels_match_the_parameter_budget_formula():
+    assert factorized_mid_channels(64, 64) == (27 * 64 * 64) // (9 * 64 + 3 * 64) == 144
+    assert factorized_mid_channels(64, 128) == 230
+
+
+def test_paper_preset_has_the_r2plus1d_18_shapes_and_size():
+    preset = get_preset("paper")
+    with torch.device("meta"):
+        network = R2Plus1D(preset.backbone)
+        activations = network(torch.empty(2, 3, preset.context + 1, preset.height, preset.width))
+    assert {name: tuple(value.shape[1:]) for name, value in activations.items()} == PAPER_SHAPES
+    assert sum(p.numel() for p in network.parameters()) == R2PLUS1D_18_BACKBONE_PARAMETERS
+    assert preset.backbone.layer_dims() == {name: shape[0] for name, shape in PAPER_SHAPES.items()}
+
+
+def test_tiny_preset_runs_and_pools_every_layer():
+    preset = get_preset("tiny")
+    network = R2Plus1D(preset.backbone).eval()
+    frames = torch.randn(3, 3, preset.context + 1, preset.height, preset.width)
+    activations = network(frames)
+    pooled = pool_activations(activations, LAYER_NAMES)
+    for name, dim in preset.backbone.layer_dims().items():
+        assert activations[name].shape[:2] == (3, dim)
+        torch.testing.assert_close(pooled[name], activations[name].mean(dim=(2, 3, 4)))
+    assert activations["layer4"].shape[2:] == (2, 3, 4)
+    # Samples are independent in eval mode: one clip alone gives the same features.
+    torch.testing.assert_close(network(frames[:1])["layer4"], activations["layer4"][:1], rtol=1e-4, atol=1e-5)
+
+
+def test_a_preset_whose_frames_are_too_small_is_refused():
+    with pytest.raises(ValueError, match="frames of 16x16 pixels"):
+        get_preset("tiny").replace(height=16, width=16)
+    with pytest.raises(ValueError, match="unknown preset 'huge'"):
+        get_preset("huge")

@@ -1,0 +1,147 @@
+"""Every command on tiny sizes, the torchrun path with two processes, and the errors users see."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from examples.driving.cli import main
+from examples.driving.training import CHECKPOINT
+
+ROOT = Path(__file__).resolve().parents[2]
+TINY = [
+    "--train-drives",
+    "2",
+    "--val-drives",
+    "1",
+    "--test-drives",
+    "2",
+    "--batch-size",
+    "4",
+    "--no-progress",
+]
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """A BEEF model trained for 3 steps with ``train``; its folder holds the checkpoint."""
+    out = tmp_path_factory.mktemp("run")
+    cache = tmp_path_factory.mktemp("cache")
+    assert main(["train", "--steps", "3", "--out", str(out), "--cache", str(cache), *TINY]) == 0
+    return out, cache
+
+
+def test_demo_trains_evaluates_and_explains(tmp_path, capsys):
+    assert main(["--steps", "2", "--out", str(tmp_path), *TINY]) == 0
+    printed = capsys.readouterr().out
+    assert "mAP" in printed
+    assert "driver error" in printed
+    assert "annotated:" in printed
+    results = json.loads((tmp_path / "results.json").read_text())
+    assert 0 <= results["test"]["map"] <= 100
+    assert results["test"]["chance_map"] > 0
+    assert (tmp_path / CHECKPOINT).exists()
+
+
+def test_train_resumes_and_writes_its_summary(trained, capsys):
+    out, cache = trained
+    summary = json.loads((out / "train.json").read_text())
+    assert summary["config"]["preset"]["steps"] == 3
+    assert "map" in summary["val"]
+    assert main(["train", "--steps", "4", "--out", str(out), "--cache", str(cache), *TINY]) == 0
+    assert "resuming from" in capsys.readouterr().out
+
+
+def test_evaluate_a_checkpoint(trained, capsys):
+    out, cache = trained
+    assert main(["evaluate", "--out", str(out), "--cache", str(cache), *TINY]) == 0
+    result = json.loads((out / "evaluate-test.json").read_text())["test"]
+    assert result["frames"] == 2 * 360
+    assert "crossing pedestrian" in result["ap"]
+
+
+@pytest.mark.parametrize("gif", [False, True])
+def test_explain_draws_a_test_drive(trained, gif, capsys):
+    out, cache = trained
+    args = ["explain", "--out", str(out), "--cache", str(cache), "--frames", "3", *TINY]
+    assert main(args + (["--gif"] if gif else [])) == 0
+    picture = out / ("explain-drive0-frame0.gif" if gif else "explain-drive0-frame0.png")
+    assert picture.stat().st_size > 1000
+    assert capsys.readouterr().out.count("annotated:") == 3
+
+
+def test_compare_with_a_frozen_backbone(tmp_path, capsys):
+    args = ["compare", "--frozen-backbone", "--fusions", "block", "mlb", "--seeds", "2", "--steps", "2"]
+    assert main([*args, "--explainer-steps", "5", "--out", str(tmp_path), *TINY]) == 0
+    table = (tmp_path / "compare.md").read_text()
+    for method in ("driver", "multihead", "multihead_blinker", "layer[layer3]", "beef[block]", "beef[mlb]"):
+        assert f"| {method} |" in table
+    rows = (tmp_path / "compare.csv").read_text().splitlines()
+    assert len(rows) == 1 + 6 * 2
+    assert (tmp_path / "compare.png").stat().st_size > 1000
+
+
+def test_compare_with_joint_training(tmp_path):
+    args = ["compare", "--fusions", "block", "--seeds", "1", "--steps", "1", "--out", str(tmp_path), *TINY]
+    assert main(args) == 0
+    assert len((tmp_path / "compare.csv").read_text().splitlines()) == 1 + 5
+
+
+def test_layers_study(tmp_path):
+    args = ["layers", "--frozen-backbone", "--seeds", "1", "--steps", "1", "--explainer-steps", "3"]
+    assert main([*args, "--out", str(tmp_path), *TINY]) == 0
+    table = (tmp_path / "layers.md").read_text()
+    for layer in ("stem", "layer1", "layer2", "layer3", "layer4"):
+        assert f"| {layer} |" in table
+    assert (tmp_path / "layers.png").stat().st_size > 1000
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--fusion", "blokc"], "blokc"),
+        (["--layer", "layer7"], "unknown layer 'layer7'"),
+        (["--preset", "huge"], "unknown preset 'huge'"),
+        (["--frame-size", "12x12"], "frames of 12x12 pixels"),
+        (["--frame-size", "big"], "--frame-size must look like HEIGHTxWIDTH"),
+        (["--steps", "0"], "--steps must be positive"),
+        (["compare", "--fusions", "nope"], "nope"),
+    ],
+)
+def test_bad_input_is_one_clear_line(args, message, capsys, tmp_path):
+    assert main([*args, "--out", str(tmp_path), *TINY]) == 2
+    error = capsys.readouterr().err
+    assert error.startswith("error: ")
+    assert message in error
+    assert "Traceback" not in error
+
+
+def test_a_corrupt_or_mismatched_checkpoint_is_one_clear_line(tmp_path, trained, capsys):
+    broken = tmp_path / "broken.pt"
+    broken.write_bytes(b"\x00" * 100)
+    assert main(["evaluate", "--checkpoint", str(broken), *TINY]) == 2
+    assert "is corrupt or not a checkpoint" in capsys.readouterr().err
+    out, _ = trained
+    assert main(["evaluate", "--out", str(out), "--preset", "paper", *TINY]) == 2
+    assert "trained with preset 'tiny', not 'paper'" in capsys.readouterr().err
+
+
+def test_torchrun_trains_on_two_processes(tmp_path):
+    command = [
+        sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2",
+        "-m", "examples.driving", "train", "--steps", "2", "--out", str(tmp_path / "run"),
+        "--cache", str(tmp_path / "cache"), *TINY,
+    ]  # fmt: skip
+    environment = {**os.environ, "PYTHONPATH": str(ROOT)}
+    finished = subprocess.run(command, cwd=ROOT, env=environment, capture_output=True, text=True, timeout=300)
+    assert finished.returncode == 0, finished.stderr[-3000:]
+    # Only the main process logs and writes.
+    assert finished.stdout.count("train: 2 drives") == 1
+    assert (tmp_path / "run" / CHECKPOINT).exists()
+    summary = json.loads((tmp_path / "run" / "train.json").read_text())
+    assert summary["processes"] == 2

@@ -1,0 +1,138 @@
+"""The synthetic world: determinism, labels consistent with the ego's motion, class balance, splits."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from examples.driving.dataset import describe, drive_seed, generate_split
+from examples.driving.labels import (
+    CAUSES,
+    CONGESTION,
+    CROSSING_PEDESTRIAN,
+    LEFT_BLINKER,
+    PARKED_VEHICLE,
+    RED_LIGHT,
+    RIGHT_BLINKER,
+    STOP_SIGN,
+)
+from examples.driving.world import WorldConfig, simulate_drive
+
+WORLD = WorldConfig(drive_seconds=120.0)
+
+
+@pytest.fixture(scope="module")
+def drives():
+    return [simulate_drive(WORLD, np.random.SeedSequence(7, spawn_key=(0, i))) for i in range(3)]
+
+
+def spans(mask: np.ndarray) -> list[tuple[int, int]]:
+    """``[start, stop)`` of each run of True."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
+    return list(zip(edges[::2], edges[1::2]))
+
+
+def test_same_seed_same_drive_and_other_seed_other_drive():
+    first, again = simulate_drive(WORLD, 3), simulate_drive(WORLD, 3)
+    other = simulate_drive(WORLD, 4)
+    for name in ("frames", "causes", "blinkers", "trajectories", "speeds"):
+        np.testing.assert_array_equal(getattr(first, name), getattr(again, name))
+    assert not np.array_equal(first.frames, other.frames)
+
+
+def test_shapes_dtypes_and_hdd_rate(drives):
+    drive = drives[0]
+    frames = int(WORLD.drive_seconds * 3)
+    assert drive.frames.shape == (frames, WORLD.height, WORLD.width, 3)
+    assert drive.frames.dtype == np.uint8
+    assert drive.trajectories.shape == (frames, 13, 2)
+    assert set(np.unique(drive.causes)) <= set(range(len(CAUSES)))
+    assert set(np.unique(drive.blinkers)) <= {0, 1, 2}
+
+
+def test_trajectory_is_in_the_ego_frame_and_matches_the_speeds(drives):
+    for drive in drives:
+        np.testing.assert_allclose(drive.trajectories[:, 6], 0.0, atol=1e-4)
+        # The step to the next frame is as long as the distance driven in 1/3 s (trapezoid of the speeds).
+        step = np.linalg.norm(drive.trajectories[:-1, 7], axis=-1)
+        driven = (drive.speeds[:-1] + drive.speeds[1:]) / 2 / 3
+        np.testing.assert_allclose(step, driven, atol=0.35)
+        # Consecutive frames agree: frame t's next point is as far as frame t+1's previous point.
+        np.testing.assert_allclose(step, np.linalg.norm(drive.trajectories[1:, 5], axis=-1), atol=1e-3)
+        # Forward is +y: with the ego moving, future points are ahead and past points behind.
+        moving = drive.speeds > 3.0
+        assert (drive.trajectories[moving, 12, 1] > 0).all()
+        assert (drive.trajectories[moving, 0, 1] < 0).all()
+
+
+def test_each_cause_shows_in_the_ego_motion(drives):
+    stops = {CONGESTION, STOP_SIGN, RED_LIGHT, CROSSING_PEDESTRIAN}
+    seen = set()
+    for drive in drives:
+        for cause in range(1, len(CAUSES)):
+            for start, stop in spans(drive.causes == cause):
+                seen.add(cause)
+                if cause in stops:
+                    assert drive.speeds[start:stop].min() < 0.5, (CAUSES[cause], start)
+                if cause == PARKED_VEHICLE:
+                    # The ego swerves: it is well off its lane's centre at some point of the span.
+                    lateral = np.abs(drive.trajectories[start:stop, :, 0]).max()
+                    assert lateral > 1.5, (start, lateral)
+    assert seen == set(range(1, len(CAUSES)))
+
+
+def test_blinker_announces_a_turn_the_same_way(drives):
+    checked = 0
+    for drive in drives:
+        for state, sign in ((LEFT_BLINKER, 1.0), (RIGHT_BLINKER, -1.0)):
+            for start, stop in spans(drive.blinkers == state):
+                # Within the blinking span, the ego ends up heading sideways: a 90° turn to that side.
+                final = drive.trajectories[start:stop, 12]
+                assert (sign * final[:, 0]).max() > 3.0, (state, start)
+                checked += 1
+    assert checked >= 2
+
+
+def test_background_is_the_majority_and_every_cause_is_present(preset):
+    data = generate_split(preset.world(), "train", 6, preset.context)
+    frequencies = data.class_frequencies()
+    assert frequencies[0] > 0.5
+    assert frequencies[0] == frequencies.max()
+    assert (frequencies[1:] > 0.02).all(), describe(data, "train")
+
+
+def test_splits_come_from_disjoint_seeds(preset, train_data, test_data):
+    train_seeds = {tuple(drive_seed(0, "train", i).generate_state(2)) for i in range(50)}
+    test_seeds = {tuple(drive_seed(0, "test", i).generate_state(2)) for i in range(50)}
+    assert not train_seeds & test_seeds
+    assert not np.array_equal(train_data.frames[:100], test_data.frames[:100])
+    with pytest.raises(ValueError, match="split must be one of"):
+        drive_seed(0, "holdout", 0)
+
+
+def test_cache_round_trip(tmp_path, preset):
+    first = generate_split(preset.world(), "val", 1, preset.context, cache_dir=tmp_path)
+    assert len(list(tmp_path.glob("val-*.npz"))) == 1
+    again = generate_split(preset.world(), "val", 1, preset.context, cache_dir=tmp_path)
+    np.testing.assert_array_equal(first.frames, again.frames)
+    np.testing.assert_array_equal(first.trajectories, again.trajectories)
+
+
+def test_windows_are_zero_padded_at_a_drive_start(train_data, preset):
+    second_drive = int(train_data.drive(1)[0])
+    batch = train_data.batch([second_drive, second_drive + preset.context])
+    frames = batch["frames"]
+    assert frames.shape == (2, 3, preset.context + 1, preset.height, preset.width)
+    # The first sample of drive 1 has no past: all but its last frame are zero, not drive 0's frames.
+    assert frames[0, :, :-1].abs().max() == 0
+    assert frames[0, :, -1].abs().max() > 0
+    assert (frames[1].abs().amax(dim=(0, 2, 3)) > 0).all()
+    assert batch["trajectory"].shape == (2, 13, 2)
+    assert batch["cause"].dtype.is_floating_point is False
+
+
+def test_bad_world_settings_are_refused():
+    with pytest.raises(ValueError, match="at least 8x8"):
+        WorldConfig(height=4, width=64)
+    with pytest.raises(ValueError, match="fps must divide"):
+        WorldConfig(fps=7.0)

@@ -1,0 +1,114 @@
+"""The benchmark tool on tiny sizes: what it counts, the references it compares with, its files.
+
+Nothing here asserts a timing: the numbers are checked for being measured, not for their size.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+import torch
+
+import fusionlib as fl
+from fusionlib.bench import Case, reference_for, run_benchmark
+from fusionlib.bench.cli import main
+from fusionlib.bench.memory import peak_step_memory, saved_for_backward
+from fusionlib.bench.presets import PRESETS
+
+from .configs import SMALL
+
+
+def test_memory_tracker_by_hand():
+    a = torch.randn(1000)
+    # a * 2 (4000 B) is alive while its product by 3 (4000 B) is computed, then freed.
+    assert peak_step_memory(lambda: (a * 2) * 3, existing=[a]) == 8000
+    b = torch.randn(1000, requires_grad=True)
+    # Scaling saves nothing; relu keeps its output (4000 B); b itself is not counted.
+    assert saved_for_backward(lambda: (b * 2).relu(), existing=[b]) == 4000
+
+
+@pytest.mark.parametrize("name", fl.list_fusions())
+def test_each_reference_formulation_computes_the_same_function(name):
+    fusion = fl.create(name, **SMALL[name]).double().eval()  # the references have no dropout
+    reference = reference_for(fusion)
+    inputs = [torch.randn(4, dim, dtype=torch.float64) for dim in fusion.input_dims]
+    torch.testing.assert_close(reference(*inputs), fusion(*inputs), rtol=1e-6, atol=1e-8)
+
+
+def test_rows_count_what_the_closed_forms_say():
+    report = run_benchmark(
+        ["block", "mlb"], preset="beef", batches=[1, 3], passes=["forward", "backward"],
+        compare_naive=True, min_run_time=0.01, measure_peak=False, progress=False,
+    )  # fmt: skip
+    assert len(report.rows) == 2 * 2 * 2
+    for row in report.rows:
+        settings = PRESETS["beef"].hyperparameters(row["fusion"])
+        cls = fl.get_fusion_class(row["fusion"])
+        flops = cls.flops((26, 256), 7, batch=row["batch"], **settings) * (
+            3 if row["pass"] == "backward" else 1
+        )
+        assert row["gflop"] == pytest.approx(flops / 1e9)
+        assert row["parameters"] == fl.count_parameters(fl.create(row["fusion"], (26, 256), 7, **settings))
+        assert row["median_ms"] > 0
+        assert row["outputs_match"] is True
+        assert row["speedup"] == pytest.approx(row["naive_median_ms"] / row["median_ms"])
+        assert row["mode"] == ("training" if row["pass"] == "backward" else "inference")
+        if row["pass"] == "backward":
+            assert row["peak_mb"] >= row["saved_mb"] >= 0
+    assert report.machine["torch"] == torch.__version__
+
+
+def test_training_mode_forward_and_unsupported_sizes_are_reported():
+    report = run_benchmark(
+        ["bilinear", "mlb"], preset="vqa", batches=[1], passes=["forward"], mode="training",
+        min_run_time=0.01, measure_peak=False, progress=False,
+    )  # fmt: skip
+    assert [row["fusion"] for row in report.rows] == ["mlb"]
+    assert report.rows[0]["mode"] == "training"
+    assert "14.7 billion" in report.skipped[0]
+
+
+def test_case_modes():
+    case = Case("mlb", (2, 3), 4, {}, 1, "float32", "backward", "auto", 1)
+    assert case.training
+    assert not Case("mlb", (2, 3), 4, {}, 1, "float32", "forward", "auto", 1).training
+
+
+def test_cli_writes_json_csv_and_plots(tmp_path, capsys):
+    pytest.importorskip("matplotlib")
+    args = ["mlb", "--batch", "1", "2", "--min-run-time", "0.01", "--no-peak", "--no-progress"]
+    out = [f"--json={tmp_path / 'r.json'}", f"--csv={tmp_path / 'r.csv'}", f"--plot={tmp_path / 'plots'}"]
+    assert main([*args, "--sweep", "mm_dim=8,16", *out]) == 0
+    printed = capsys.readouterr().out
+    assert "GEMM peak" in printed
+    assert "mlb" in printed
+    saved = json.loads((tmp_path / "r.json").read_text())
+    assert saved["machine"]["cpu"]
+    assert len(saved["results"]) == 2 * 2 * 2
+    assert {row["sweep_value"] for row in saved["results"]} == {8, 16}
+    with open(tmp_path / "r.csv") as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) == 8
+    assert rows[0]["machine_torch"] == torch.__version__
+    assert (tmp_path / "plots" / "cost_vs_mm_dim.png").stat().st_size > 1000
+
+
+def test_cli_gemm_peak_and_fraction(capsys):
+    assert main(["mlb", "--batch", "4", "--pass", "forward", "--min-run-time", "0.01", "--no-progress"]) == 0
+    assert "float32@1t" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["nofusion"], "nofusion"),
+        (["mlb", "--preset", "huge"], "unknown preset 'huge'"),
+        (["mlb", "--batch", "0"], "batch sizes must be positive"),
+        (["mlb", "--preset", "none"], "--preset none needs --input-dims and --output-dim"),
+    ],
+)
+def test_cli_errors_are_one_line(args, message, capsys):
+    assert main([*args, "--no-peak", "--no-progress", "--min-run-time", "0.01"]) == 2
+    assert message in capsys.readouterr().err
