@@ -66,8 +66,9 @@ class ChunkedLinear(nn.Module):
     r"""Per-chunk affine maps $s_c \to \text{expansion}\cdot s_c$, one batched contraction per chunk size.
 
     Attributes:
-        weight_{g}: ``(count_g, expansion * size_g, size_g)`` for each group of equal-size chunks.
-        bias_{g}: ``(count_g, expansion * size_g)``. Both initialised like ``nn.Linear``.
+        weights[g]: ``(count_g, size_g, expansion * size_g)`` for each group of equal-size chunks, stored
+            input-major (the transpose of ``nn.Linear``'s layout) so the batched multiply reads it as it is.
+        biases[g]: ``(count_g, expansion * size_g)``. Both initialised like ``nn.Linear``.
     """
 
     def __init__(self, sizes: Sequence[int], expansion: int, **factory: Any) -> None:
@@ -75,7 +76,7 @@ class ChunkedLinear(nn.Module):
         self.groups = F.size_groups(sizes)
         self.expansion = expansion
         self.weights = nn.ParameterList(
-            torch.empty(count, expansion * size, size, **factory) for count, size in self.groups
+            torch.empty(count, size, expansion * size, **factory) for count, size in self.groups
         )
         self.biases = nn.ParameterList(
             torch.empty(count, expansion * size, **factory) for count, size in self.groups

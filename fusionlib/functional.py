@@ -18,6 +18,7 @@ from ._contractions import grouped_bilinear_contraction
 
 __all__ = [
     "bilinear",
+    "block_terms",
     "chunk_sizes",
     "circular_convolution",
     "count_sketch",
@@ -42,6 +43,15 @@ def _accumulation_dtype(dtype: torch.dtype) -> torch.dtype:
     return torch.float32 if dtype in _LOW_PRECISION else dtype
 
 
+def _widen(z: Tensor) -> Tensor:
+    # A Python check is cheaper than a no-op `.to` dispatch, and these run on every forward.
+    return z.float() if z.dtype in _LOW_PRECISION else z
+
+
+def _cast(z: Tensor, dtype: torch.dtype) -> Tensor:
+    return z if z.dtype == dtype else z.to(dtype)
+
+
 def signed_sqrt(z: Tensor, eps: float = 1e-12) -> Tensor:
     r"""Signed square root $\operatorname{sign}(z)\sqrt{|z|}$ with a bounded gradient.
 
@@ -52,10 +62,10 @@ def signed_sqrt(z: Tensor, eps: float = 1e-12) -> Tensor:
 
     Shape: any; elementwise.
     """
-    work = z.to(_accumulation_dtype(z.dtype))
+    work = _widen(z)
     # z / sqrt(max(|z|, eps)) is sign(z) sqrt(|z|) above eps and z / sqrt(eps) below, in 4 kernels; the
     # clamp stops the gradient of the denominator below eps, so the gradient there is 1 / sqrt(eps).
-    return (work * work.abs().clamp_min(eps).rsqrt()).to(z.dtype)
+    return _cast(work * work.abs().clamp_min(eps).rsqrt(), z.dtype)
 
 
 def l2_normalize(z: Tensor, eps: float = 1e-12) -> Tensor:
@@ -63,9 +73,9 @@ def l2_normalize(z: Tensor, eps: float = 1e-12) -> Tensor:
 
     Shape: ``(*, d) -> (*, d)``.
     """
-    work = z.to(_accumulation_dtype(z.dtype))
+    work = _widen(z)
     norm = torch.linalg.vector_norm(work, dim=-1, keepdim=True).clamp_min(eps)
-    return (work / norm).to(z.dtype)
+    return _cast(work / norm, z.dtype)
 
 
 def power_normalize(z: Tensor) -> Tensor:
@@ -84,8 +94,8 @@ def rank_pool(z: Tensor, rank: int) -> Tensor:
     Shape: ``(*, r * d) -> (*, d)``.
     """
     # "... (r d) -> ... d" with a sum; a view and a native sum, as this runs on every forward.
-    pooled = z.to(_accumulation_dtype(z.dtype)).unflatten(-1, (rank, -1)).sum(-2)
-    return pooled.to(z.dtype)
+    pooled = z.unflatten(-1, (rank, -1)).sum(-2, dtype=_accumulation_dtype(z.dtype))
+    return _cast(pooled, z.dtype)
 
 
 def factor_pool(z: Tensor, factor: int) -> Tensor:
@@ -94,8 +104,8 @@ def factor_pool(z: Tensor, factor: int) -> Tensor:
     Shape: ``(*, d * k) -> (*, d)``.
     """
     # "... (d k) -> ... d" with a sum.
-    pooled = z.to(_accumulation_dtype(z.dtype)).unflatten(-1, (-1, factor)).sum(-1)
-    return pooled.to(z.dtype)
+    pooled = z.unflatten(-1, (-1, factor)).sum(-1, dtype=_accumulation_dtype(z.dtype))
+    return _cast(pooled, z.dtype)
 
 
 def chunk_sizes(dim: int, chunks: int) -> tuple[int, ...]:
@@ -136,15 +146,49 @@ def grouped_linear(x: Tensor, weight: Tensor, bias: Tensor | None = None) -> Ten
     Runs as one ``baddbmm`` with the chunk as the batch dimension; the result is a chunk-major tensor
     seen through a transposed view, which the elementwise ops that follow read as it is.
 
-    Shape: ``x (*, g, i)``, ``weight (g, o, i)``, ``bias (g, o)`` -> ``(*, g, o)``.
+    Shape: ``x (*, g, i)``, ``weight (g, i, o)`` (input-major), ``bias (g, o)`` -> ``(*, g, o)``.
     """
     leading, (groups, features) = x.shape[:-2], x.shape[-2:]
     rows = x.reshape(-1, groups, features).transpose(0, 1)  # (g, b, i)
-    if bias is None:
-        out = torch.bmm(rows, weight.transpose(1, 2))
-    else:
-        out = torch.baddbmm(bias.unsqueeze(1), rows, weight.transpose(1, 2))
+    out = torch.bmm(rows, weight) if bias is None else torch.baddbmm(bias.unsqueeze(1), rows, weight)
     return out.transpose(0, 1).reshape(*leading, groups, -1)
+
+
+def block_terms(
+    inputs: Sequence[Tensor],
+    weights: Sequence[Sequence[Tensor]],
+    biases: Sequence[Sequence[Tensor]],
+    groups: Sequence[tuple[int, int]],
+    rank: int,
+) -> list[Tensor]:
+    r"""BLOCK's chunk products: $z_c = \sum_r \prod_i (A^{(i)}_{c,r} x_{i,c} + a^{(i)}_{c,r})$.
+
+    One ``baddbmm`` per input and chunk size (the chunks are its batch), one product per input and one
+    rank sum per chunk size: a fixed handful of kernels however many chunks there are. Rank is the slow
+    index of each expansion, as in the reference.
+
+    Shape: ``inputs[i] (*_i, sum of sizes)`` with broadcastable leading dims; ``weights[i][g]
+    (count_g, size_g, rank * size_g)`` (input-major), ``biases[i][g] (count_g, rank * size_g)`` -> per
+    group ``(*, count_g, size_g)``.
+    """
+    out = []
+    offset = 0
+    # The chunk axis leads inside, so each input's leading dims are padded to a common rank to broadcast.
+    depth = max(x.dim() for x in inputs) - 1
+    for index, (count, size) in enumerate(groups):
+        product: Tensor | None = None
+        for x, weight, bias in zip(inputs, weights, biases):
+            leading = (1,) * (depth - x.dim() + 1) + tuple(x.shape[:-1])
+            chunk = x.narrow(-1, offset, count * size).reshape(-1, count, size).transpose(0, 1)  # (g, b, s)
+            expanded = torch.baddbmm(bias[index].unsqueeze(1), chunk, weight[index])
+            if len(leading) != 1:
+                expanded = expanded.reshape(count, *leading, rank * size)
+            product = expanded if product is None else product * expanded
+        assert product is not None
+        pooled = product.unflatten(-1, (rank, size)).sum(-2, dtype=_accumulation_dtype(product.dtype))
+        out.append(_cast(pooled, product.dtype).movedim(0, -2))
+        offset += count * size
+    return out
 
 
 def bilinear(x: Tensor, y: Tensor, weight: Tensor, bias: Tensor | None = None) -> Tensor:

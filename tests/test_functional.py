@@ -86,8 +86,9 @@ def test_factor_pool_sums_consecutive_features():
 
 
 def test_grouped_linear_against_a_loop():
-    x, weight, bias = torch.randn(2, 5, 3, 4), torch.randn(3, 6, 4), torch.randn(3, 6)
-    expected = torch.stack([x[..., g, :] @ weight[g].T + bias[g] for g in range(3)], dim=-2)
+    # Weights are input-major: (chunks, in, out).
+    x, weight, bias = torch.randn(2, 5, 3, 4), torch.randn(3, 4, 6), torch.randn(3, 6)
+    expected = torch.stack([x[..., g, :] @ weight[g] + bias[g] for g in range(3)], dim=-2)
     torch.testing.assert_close(F.grouped_linear(x, weight, bias), expected)
 
 

@@ -50,7 +50,9 @@ def normalize_and_output(fusion, chunks):
 
 def chunk_params(chunked):
     """Per chunk (in order) the ``(weight, bias)`` of a ChunkedLinear / ChunkedBilinear."""
-    return [(w[i], b[i]) for w, b in zip(chunked.weights, chunked.biases) for i in range(w.shape[0])]
+    # ChunkedLinear stores its weights input-major, (chunks, in, out): turned back to (out, in) here.
+    pairs = [(w[i], b[i]) for w, b in zip(chunked.weights, chunked.biases) for i in range(w.shape[0])]
+    return [(w.T if w.dim() == 2 else w, b) for w, b in pairs]
 
 
 def projection_matrices(fusion, n):
@@ -100,7 +102,7 @@ def test_block_with_one_chunk_is_mutan():
     with torch.no_grad():
         for i in range(2):
             mutan.projections.linears[i].load_state_dict(block.projections.linears[i].state_dict())
-            mutan.merges[i].weight.copy_(block.merges[i].weights[0][0])
+            mutan.merges[i].weight.copy_(block.merges[i].weights[0][0].T)
             mutan.merges[i].bias.copy_(block.merges[i].biases[0][0])
         mutan.linear_out.load_state_dict(block.linear_out.state_dict())
     inputs = inputs_for((4, 6), [(5,), (5,)])

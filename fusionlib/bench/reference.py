@@ -68,7 +68,7 @@ class ReferenceChunked(nn.Module):
         if isinstance(fusion, fusions.Block):
             self.rank = fusion.rank
             self.merges: Any = nn.ModuleList(
-                nn.ModuleList(copy_linear(w, b) for w, b in chunk_parameters(merge.weights, merge.biases))
+                nn.ModuleList(copy_linear(w.T, b) for w, b in chunk_parameters(merge.weights, merge.biases))
                 for merge in fusion.merges
             )
         else:

@@ -90,7 +90,8 @@ class Block(_ChunkedFusion):
 
     Attributes:
         projections.linears: ``nn.Linear(input_dims[i], mm_dim)`` (one if shared).
-        merges[i].weights[g]: ``(chunks of size s_g, rank * s_g, s_g)`` block factors, rank the slow index.
+        merges[i].weights[g]: ``(chunks of size s_g, s_g, rank * s_g)`` block factors (input-major),
+            rank the slow index of the output.
         linear_out: ``nn.Linear(mm_dim, output_dim)``.
 
     Examples:
@@ -144,8 +145,9 @@ class Block(_ChunkedFusion):
     def fusion_forward(self, *inputs: Tensor) -> Tensor:
         projected = self._project(inputs)
         merges = [self.merges[0]] * len(inputs) if self.shared else list(self.merges)
-        expanded = [merge(x) for merge, x in zip(merges, projected)]  # [input][group] (*, g, r * s)
-        groups = [F.rank_pool(F.hadamard(per_input), self.rank) for per_input in zip(*expanded)]
+        weights = [merge.weights for merge in merges]
+        biases = [merge.biases for merge in merges]
+        groups = F.block_terms(projected, weights, biases, merges[0].groups, self.rank)  # type: ignore[arg-type]
         return self._finish(groups)
 
     @classmethod
