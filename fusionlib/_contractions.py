@@ -21,14 +21,18 @@ TILE_BYTES = 1 << 21
 """Size of the intermediate of one batch tile (2 MiB: it stays in a core's L2 cache)."""
 
 
-def batch_tiles(batch: int, per_row_elements: int, element_size: int) -> list[tuple[int, int]]:
+def batch_tiles(
+    batch: int, per_row_elements: int, element_size: int, min_rows: int = 1
+) -> list[tuple[int, int]]:
     """Row ranges covering the batch, each small enough for its intermediate to fit ``TILE_BYTES``.
 
-    Under ``torch.compile`` and ``torch.export`` there is one tile, so a symbolic batch stays symbolic.
+    A tile has at least ``min_rows`` rows: every tile reads the whole weight, so tiles of fewer rows than
+    the weight's contracted dim would move more weight than intermediate through memory. Under
+    ``torch.compile`` and ``torch.export`` there is one tile, so a symbolic batch stays symbolic.
     """
     if torch.compiler.is_compiling():
         return [(0, batch)]
-    rows = max(1, TILE_BYTES // max(per_row_elements * element_size, 1))
+    rows = max(min_rows, TILE_BYTES // max(per_row_elements * element_size, 1))
     return [(start, min(start + rows, batch)) for start in range(0, batch, rows)]
 
 
@@ -49,7 +53,7 @@ class GroupedBilinear(torch.autograd.Function):
     def forward(x: Tensor, y: Tensor, weight: Tensor) -> Tensor:
         groups, out, left, _ = weight.shape
         outputs = []
-        for start, stop in batch_tiles(x.shape[0], groups * out * left, x.element_size()):
+        for start, stop in batch_tiles(x.shape[0], groups * out * left, x.element_size(), weight.shape[3]):
             partial = _project_right(y[start:stop], weight)  # (g, t, o, i)
             tile = torch.matmul(partial, x[start:stop].transpose(0, 1).unsqueeze(-1)).squeeze(-1)
             outputs.append(tile.transpose(0, 1))
@@ -67,7 +71,7 @@ class GroupedBilinear(torch.autograd.Function):
         flat_weight = weight.reshape(groups, out * left, right)
         grads_x, grads_y = [], []
         grad_w = None
-        for start, stop in batch_tiles(x.shape[0], groups * out * left, x.element_size()):
+        for start, stop in batch_tiles(x.shape[0], groups * out * left, x.element_size(), weight.shape[3]):
             g = grad[start:stop].transpose(0, 1)  # (g, t, o)
             xs, ys = x[start:stop].transpose(0, 1), y[start:stop].transpose(0, 1)
             if need_x:
@@ -91,5 +95,8 @@ def grouped_bilinear_contraction(x: Tensor, y: Tensor, weight: Tensor) -> Tensor
     groups, _, left, right = weight.shape
     x = x.expand(*leading, groups, left).reshape(-1, groups, left)
     y = y.expand(*leading, groups, right).reshape(-1, groups, right)
-    out = GroupedBilinear.apply(x, y, weight)
+    if torch.is_grad_enabled() and (x.requires_grad or y.requires_grad or weight.requires_grad):
+        out = GroupedBilinear.apply(x, y, weight)
+    else:  # nothing to save for backward: skip the autograd.Function machinery
+        out = GroupedBilinear.forward(x, y, weight)
     return out.reshape(*leading, groups, weight.shape[1])

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-from ._contractions import grouped_bilinear_contraction
+from ._contractions import TILE_BYTES, grouped_bilinear_contraction
 
 __all__ = [
     "bilinear",
@@ -94,8 +94,10 @@ def rank_pool(z: Tensor, rank: int) -> Tensor:
     Shape: ``(*, r * d) -> (*, d)``.
     """
     # "... (r d) -> ... d" with a sum; a view and a native sum, as this runs on every forward.
-    pooled = z.unflatten(-1, (rank, -1)).sum(-2, dtype=_accumulation_dtype(z.dtype))
-    return _cast(pooled, z.dtype)
+    parts = z.unflatten(-1, (rank, -1))
+    if z.dtype not in _LOW_PRECISION:
+        return parts.sum(-2)
+    return parts.sum(-2, dtype=torch.float32).to(z.dtype)
 
 
 def factor_pool(z: Tensor, factor: int) -> Tensor:
@@ -104,8 +106,10 @@ def factor_pool(z: Tensor, factor: int) -> Tensor:
     Shape: ``(*, d * k) -> (*, d)``.
     """
     # "... (d k) -> ... d" with a sum.
-    pooled = z.unflatten(-1, (-1, factor)).sum(-1, dtype=_accumulation_dtype(z.dtype))
-    return _cast(pooled, z.dtype)
+    parts = z.unflatten(-1, (-1, factor))
+    if z.dtype not in _LOW_PRECISION:
+        return parts.sum(-1)
+    return parts.sum(-1, dtype=torch.float32).to(z.dtype)
 
 
 def chunk_sizes(dim: int, chunks: int) -> tuple[int, ...]:
@@ -175,18 +179,37 @@ def block_terms(
     offset = 0
     # The chunk axis leads inside, so each input's leading dims are padded to a common rank to broadcast.
     depth = max(x.dim() for x in inputs) - 1
+    compiling = torch.compiler.is_compiling()  # one tile there, so a symbolic batch stays symbolic
+    rows = 1 if compiling else max(x.shape[:-1].numel() for x in inputs)
     for index, (count, size) in enumerate(groups):
-        product: Tensor | None = None
-        for x, weight, bias in zip(inputs, weights, biases):
-            leading = (1,) * (depth - x.dim() + 1) + tuple(x.shape[:-1])
-            chunk = x.narrow(-1, offset, count * size).reshape(-1, count, size).transpose(0, 1)  # (g, b, s)
-            expanded = torch.baddbmm(bias[index].unsqueeze(1), chunk, weight[index])
-            if len(leading) != 1:
-                expanded = expanded.reshape(count, *leading, rank * size)
-            product = expanded if product is None else product * expanded
-        assert product is not None
-        pooled = product.unflatten(-1, (rank, size)).sum(-2, dtype=_accumulation_dtype(product.dtype))
-        out.append(_cast(pooled, product.dtype).movedim(0, -2))
+        pooled = []
+        # At large batch the expansions of all chunks leave the cache: take a few chunks at a time.
+        step = (
+            count
+            if compiling
+            else max(1, TILE_BYTES // max(rows * rank * size * inputs[0].element_size(), 1))
+        )
+        for first in range(0, count, step):
+            taken = min(step, count - first)
+            product: Tensor | None = None
+            for x, weight, bias in zip(inputs, weights, biases):
+                leading = (1,) * (depth - x.dim() + 1) + tuple(x.shape[:-1])
+                chunk = (
+                    x.narrow(-1, offset + first * size, taken * size).reshape(-1, taken, size).transpose(0, 1)
+                )
+                factor_weight, factor_bias = weight[index], bias[index]
+                if taken != count:
+                    factor_weight, factor_bias = (
+                        factor_weight[first : first + taken],
+                        factor_bias[first : first + taken],
+                    )
+                expanded = torch.baddbmm(factor_bias.unsqueeze(1), chunk, factor_weight)  # (g, b, r * s)
+                if len(leading) != 1:
+                    expanded = expanded.reshape(taken, *leading, rank * size)
+                product = expanded if product is None else product * expanded
+            assert product is not None
+            pooled.append(rank_pool(product, rank))
+        out.append((pooled[0] if len(pooled) == 1 else torch.cat(pooled)).movedim(0, -2))
         offset += count * size
     return out
 

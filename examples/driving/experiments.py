@@ -66,7 +66,7 @@ def run_study(
                 )
                 probabilities = explainer_probabilities(explainer, test_features)
                 rows.append(row(config, seed, average_precisions(test_data.causes, probabilities), error))
-                log(f"{config.label:<28} seed {seed}: mAP {rows[-1]['map']:.2f}")
+                log(f"{config.label:<20} {config.layer:<7} seed {seed}: mAP {rows[-1]['map']:.2f}")
     else:
         for config in study.configs:
             for seed in study.seeds:
@@ -76,7 +76,8 @@ def run_study(
                 result = score(test_data, predict(trained.model, test_data))
                 rows.append(row(config, seed, result.get("ap"), result["driver_error_m"]))
                 log(
-                    f"{config.label:<28} seed {seed}: mAP {rows[-1]['map']:.2f}, driver error {result['driver_error_m']:.2f} m"
+                    f"{config.label:<20} {config.layer:<7} seed {seed}: mAP {rows[-1]['map']:.2f}, "
+                    f"driver error {result['driver_error_m']:.2f} m"
                 )
     log(f"{study.name}: {len(rows)} runs in {time.perf_counter() - started:.0f} s")
     return rows

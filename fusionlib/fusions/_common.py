@@ -69,7 +69,8 @@ class ProjectedFusion(Fusion):
         self.output_dropout = dropout(self.dropout_output)
 
     def _project(self, inputs: Sequence[Tensor]) -> list[Tensor]:
-        return [apply_layer(self.input_dropout, p) for p in self.projections(inputs)]
+        # .forward: the container itself has no hooks worth a module call per forward.
+        return [apply_layer(self.input_dropout, p) for p in self.projections.forward(inputs)]
 
     def _finish(self, fused: Tensor) -> Tensor:
         if self.normalize:

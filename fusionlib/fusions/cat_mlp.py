@@ -99,7 +99,7 @@ class ConcatMLP(Fusion):
 
     def fusion_forward(self, *inputs: Tensor) -> Tensor:
         hidden = self._first_layer(inputs)
-        for layer in self.linears[1:]:
+        for layer in itertools.islice(self.linears, 1, None):
             hidden = layer(
                 layers.apply_layer(self.hidden_dropout, layers.apply_layer(self.hidden_activation, hidden))
             )
