@@ -82,17 +82,25 @@ class Fusion(nn.Module):
                 f"{owner}: expected {len(self.input_dims)} inputs (input_dims={list(self.input_dims)}), "
                 f"got {len(inputs)}"
             )
+        # This runs on every call: one pass, and broadcast_shapes only when the leading dims differ.
+        first: tuple[int, ...] | None = None
+        same = True
         for index, (x, dim) in enumerate(zip(inputs, self.input_dims)):
             if not isinstance(x, Tensor):
                 raise TypeError(f"{owner}: input {index} must be a Tensor, got {type(x).__name__}")
-            if x.dim() == 0 or x.shape[-1] != dim:
+            shape = x.shape
+            if not shape or shape[-1] != dim:
                 raise ValueError(
                     f"{owner}: input {index} must have last dimension {dim} (input_dims[{index}]), "
-                    f"got shape {tuple(x.shape)}"
+                    f"got shape {tuple(shape)}"
                 )
+            if first is None:
+                first = shape[:-1]
+            elif same and shape[:-1] != first:
+                same = False
+        if same:
+            return
         leading = [x.shape[:-1] for x in inputs]
-        if all(shape == leading[0] for shape in leading[1:]):
-            return  # the usual case, and broadcast_shapes costs microseconds per call
         try:
             torch.broadcast_shapes(*leading)
         except RuntimeError:

@@ -77,13 +77,20 @@ class GroupedBilinear(torch.autograd.Function):
             if need_x:
                 partial = _project_right(y[start:stop], weight)  # recomputed, not stored
                 grads_x.append(torch.matmul(g.unsqueeze(-2), partial).squeeze(-2).transpose(0, 1))
+                del partial  # freed before the next intermediate of the same size is made
             if need_y or need_w:
                 outer = (g.unsqueeze(-1) * xs.unsqueeze(-2)).reshape(groups, stop - start, out * left)
                 if need_y:
                     grads_y.append(torch.matmul(outer, flat_weight).transpose(0, 1))
-                if need_w:
-                    tile_w = torch.matmul(outer.transpose(1, 2), ys)
-                    grad_w = tile_w if grad_w is None else grad_w + tile_w
+                if need_w and grad_w is None:
+                    grad_w = torch.matmul(outer.transpose(1, 2), ys)
+                elif need_w and torch.is_grad_enabled():  # double backward: stay out of place
+                    grad_w = torch.baddbmm(grad_w, outer.transpose(1, 2), ys)
+                elif need_w:
+                    grad_w.baddbmm_(
+                        outer.transpose(1, 2), ys
+                    )  # accumulate without a second weight-sized tensor
+                del outer
         grad_x = torch.cat(grads_x) if need_x else None
         grad_y = torch.cat(grads_y) if need_y else None
         return grad_x, grad_y, None if grad_w is None else grad_w.view_as(weight)

@@ -90,18 +90,49 @@ def step_function(module: nn.Module, inputs: list[torch.Tensor], case: Case) -> 
     return forward_backward
 
 
-def measure_module(module: nn.Module, case: Case, min_run_time: float) -> dict[str, Any]:
+def prepare(module: nn.Module, case: Case) -> tuple[Callable[[], Any], list[torch.Tensor]]:
     module.train(case.training)
     inputs = make_inputs(case, requires_grad=case.pass_name == "backward")
     step = step_function(module, inputs, case)
     step()  # warm-up: lazy initialisation, oneDNN primitive caches
+    return step, inputs
+
+
+def memory(module: nn.Module, step: Callable[[], Any], inputs: list[torch.Tensor]) -> dict[str, float]:
+    existing = [*module.parameters(), *module.buffers(), *inputs]
+    return {
+        "peak_mb": peak_step_memory(step, existing) / 2**20,
+        "saved_mb": saved_for_backward(lambda: module(*inputs), existing) / 2**20,
+    }
+
+
+def measure_module(module: nn.Module, case: Case, min_run_time: float) -> dict[str, Any]:
+    step, inputs = prepare(module, case)
     median, iqr = timed(step, case.threads, min_run_time)
     result: dict[str, Any] = {"median_ms": median * 1e3, "iqr_ms": iqr * 1e3}
     if case.pass_name == "backward":
-        existing = [*module.parameters(), *module.buffers(), *inputs]
-        result["peak_mb"] = peak_step_memory(step, existing) / 2**20
-        result["saved_mb"] = saved_for_backward(lambda: module(*inputs), existing) / 2**20
+        result.update(memory(module, step, inputs))
     return result
+
+
+def measure_side_by_side(
+    module: nn.Module, reference: nn.Module, case: Case, min_run_time: float, rounds: int = 3
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Time both formulations in alternating rounds and keep each one's median round, so that a drift
+    of the machine during the measurement (another job, the clock) falls on both alike."""
+    ours, theirs = prepare(module, case), prepare(reference, case)
+    results: list[list[tuple[float, float]]] = [[], []]
+    for _ in range(rounds):
+        for slot, (step, _) in enumerate((ours, theirs)):
+            results[slot].append(timed(step, case.threads, min_run_time / rounds))
+    rows = []
+    for slot, (built, (step, inputs)) in enumerate(((module, ours), (reference, theirs))):
+        median, iqr = sorted(results[slot])[rounds // 2]
+        row: dict[str, Any] = {"median_ms": median * 1e3, "iqr_ms": iqr * 1e3}
+        if case.pass_name == "backward":
+            row.update(memory(built, step, inputs))
+        rows.append(row)
+    return rows[0], rows[1]
 
 
 def outputs_agree(module: nn.Module, reference: nn.Module, case: Case) -> tuple[float, bool]:
@@ -139,14 +170,18 @@ def run_case(
         "parameters": count_parameters(module),
         "gflop": flops / 1e9,
     }
-    row.update(measure_module(module, case, min_run_time))
+    reference = reference_for(module) if compare_naive else None
+    naive: dict[str, Any] | None = None
+    if reference is None:
+        row.update(measure_module(module, case, min_run_time))
+    else:
+        error, agree = outputs_agree(module, reference, case)
+        measured, naive = measure_side_by_side(module, reference, case, min_run_time)
+        row.update(measured)
     row["gflops_per_s"] = flops / (row["median_ms"] / 1e3) / 1e9
     peak = peaks.get((case.dtype, case.threads))
     row["peak_fraction"] = row["gflops_per_s"] / peak if peak else None
-    reference = reference_for(module) if compare_naive else None
-    if reference is not None:
-        error, agree = outputs_agree(module, reference, case)
-        naive = measure_module(reference, case, min_run_time)
+    if naive is not None:
         row.update({f"naive_{key}": value for key, value in naive.items()})
         row["speedup"] = naive["median_ms"] / row["median_ms"]
         row["max_relative_difference"], row["outputs_match"] = error, agree
