@@ -82,14 +82,13 @@ class GroupedBilinear(torch.autograd.Function):
                 outer = (g.unsqueeze(-1) * xs.unsqueeze(-2)).reshape(groups, stop - start, out * left)
                 if need_y:
                     grads_y.append(torch.matmul(outer, flat_weight).transpose(0, 1))
-                if need_w and grad_w is None:
-                    grad_w = torch.matmul(outer.transpose(1, 2), ys)
-                elif need_w and torch.is_grad_enabled():  # double backward: stay out of place
-                    grad_w = torch.baddbmm(grad_w, outer.transpose(1, 2), ys)
-                elif need_w:
-                    grad_w.baddbmm_(
-                        outer.transpose(1, 2), ys
-                    )  # accumulate without a second weight-sized tensor
+                if need_w:
+                    if grad_w is None:
+                        grad_w = torch.matmul(outer.transpose(1, 2), ys)
+                    elif torch.is_grad_enabled():  # double backward: stay out of place
+                        grad_w = torch.baddbmm(grad_w, outer.transpose(1, 2), ys)
+                    else:  # accumulate without a second weight-sized tensor
+                        grad_w.baddbmm_(outer.transpose(1, 2), ys)
                 del outer
         grad_x = torch.cat(grads_x) if need_x else None
         grad_y = torch.cat(grads_y) if need_y else None
