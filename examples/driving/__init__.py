@@ -2,8 +2,10 @@
 
 Run ``python -m examples.driving`` (the main job) or ``python -m examples.driving --help``.
 
-Modules: :mod:`.scenario`, :mod:`.route`, :mod:`.render` and :mod:`.world` make the world;
+Modules: :mod:`.timeline`, :mod:`.episodes`, :mod:`.scenario`, :mod:`.route`, :mod:`.render` and
+:mod:`.world` make the world;
 :mod:`.dataset` cuts it into samples; :mod:`.backbone` and :mod:`.model` are the network;
 :mod:`.losses`, :mod:`.metrics` and :mod:`.training` train and score it; :mod:`.features` and
-:mod:`.experiments` run the paper's studies; :mod:`.explain` draws drives; :mod:`.cli` is the command line.
+:mod:`.experiments` run the paper's studies; :mod:`.explain` draws drives; :mod:`.cli` parses the command
+line and :mod:`.commands` runs it.
 """

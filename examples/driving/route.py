@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .labels import LEFT_BLINKER
-from .scenario import TURN_RADIUS
+from .timeline import TURN_RADIUS
 
 STEP = 0.25
 CROSS_ROAD_REACH = 45.0

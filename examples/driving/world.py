@@ -15,7 +15,8 @@ import numpy as np
 
 from .render import CAR_LENGTH, CAR_WIDTH, Appearance, Camera, Sprite, render_frame
 from .route import Route, build_route, road_segments
-from .scenario import DT, ScenarioRates, SceneObject, build_timeline
+from .scenario import build_timeline
+from .timeline import DT, ScenarioRates, SceneObject
 
 HORIZON_FRAMES = 6
 """Trajectory points on each side of the current one (2 s at 3 Hz)."""

@@ -1,0 +1,248 @@
+"""What each command of the driving example does (the parser is in :mod:`.cli`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+import fusionlib as fl
+
+from .config import Preset, get_preset
+from .dataset import DrivingData, describe, generate_split
+from .distributed import Process, barrier, init_process, shutdown
+from .experiments import (
+    Study,
+    fusion_study_configs,
+    layer_study_configs,
+    plot_layers,
+    plot_methods,
+    run_study,
+    summarize,
+    write_outputs,
+)
+from .explain import describe_frame, explanation_gif, explanation_strip
+from .labels import CAUSES
+from .metrics import FOREGROUND
+from .model import ModelConfig
+from .training import CHECKPOINT, RunConfig, load_model, predict, score, train
+
+
+def resolve_preset(args: argparse.Namespace, trained: Preset | None = None) -> Preset:
+    """The preset named by ``--preset`` (or the one a checkpoint was trained with) and the overrides."""
+    if trained is not None and args.preset is not None and args.preset != trained.name:
+        raise ValueError(f"the checkpoint was trained with preset {trained.name!r}, not {args.preset!r}")
+    preset = trained or get_preset(args.preset or "tiny")
+    changes: dict[str, Any] = {
+        "steps": args.steps,
+        "batch_size": args.batch_size,
+        "learning_rate": args.lr,
+        "train_drives": args.train_drives,
+        "val_drives": args.val_drives,
+        "test_drives": args.test_drives,
+        "drive_seconds": args.drive_seconds,
+    }
+    for name, value in changes.items():
+        if value is not None and value <= 0:
+            raise ValueError(f"--{name.replace('_', '-')} must be positive, got {value}")
+    if args.frame_size is not None:
+        if trained is not None:
+            raise ValueError(
+                f"--frame-size cannot change a trained model's frames ({trained.height}x{trained.width})"
+            )
+        changes["height"], changes["width"] = parse_frame_size(args.frame_size)
+    return preset.replace(**{name: value for name, value in changes.items() if value is not None})
+
+
+def parse_frame_size(text: str) -> tuple[int, int]:
+    try:
+        height, width = (int(part) for part in text.lower().replace("x", "x").split("x"))
+    except ValueError:
+        raise ValueError(f"--frame-size must look like HEIGHTxWIDTH (e.g. 36x64), got {text!r}") from None
+    return height, width
+
+
+def model_config(args: argparse.Namespace) -> ModelConfig:
+    return ModelConfig(
+        method=args.method, fusion=args.fusion, layer=args.layer, detach_trajectory=args.detach_trajectory
+    )
+
+
+def load_split(
+    preset: Preset, split: str, args: argparse.Namespace, process: Process | None = None
+) -> DrivingData:
+    drives = {"train": preset.train_drives, "val": preset.val_drives, "test": preset.test_drives}[split]
+    process = process or Process()
+    progress = not args.no_progress and process.is_main
+    # Under torchrun the main process renders and caches the split; the others read the cache.
+    if process.distributed and args.cache is not None and not process.is_main:
+        barrier(process)
+    data = generate_split(preset.world(), split, drives, preset.context, args.data_seed, args.cache, progress)
+    if process.distributed and args.cache is not None and process.is_main:
+        barrier(process)
+    return data
+
+
+def print_scores(result: dict[str, Any], title: str) -> None:
+    print(f"\n{title}")
+    if "ap" in result:
+        print(f"  {'cause':<22}{'AP':>8}{'chance':>9}")
+        for cause in FOREGROUND:
+            print(f"  {cause:<22}{result['ap'][cause]:>8.2f}{result['chance_ap'][cause]:>9.2f}")
+        print(f"  {'mAP':<22}{result['map']:>8.2f}{result['chance_map']:>9.2f}")
+    print(f"  driver error (mean L2 over the 6 future points): {result['driver_error_m']:.2f} m")
+
+
+def example_frames(data: DrivingData, count: int = 7) -> list[int]:
+    """The middle frame of one annotated span of each cause, and a background frame with a blinker on."""
+    chosen = []
+    for cause in range(1, len(CAUSES)):
+        frames = np.flatnonzero(data.causes == cause)
+        if len(frames):
+            chosen.append(int(frames[len(frames) // 2]))
+    blinking = np.flatnonzero((data.causes == 0) & (data.blinkers > 0))
+    if len(blinking):
+        chosen.append(int(blinking[len(blinking) // 2]))
+    return chosen[:count]
+
+
+def command_demo(args: argparse.Namespace) -> None:
+    started = time.perf_counter()
+    preset = resolve_preset(args)
+    run = RunConfig(preset=preset, model=model_config(args), seed=args.seed)
+    print(
+        f"BEEF on a synthetic driving world: {run.model.label} on {run.model.layer}, preset {preset.name!r}"
+    )
+    train_data, test_data = load_split(preset, "train", args), load_split(preset, "test", args)
+    print(describe(train_data, "train"))
+    print(describe(test_data, "test"))
+    print(f"data ready in {time.perf_counter() - started:.0f} s")
+    trained = train(run, train_data, args.out, resume=False, progress=not args.no_progress)
+    predictions = predict(trained.model, test_data, progress=not args.no_progress)
+    result = score(test_data, predictions)
+    print_scores(result, f"test drives ({result['frames']} frames)")
+    print("\nexplanations of a few test frames:")
+    for index in example_frames(test_data):
+        drive, frame = int(test_data.drive_index[index]), index - int(test_data.drive_start[index])
+        print(f"  drive {drive} frame {frame:>3}: {describe_frame(test_data, index, predictions)}")
+    result["seconds"] = time.perf_counter() - started
+    write_json(args.out / "results.json", {"config": run.to_dict(), "test": result})
+    print(f"\ndone in {result['seconds']:.0f} s; checkpoint and results in {args.out}")
+
+
+def command_train(args: argparse.Namespace) -> None:
+    process = init_process()
+    try:
+        if args.threads is None and process.distributed:
+            torch.set_num_threads(1)
+        preset = resolve_preset(args)
+        run = RunConfig(preset=preset, model=model_config(args), seed=args.seed)
+        data = load_split(preset, "train", args, process)
+        log = print if process.is_main else (lambda message: None)
+        log(describe(data, "train"))
+        trained = train(
+            run,
+            data,
+            args.out,
+            process=process,
+            resume=not args.no_resume,
+            checkpoint_every=args.checkpoint_every,
+            progress=not args.no_progress,
+            log=log,
+        )
+        if process.is_main:
+            validation = load_split(preset, "val", args)
+            result = score(validation, predict(trained.model, validation))
+            print_scores(result, f"validation drives ({result['frames']} frames)")
+            summary = {
+                "config": run.to_dict(),
+                "processes": process.world_size,
+                "final_losses": trained.losses[-1] if trained.losses else None,
+                "val": result,
+            }
+            write_json(args.out / "train.json", summary)
+            print(f"checkpoint: {args.out / CHECKPOINT}")
+    finally:
+        shutdown(process)
+
+
+def checkpoint_path(args: argparse.Namespace) -> Path:
+    return args.checkpoint if args.checkpoint is not None else args.out / CHECKPOINT
+
+
+def command_evaluate(args: argparse.Namespace) -> None:
+    run, model = load_model(checkpoint_path(args))
+    preset = resolve_preset(args, run.preset)
+    data = load_split(preset, args.split, args)
+    result = score(data, predict(model, data, progress=not args.no_progress))
+    print_scores(result, f"{run.model.label}, {args.split} drives ({result['frames']} frames)")
+    write_json(args.out / f"evaluate-{args.split}.json", {"config": run.to_dict(), args.split: result})
+
+
+def command_study(args: argparse.Namespace) -> None:
+    preset = resolve_preset(args)
+    base = RunConfig(preset=preset, model=model_config(args), seed=args.seed)
+    if args.seeds < 1:
+        raise ValueError(f"--seeds must be at least 1, got {args.seeds}")
+    seeds = [args.seed + offset for offset in range(args.seeds)]
+    if args.command == "compare":
+        fusions = args.fusions or fl.list_fusions()
+        for fusion in fusions:
+            fl.get_fusion_class(fusion)
+        configs = fusion_study_configs(fusions, args.layer)
+    else:
+        configs = [*layer_study_configs(args.fusion), ModelConfig(method="multihead")]
+    study = Study(args.command, configs, seeds, args.frozen_backbone, args.explainer_steps)
+    train_data, test_data = load_split(preset, "train", args), load_split(preset, "test", args)
+    started = time.perf_counter()
+    rows = run_study(study, base, train_data, test_data, progress=not args.no_progress)
+    seconds = time.perf_counter() - started
+    mode = "frozen backbone" if args.frozen_backbone else "joint training"
+    note = (
+        f"{args.command}: preset {preset.name!r}, {mode}, {len(seeds)} seeds, {preset.steps} steps"
+        f"{f' (+{args.explainer_steps} per explainer)' if args.frozen_backbone else ''}, "
+        f"{len(test_data)} test frames; {seconds:.0f} s"
+    )
+    title = f"{args.command} ({mode}, {len(seeds)} seeds)"
+    if args.command == "compare":
+        table = write_outputs(rows, args.out, "compare", note=note)
+        plot_methods(summarize(rows), args.out / "compare.png", title)
+    else:
+        layer_rows = [values for values in rows if values["method"] != "multihead"]
+        table = write_outputs(layer_rows, args.out, "layers", key="layer", note=note)
+        baseline = summarize([values for values in rows if values["method"] == "multihead"])
+        plot_layers(
+            summarize(layer_rows, "layer"),
+            baseline[0]["map"] if baseline else None,
+            args.out / "layers.png",
+            title,
+        )
+    print(f"\n{note}\n\n{table}\n\nwritten to {args.out}")
+
+
+def command_explain(args: argparse.Namespace) -> None:
+    run, model = load_model(checkpoint_path(args))
+    preset = resolve_preset(args, run.preset)
+    data = load_split(preset, "test", args)
+    indices = data.drive(args.drive)
+    if not 0 <= args.start < len(indices):
+        raise ValueError(f"--start must be in [0, {len(indices)}) for drive {args.drive}, got {args.start}")
+    span = indices[args.start :: 1 if args.gif else args.stride][: args.frames]
+    predictions = predict(model, data)
+    args.out.mkdir(parents=True, exist_ok=True)
+    name = f"explain-drive{args.drive}-frame{args.start}"
+    path = args.out / (f"{name}.gif" if args.gif else f"{name}.png")
+    (explanation_gif if args.gif else explanation_strip)(data, span, predictions, path)
+    for index in span:
+        print(f"  frame {index - indices[0]:>3}: {describe_frame(data, int(index), predictions)}")
+    print(f"written to {path}")
+
+
+def write_json(path: Path, values: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(values, indent=2, default=float))
