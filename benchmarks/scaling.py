@@ -3,7 +3,7 @@
 Each study is one ``fusionlib.bench`` run (fusionlib and, with ``--compare-naive``, the reference
 formulation side by side), written as JSON, CSV, a Markdown table and plots into ``--out``.
 
-    python benchmarks/scaling.py --out docs/benchmarks/scaling      # about 5 minutes on 2 cores
+    python benchmarks/scaling.py --out docs/benchmarks/scaling      # about 1.5 minutes on 2 cores
 """
 
 from __future__ import annotations
