@@ -9,19 +9,10 @@ from __future__ import annotations
 
 from typing import Any
 
-SETTINGS: dict[str, dict[str, Any]] = {
-    "bilinear": {},
-    "block": {"mm_dim": 256, "chunks": 5, "rank": 5, "pos_norm": "after_cat"},
-    "block_tucker": {"mm_dim": 256, "chunks": 5},
-    "mutan": {"mm_dim": 256, "rank": 5},
-    "tucker": {"mm_dim": 64},
-    "mlb": {"mm_dim": 256},
-    "mfb": {"mm_dim": 256, "factor": 5},
-    "mfh": {"mm_dim": 256, "factor": 5},
-    "mcb": {"mm_dim": 1024},
-    "linear_sum": {"mm_dim": 256},
-    "cat_mlp": {"dimensions": (256, 256)},
-}
+from fusionlib.bench.presets import PRESETS
+
+# fusionlib.bench's "beef" preset, with a 64-wide Tucker core (its 256-wide one has 16.8 M weights).
+SETTINGS: dict[str, dict[str, Any]] = {**PRESETS["beef"].settings, "tucker": {"mm_dim": 64}}
 
 
 def settings_for(name: str) -> dict[str, Any]:

@@ -229,15 +229,13 @@ def bilinear(x: Tensor, y: Tensor, weight: Tensor, bias: Tensor | None = None) -
 def grouped_bilinear(x: Tensor, y: Tensor, weight: Tensor, bias: Tensor | None = None) -> Tensor:
     r"""One full bilinear core per chunk: $z_{g,o} = x_g^\top W_{g,o}\, y_g + b_{g,o}$.
 
-    The larger input is contracted first; the intermediate is recomputed in backward rather than stored,
-    so training keeps only the inputs (see :mod:`fusionlib._contractions`).
+    ``y`` is contracted first, with the weight as it is stored (contracting ``x`` first would copy the
+    whole weight on every call to transpose it); the intermediate is tiled over the batch and recomputed
+    in backward rather than stored, so training keeps only the inputs (see :mod:`fusionlib._contractions`).
 
     Shape: ``x (*, g, i)``, ``y (*, g, j)``, ``weight (g, o, i, j)``, ``bias (g, o)`` -> ``(*, g, o)``.
     """
-    if weight.shape[2] > weight.shape[3]:
-        out = grouped_bilinear_contraction(y, x, weight.transpose(2, 3))
-    else:
-        out = grouped_bilinear_contraction(x, y, weight)
+    out = grouped_bilinear_contraction(x, y, weight)
     return out if bias is None else out + bias
 
 
