@@ -50,13 +50,22 @@ def markdown(report: Report, title: str) -> str:
 
 
 def sweep(
-    name: str, values: list[Any], fusions: list[str], base: dict[str, Any], batch: int, min_run_time: float
+    name: str,
+    values: list[Any],
+    fusions: list[str],
+    base: dict[str, Any],
+    batch: int,
+    min_run_time: float,
+    *,
+    compare_naive: bool = True,
+    passes: tuple[str, ...] = ("forward", "backward"),
 ) -> Report:
+    """One run per value of hyperparameter ``name`` at the BEEF sizes, rows tagged with the value."""
     report = None
     for value in values:
         part = run_benchmark(
             fusions, preset=None, input_dims=(26, 256), output_dim=7, batches=[batch], hyperparameters={**base, name: value},
-            compare_naive=True, min_run_time=min_run_time, measure_peak=False, progress=False,
+            passes=list(passes), compare_naive=compare_naive, min_run_time=min_run_time, measure_peak=False, progress=False,
         )  # fmt: skip
         for row in part.rows:
             row["sweep"], row["sweep_value"] = name, value

@@ -22,8 +22,8 @@ class Fusion(nn.Module):
     A fusion maps ``n`` inputs ``x_i`` of shape ``(*, input_dims[i])`` to ``(*, output_dim)``,
     broadcasting the leading dims by torch's rules. Subclasses declare their hyperparameters as
     keyword-only constructor arguments, pass them to ``super().__init__`` (which validates them with
-    :meth:`check_hyperparameters` and stores each as an attribute of the same name), and implement
-    :meth:`fusion_forward` on inputs that have already been checked.
+    `check_hyperparameters` and stores each as an attribute of the same name), and implement
+    `fusion_forward` on inputs that have already been checked.
 
     Attributes:
         input_dims: the last dimension of each input, a tuple of ints.
@@ -115,7 +115,7 @@ class Fusion(nn.Module):
         return self.fusion_forward(*inputs)
 
     def fusion_forward(self, *inputs: Tensor) -> Tensor:
-        """The fusion itself, on inputs that :meth:`check_inputs` accepted. Subclasses implement it."""
+        """The fusion itself, on inputs that `check_inputs` accepted. Subclasses implement it."""
         raise NotImplementedError(f"{type(self).__name__} must implement fusion_forward")
 
     # ---------------------------------------------------------------------------- torch conventions

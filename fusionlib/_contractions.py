@@ -96,7 +96,7 @@ class GroupedBilinear(torch.autograd.Function):
 
 
 def grouped_bilinear_contraction(x: Tensor, y: Tensor, weight: Tensor) -> Tensor:
-    """:class:`GroupedBilinear` on inputs with any broadcastable leading dims ``(*, g, i)``, ``(*, g, j)``."""
+    """`GroupedBilinear` on inputs with any broadcastable leading dims ``(*, g, i)``, ``(*, g, j)``."""
     leading = torch.broadcast_shapes(x.shape[:-2], y.shape[:-2])
     groups, _, left, right = weight.shape
     x = x.expand(*leading, groups, left).reshape(-1, groups, left)

@@ -26,7 +26,7 @@ def normalize_name(name: str) -> str:
 def register(name: str, *, aliases: Iterable[str] = ()) -> Callable[[ModuleType], ModuleType]:
     """Class decorator adding a fusion to the registry under ``name`` and ``aliases``.
 
-    Names are normalised (:func:`normalize_name`) before the duplicate check, so ``"My-Fusion"`` and
+    Names are normalised (`normalize_name`) before the duplicate check, so ``"My-Fusion"`` and
     ``"my_fusion"`` collide. A duplicate raises ``ValueError``.
     """
     canonical = normalize_name(name)

@@ -231,7 +231,7 @@ def grouped_bilinear(x: Tensor, y: Tensor, weight: Tensor, bias: Tensor | None =
 
     ``y`` is contracted first, with the weight as it is stored (contracting ``x`` first would copy the
     whole weight on every call to transpose it); the intermediate is tiled over the batch and recomputed
-    in backward rather than stored, so training keeps only the inputs (see :mod:`fusionlib._contractions`).
+    in backward rather than stored, so training keeps only the inputs (see `fusionlib._contractions`).
 
     Shape: ``x (*, g, i)``, ``y (*, g, j)``, ``weight (g, o, i, j)``, ``bias (g, o)`` -> ``(*, g, o)``.
     """
@@ -263,7 +263,7 @@ def circular_convolution(sketches: Sequence[Tensor]) -> Tensor:
 
 
 def split_last(x: Tensor, groups: Sequence[tuple[int, int]]) -> list[Tensor]:
-    """Split the last dim into the chunk groups of :func:`size_groups`, each viewed ``(*, g, s)``."""
+    """Split the last dim into the chunk groups of `size_groups`, each viewed ``(*, g, s)``."""
     widths = [count * size for count, size in groups]
     parts = torch.split(x, widths, dim=-1) if len(widths) > 1 else (x,)
     # "... (g s) -> ... g s" for each part.
@@ -271,6 +271,6 @@ def split_last(x: Tensor, groups: Sequence[tuple[int, int]]) -> list[Tensor]:
 
 
 def merge_last(parts: Sequence[Tensor]) -> Tensor:
-    """Inverse of :func:`split_last`: flatten each ``(*, g, s)`` and concatenate on the last dim."""
+    """Inverse of `split_last`: flatten each ``(*, g, s)`` and concatenate on the last dim."""
     flat = [part.flatten(-2) for part in parts]  # "... g s -> ... (g s)"
     return flat[0] if len(flat) == 1 else torch.cat(flat, dim=-1)

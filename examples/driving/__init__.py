@@ -2,10 +2,10 @@
 
 Run ``python -m examples.driving`` (the main job) or ``python -m examples.driving --help``.
 
-Modules: :mod:`.timeline`, :mod:`.episodes`, :mod:`.scenario`, :mod:`.route`, :mod:`.render` and
-:mod:`.world` make the world;
-:mod:`.dataset` cuts it into samples; :mod:`.backbone` and :mod:`.model` are the network;
-:mod:`.losses`, :mod:`.metrics` and :mod:`.training` train and score it; :mod:`.features` and
-:mod:`.experiments` run the paper's studies; :mod:`.explain` draws drives; :mod:`.cli` parses the command
-line and :mod:`.commands` runs it.
+Modules: `.timeline`, `.episodes`, `.scenario`, `.route`, `.render` and
+`.world` make the world;
+`.dataset` cuts it into samples; `.backbone` and `.model` are the network;
+`.losses`, `.metrics` and `.training` train and score it; `.features` and
+`.experiments` run the paper's studies; `.explain` draws drives; `.cli` parses the command
+line and `.commands` runs it.
 """

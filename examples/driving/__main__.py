@@ -1,4 +1,4 @@
-"""``python -m examples.driving``: see :mod:`examples.driving.cli`."""
+"""``python -m examples.driving``: see `examples.driving.cli`."""
 
 import sys
 

@@ -29,7 +29,7 @@ def save_checkpoint(path: Path, *, config: dict[str, Any], step: int, state: dic
 
 
 def load_checkpoint(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Return ``(config, contents)``; raise :class:`CheckpointError` naming the file and the reason."""
+    """Return ``(config, contents)``; raise `CheckpointError` naming the file and the reason."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} does not exist")

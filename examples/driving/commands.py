@@ -1,4 +1,4 @@
-"""What each command of the driving example does (the parser is in :mod:`.cli`)."""
+"""What each command of the driving example does (the parser is in `.cli`)."""
 
 from __future__ import annotations
 

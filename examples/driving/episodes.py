@@ -1,6 +1,6 @@
 """The episodes of a drive: each appends the ego's reaction to the timeline and places its causes.
 
-See :mod:`.scenario` for how they make a drive.
+See `.scenario` for how they make a drive.
 """
 
 from __future__ import annotations

@@ -89,7 +89,7 @@ class Driver(nn.Module):
 
 
 class Explainer(nn.Module):
-    """Maps the driver's outputs (a dict as :class:`Driver` returns) to cause logits ``(b, 7)``."""
+    """Maps the driver's outputs (a dict as `Driver` returns) to cause logits ``(b, 7)``."""
 
     def forward(self, outputs: dict[str, torch.Tensor]) -> torch.Tensor:
         raise NotImplementedError

@@ -1,7 +1,7 @@
 """The synthetic driving world: whole drives rendered from a front camera, with HDD-style labels.
 
-A drive is scripted (:mod:`.scenario`), laid on a route (:mod:`.route`), driven by the ego at 30 Hz and
-filmed at 3 Hz like HDD (:mod:`.render`). Per frame it records what HDD records: the cause label, the
+A drive is scripted (`.scenario`), laid on a route (`.route`), driven by the ego at 30 Hz and
+filmed at 3 Hz like HDD (`.render`). Per frame it records what HDD records: the cause label, the
 blinker state and the ego trajectory as 13 points — 6 past, the current one, 6 future (±2 s) — in
 metres in the ego frame at that frame: ``y`` forward, ``x`` lateral, positive to the left (HDD's
 convention), so point 6 is always ``(0, 0)``.

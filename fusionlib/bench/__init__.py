@@ -1,12 +1,14 @@
 """Microbenchmarks of fusion cost on CPU: parameters, FLOPs, latency, memory, side by side.
 
-Run ``python -m fusionlib.bench --help`` (or the ``fusionlib-bench`` script), or from Python:
+Run ``python -m fusionlib.bench --help`` (or the ``fusionlib-bench`` script), or call
+``run_benchmark`` from Python.
 
->>> from fusionlib.bench import run_benchmark
->>> report = run_benchmark(["mlb"], preset="beef", batches=[2], passes=["forward"], min_run_time=0.01,
-...                        measure_peak=False, progress=False)
->>> report.rows[0]["fusion"], report.rows[0]["parameters"]
-('mlb', 74503)
+Examples:
+    >>> from fusionlib.bench import run_benchmark
+    >>> report = run_benchmark(["mlb"], preset="beef", batches=[2], passes=["forward"], min_run_time=0.01,
+    ...                        measure_peak=False, progress=False)
+    >>> report.rows[0]["fusion"], report.rows[0]["parameters"]
+    ('mlb', 74503)
 """
 
 from __future__ import annotations
@@ -56,7 +58,10 @@ def run_benchmark(
     Args:
         fusions: registered names (default: all).
         preset: ``"beef"``, ``"vqa"`` or None (then ``input_dims``/``output_dim``/``hyperparameters``).
-        batches, dtypes, passes, threads: the grid (``passes``: ``"forward"``, ``"backward"`` = both).
+        batches: batch sizes.
+        dtypes: ``"float32"``, ``"bfloat16"``, ``"float64"``.
+        passes: ``"forward"``, and ``"backward"`` for forward + backward.
+        threads: thread counts (``torch.set_num_threads``).
         mode: ``"inference"`` (eval + inference mode), ``"training"``, or ``"auto"`` (inference for a
             forward pass, training for forward + backward).
         compare_naive: also time the reference formulation and check it gives the same output.

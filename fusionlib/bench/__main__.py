@@ -1,4 +1,4 @@
-"""``python -m fusionlib.bench``: see :mod:`fusionlib.bench.cli`."""
+"""``python -m fusionlib.bench``: see `fusionlib.bench.cli`."""
 
 import sys
 

@@ -1,6 +1,6 @@
 """Activation memory of a training step on CPU, where torch keeps no allocator statistics.
 
-:class:`MemoryTracker` is a dispatch mode that sees every tensor an operator returns, counts the bytes
+`MemoryTracker` is a dispatch mode that sees every tensor an operator returns, counts the bytes
 of each new storage while some tensor still holds it, and keeps the peak. Tensors that existed before
 (parameters, inputs) are not counted, so the peak is what the step itself allocates: activations,
 temporaries, saved-for-backward tensors and gradients.

@@ -1,7 +1,7 @@
 r"""BLOCK and BlockTucker: bilinear fusions whose core is block-superdiagonal (Ben-Younes et al., 2019).
 
 Axis legend: ``*`` broadcast leading dims, ``g`` chunks of one size, ``s`` chunk size, ``r`` rank.
-The ``mm_dim`` projected features are split into ``chunks`` chunks (:func:`fusionlib.functional.chunk_sizes`);
+The ``mm_dim`` projected features are split into ``chunks`` chunks (`fusionlib.functional.chunk_sizes`);
 chunk ``c`` has its own core $\mathcal{D}_c$ and the cores sit on the diagonal of the full core.
 All chunks of one size run in one batched contraction: there is no Python loop over chunks.
 """

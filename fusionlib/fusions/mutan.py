@@ -29,7 +29,7 @@ class Mutan(ProjectedFusion):
     z = \sum_{r=1}^{R} \prod_{i=1}^{n} \big(A^{(i)}_r \tilde x_i + a^{(i)}_r\big),\qquad
     y = W_o\,\mathrm{norm}(z) + b_o$$
 
-    Equal to :class:`Block` with one chunk and no normalisation. With more than two inputs every rank
+    Equal to `Block` with one chunk and no normalisation. With more than two inputs every rank
     term is the product of ``n`` projections. From "MUTAN: Multimodal Tucker Fusion for Visual Question
     Answering" (ICCV 2017).
 

@@ -3,13 +3,13 @@
 Those code bases build a fusion from an options dict, ``{'type': 'block', 'input_dims': [...],
 'output_dim': ..., 'mm_dim': ..., ...}``, with their own defaults (MLB, MFB, MFH, LinearSum and MCB
 apply a ReLU to their output unless ``activ_output`` says otherwise; fusionlib does not by default).
-:func:`from_reference` reads such a dict with those defaults, builds the fusionlib fusion that
-computes the same function and loads the reference state dict into it; :func:`to_reference` goes the
+`from_reference` reads such a dict with those defaults, builds the fusionlib fusion that
+computes the same function and loads the reference state dict into it; `to_reference` goes the
 other way. Every mismatch (a missing or unexpected key, a wrong shape, an option fusionlib cannot
-reproduce) raises :class:`InteropError` naming it, before anything is loaded.
+reproduce) raises `InteropError` naming it, before anything is loaded.
 
 ``source`` picks the code base: ``"block"`` (block.bootstrap.pytorch, the default), ``"mmf"`` or
-``"configilm"``; where they differ, see :mod:`fusionlib.interop.dialects`. ``prefix`` addresses a
+``"configilm"``; where they differ, see `fusionlib.interop.dialects`. ``prefix`` addresses a
 fusion inside a whole model's state dict (``"fusion."``); the other entries pass through unchanged.
 
 Examples:
@@ -99,7 +99,8 @@ def from_reference(
         source: ``"block"``, ``"mmf"`` or ``"configilm"``.
         prefix: take the fusion's entries from under this prefix of a whole model's state dict and
             ignore the rest.
-        device, dtype: where and in what dtype to build the fusion (the weights are copied in).
+        device: where to build the fusion (the weights are copied in).
+        dtype: the fusion's floating-point dtype (the weights are cast to it).
 
     Returns:
         The fusion; in eval mode it computes the reference fusion's outputs (up to float rounding).

@@ -1,4 +1,4 @@
-"""The one error type of :mod:`fusionlib.interop`."""
+"""The one error type of `fusionlib.interop`."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """Where each weight lives in the reference state dict and in fusionlib's, and how one becomes the other.
 
-A :class:`Rule` ties some reference keys to some fusionlib keys with a pair of inverse maps. The layouts
+A `Rule` ties some reference keys to some fusionlib keys with a pair of inverse maps. The layouts
 differ in three ways:
 
 - the reference keeps one ``nn.Linear`` per chunk (``merge_linears0.{c}``) or one ``nn.Bilinear`` per

@@ -1,8 +1,8 @@
 """Reference options dicts to fusionlib hyperparameters and back.
 
-A :class:`ReferenceSpec` holds both sides of one fusion: the reference options (every one resolved with
+A `ReferenceSpec` holds both sides of one fusion: the reference options (every one resolved with
 its dialect's default) and the fusionlib fusion that computes the same function. Options that the
-reference accepts but fusionlib cannot reproduce, or the reverse, raise :class:`InteropError` naming
+reference accepts but fusionlib cannot reproduce, or the reverse, raise `InteropError` naming
 the option.
 """
 

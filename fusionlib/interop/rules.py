@@ -1,6 +1,6 @@
 """Rules: which reference keys become which fusionlib keys, with the two inverse maps.
 
-The building blocks of :mod:`fusionlib.interop.layouts`: plain copies, ``nn.Linear`` pairs, per-chunk
+The building blocks of `fusionlib.interop.layouts`: plain copies, ``nn.Linear`` pairs, per-chunk
 tensors stacked on a new axis, modules the reference registers under two names, and keys to drop.
 """
 

@@ -277,7 +277,7 @@ def assert_fusion_contract(factory: Factory, *, skip: Sequence[str] = ()) -> Non
     Args:
         factory: a callable returning a new fusion; it must accept ``device=`` and ``dtype=`` keywords
             (``functools.partial(MyFusion, (16, 8), 4)`` or a lambda taking ``**kwargs``).
-        skip: names of checks to leave out (keys of :data:`CHECKS`), for a fusion that cannot support one.
+        skip: names of checks to leave out (keys of `CHECKS`), for a fusion that cannot support one.
 
     Raises:
         AssertionError: naming the first check that failed and why.

@@ -1,16 +1,18 @@
 """Hypothesis strategies for fusion configurations and matching inputs.
 
-A property test of a model that embeds a fusion takes a few lines::
+A property test of a model that embeds a fusion takes a few lines:
 
-    from hypothesis import given, strategies as st
-    from fusionlib.testing import fusion_configs, fusion_inputs
-    import fusionlib as fl
+```python
+from hypothesis import given, strategies as st
+from fusionlib.testing import fusion_configs, fusion_inputs
+import fusionlib as fl
 
-    @given(st.data(), fusion_configs(names=["block", "mlb"]))
-    def test_output_shape(data, config):
-        fusion = fl.create(**config).eval()
-        inputs = data.draw(fusion_inputs(fusion))
-        assert fusion(*inputs).shape[-1] == config["output_dim"]
+@given(st.data(), fusion_configs(names=["block", "mlb"]))
+def test_output_shape(data, config):
+    fusion = fl.create(**config).eval()
+    inputs = data.draw(fusion_inputs(fusion))
+    assert fusion(*inputs).shape[-1] == config["output_dim"]
+```
 """
 
 from __future__ import annotations
@@ -175,7 +177,7 @@ def fusion_configs(
 
 
 def fusions(**config_options: Any) -> st.SearchStrategy[nn.Module]:
-    """Fusions built from :func:`fusion_configs` (same options)."""
+    """Fusions built from `fusion_configs` (same options)."""
     return fusion_configs(**config_options).map(lambda config: create(**config))
 
 

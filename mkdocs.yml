@@ -1,0 +1,95 @@
+site_name: fusionlib
+site_description: Multimodal fusion layers for PyTorch behind one interface
+repo_name: torch-fusionlib
+docs_dir: docs
+strict: true
+# Tables that benchmarks/choosing.py writes, included into choosing.md as snippets, not pages of their own.
+exclude_docs: |
+  choosing/*.md
+
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - navigation.top
+    - content.code.copy
+    - toc.follow
+  palette:
+    - scheme: default
+      toggle:
+        icon: material/weather-night
+        name: Dark mode
+    - scheme: slate
+      toggle:
+        icon: material/weather-sunny
+        name: Light mode
+
+nav:
+  - Home: index.md
+  - Getting started: getting-started.md
+  - Choosing a fusion: choosing.md
+  - The fusions:
+      - Bilinear: fusions/bilinear.md
+      - BLOCK: fusions/block.md
+      - BlockTucker: fusions/block_tucker.md
+      - MUTAN: fusions/mutan.md
+      - Tucker: fusions/tucker.md
+      - MLB: fusions/mlb.md
+      - MFB: fusions/mfb.md
+      - MFH: fusions/mfh.md
+      - MCB: fusions/mcb.md
+      - LinearSum: fusions/linear_sum.md
+      - Cat+MLP: fusions/cat_mlp.md
+  - Testing kit: testing.md
+  - Export and deployment: export.md
+  - Migration from block.bootstrap / MMF / ConfigILM: migration.md
+  - The BEEF driving example: driving.md
+  - Benchmarks:
+      - Benchmarks: benchmarks.md
+      - Scaling studies: benchmarks/scaling.md
+  - API reference:
+      - fusionlib: api/fusionlib.md
+      - fusionlib.functional: api/functional.md
+      - fusionlib.testing: api/testing.md
+      - fusionlib.interop: api/interop.md
+      - fusionlib.bench: api/bench.md
+
+markdown_extensions:
+  - admonition
+  - attr_list
+  - md_in_html
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.arithmatex:
+      generic: true
+  - pymdownx.details
+  - pymdownx.highlight
+  - pymdownx.inlinehilite
+  - pymdownx.superfences
+  - pymdownx.snippets:
+      base_path: [docs]
+      check_paths: true
+
+extra_javascript:
+  - javascripts/mathjax.js
+  - https://cdn.jsdelivr.net/npm/mathjax@3/es5/tex-mml-chtml.js
+
+plugins:
+  - search
+  - mkdocstrings:
+      default_handler: python
+      handlers:
+        python:
+          paths: [.]
+          options:
+            docstring_style: google
+            show_source: false
+            show_root_heading: true
+            show_root_full_path: false
+            members_order: source
+            merge_init_into_class: true
+            separate_signature: true
+            show_signature_annotations: true
+            filters: ["!^_"]
+            heading_level: 2
