@@ -1,8 +1,9 @@
 """Command line of the driving example: ``python -m examples.driving [COMMAND] [OPTIONS]``.
 
 Commands: ``demo`` (the default: data, BEEF with BLOCK, test metrics and explanations), ``train``,
-``evaluate``, ``compare`` (the paper's fusion table), ``layers`` (the layer study) and ``explain``
-(a test drive as a picture strip or GIF). ``train`` runs on several processes under ``torchrun``.
+``evaluate``, ``compare`` (the paper's fusion table), ``layers`` (the layer study), ``explain``
+(a test drive as a picture strip or GIF) and ``caption`` (natural-language explanations: ``caption
+train``, ``evaluate``, ``compare``, ``samples``). ``train`` runs on several processes under ``torchrun``.
 """
 
 from __future__ import annotations
@@ -15,12 +16,16 @@ from pathlib import Path
 import torch
 
 from .backbone import LAYER_NAMES
+from .captions.cli import add_caption_parser
+from .captions.commands import command_caption
 from .checkpoint import CheckpointError
 from .commands import command_demo, command_evaluate, command_explain, command_study, command_train
 from .config import PRESETS
+from .datasets import add_data_options
+from .datasets.errors import DatasetError
 from .model import METHODS
 
-COMMANDS = ("demo", "train", "evaluate", "compare", "layers", "explain")
+COMMANDS = ("demo", "train", "evaluate", "compare", "layers", "explain", "caption")
 
 
 def common_options() -> argparse.ArgumentParser:
@@ -49,6 +54,9 @@ def common_options() -> argparse.ArgumentParser:
     )
     model.add_argument("--detach-trajectory", action="store_true", help="stop the explanation loss at m_t")
     data = parser.add_argument_group("data")
+    add_data_options(
+        data, "the rendered world, or HDD read from --data-dir (BDD-X is for the caption commands)"
+    )
     data.add_argument("--data-seed", type=int, default=0, help="seed of the generated drives")
     data.add_argument("--train-drives", type=int, help="drives in the train split (default: the preset's)")
     data.add_argument("--val-drives", type=int, help="drives in the validation split")
@@ -91,6 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
     explain.add_argument(
         "--gif", action="store_true", help="an animated GIF of every frame instead of a strip"
     )
+    add_caption_parser(commands)
     return parser
 
 
@@ -101,6 +110,7 @@ HANDLERS = {
     "compare": command_study,
     "layers": command_study,
     "explain": command_explain,
+    "caption": command_caption,
 }
 
 
@@ -113,7 +123,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         torch.set_num_threads(args.threads)
     try:
         HANDLERS[args.command](args)
-    except (ValueError, CheckpointError) as error:
+    except (ValueError, CheckpointError, DatasetError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     return 0

@@ -76,6 +76,16 @@ def model_config(args: argparse.Namespace) -> ModelConfig:
 def load_split(
     preset: Preset, split: str, args: argparse.Namespace, process: Process | None = None
 ) -> DrivingData:
+    if args.data == "bddx":
+        raise ValueError(
+            "BDD-X has no cause annotations: use --data synthetic or hdd here, or the caption commands"
+        )
+    if args.data == "hdd":
+        if args.data_dir is None:
+            raise ValueError("--data hdd needs --data-dir, the folder holding HDD (see docs/driving.md)")
+        from .datasets.hdd import load_hdd
+
+        return load_hdd(args.data_dir, split, preset.height, preset.width, preset.context)
     drives = {"train": preset.train_drives, "val": preset.val_drives, "test": preset.test_drives}[split]
     process = process or Process()
     progress = not args.no_progress and process.is_main

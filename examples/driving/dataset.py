@@ -21,6 +21,8 @@ from .labels import CAUSES
 from .world import Drive, WorldConfig, simulate_drive
 
 SPLITS = ("train", "val", "test")
+CACHE_FORMAT = 2
+"""Bumped when the cached arrays change (2: headings and positions), so an old cache is not read."""
 # Kinetics-400 statistics, used by the official code to normalise HDD frames.
 MEAN = np.array([0.43216, 0.394666, 0.37645], np.float32)
 STD = np.array([0.22803, 0.22145, 0.216989], np.float32)
@@ -35,6 +37,8 @@ class DrivingData:
     blinkers: np.ndarray
     trajectories: np.ndarray
     speeds: np.ndarray
+    headings: np.ndarray
+    positions: np.ndarray
     drive_index: np.ndarray
     drive_start: np.ndarray
     context: int
@@ -87,6 +91,8 @@ def concatenate(drives: list[Drive], context: int) -> DrivingData:
         blinkers=np.concatenate([drive.blinkers for drive in drives]),
         trajectories=np.concatenate([drive.trajectories for drive in drives]),
         speeds=np.concatenate([drive.speeds for drive in drives]),
+        headings=np.concatenate([drive.headings for drive in drives]),
+        positions=np.concatenate([drive.positions for drive in drives]),
         drive_index=np.repeat(np.arange(len(drives)), lengths),
         drive_start=np.repeat(starts, lengths),
         context=context,
@@ -114,7 +120,8 @@ def generate_split(
     cache = None
     if cache_dir is not None:
         key = json.dumps(
-            {"world": asdict(world), "split": split, "drives": drives, "seed": seed}, sort_keys=True
+            {"world": asdict(world), "split": split, "drives": drives, "seed": seed, "format": CACHE_FORMAT},
+            sort_keys=True,
         )
         cache = Path(cache_dir) / f"{split}-{hashlib.sha256(key.encode()).hexdigest()[:16]}.npz"
         if cache.exists():

@@ -43,12 +43,7 @@ class ModelConfig:
     detach_trajectory: bool = False
 
     def __post_init__(self) -> None:
-        if self.method not in METHODS:
-            raise ValueError(f"unknown method {self.method!r}; choose one of {list(METHODS)}")
-        if self.layer not in LAYER_NAMES:
-            raise ValueError(f"unknown layer {self.layer!r}; choose one of {list(LAYER_NAMES)}")
-        if self.method == "beef":
-            fl.get_fusion_class(self.fusion)  # raises with the registered names listed
+        check_choices("method", self.method, METHODS, self.layer, self.fusion)
 
     @property
     def label(self) -> str:
@@ -56,6 +51,16 @@ class ModelConfig:
         if self.method == "beef":
             return f"beef[{self.fusion}]"
         return f"layer[{self.layer}]" if self.method == "layer" else self.method
+
+
+def check_choices(what: str, method: str, methods: tuple[str, ...], layer: str, fusion: str) -> None:
+    """Raise naming the choices when ``method`` or ``layer`` is unknown, or BEEF's fusion is not registered."""
+    if method not in methods:
+        raise ValueError(f"unknown {what} {method!r}; choose one of {list(methods)}")
+    if layer not in LAYER_NAMES:
+        raise ValueError(f"unknown layer {layer!r}; choose one of {list(LAYER_NAMES)}")
+    if method == "beef":
+        fl.get_fusion_class(fusion)  # raises with the registered names listed
 
 
 class TrajectoryDecoder(nn.Module):

@@ -61,6 +61,10 @@ class Drive:
     """``(n, 13, 2)`` float32 ego-frame ``(x, y)`` points at ``t-6 … t+6`` frames, metres."""
     speeds: np.ndarray
     """``(n,)`` float32 ego speed over the ground, m/s."""
+    headings: np.ndarray
+    """``(n,)`` float32 ego heading in the world, radians, unwrapped (counter-clockwise, so left is up)."""
+    positions: np.ndarray
+    """``(n, 2)`` float32 ego position in the world, metres."""
 
 
 def ego_poses(route: Route, distance: np.ndarray, offset: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -142,4 +146,6 @@ def simulate_drive(config: WorldConfig, seed: int | np.random.SeedSequence) -> D
         blinkers=script["blinker"][samples],
         trajectories=trajectories,
         speeds=ground_speed(positions)[samples].astype(np.float32),
+        headings=np.unwrap(headings[samples]).astype(np.float32),
+        positions=positions[samples].astype(np.float32),
     )

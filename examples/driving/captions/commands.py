@@ -1,0 +1,220 @@
+"""``python -m examples.driving caption train / evaluate / compare / samples``: what each command does."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .metrics import require_java
+from .model import METHODS, CaptionConfig
+from .pipeline import (
+    CaptionRun,
+    Prepared,
+    evaluate,
+    generate,
+    load_captioner,
+    prepare,
+    save_captioner,
+    train_captioner,
+    write_json,
+)
+
+__all__ = ["command_caption"]
+
+CHECKPOINT = "caption.pt"
+METRICS = (("bleu4", "BLEU-4"), ("meteor", "METEOR"), ("cider", "CIDEr-D"))
+
+
+def _run(args: argparse.Namespace) -> CaptionRun:
+    drives = {
+        split: count
+        for split, count in (
+            ("train", args.train_drives),
+            ("val", args.val_drives),
+            ("test", args.test_drives),
+        )
+        if count is not None
+    }
+    for name, value in (
+        ("driver-steps", args.driver_steps),
+        ("caption-steps", args.caption_steps),
+        *drives.items(),
+    ):
+        if value is not None and value <= 0:
+            raise ValueError(f"--{name} must be positive, got {value}")
+    return CaptionRun(
+        preset=args.preset,
+        data_seed=args.data_seed,
+        driver_seed=args.driver_seed,
+        driver_steps=args.driver_steps,
+        caption_steps=args.caption_steps,
+        caption_batch=args.caption_batch,
+        caption_lr=args.caption_lr,
+        drives=drives,
+        data=args.data,
+        data_dir=None if args.data_dir is None else str(args.data_dir),
+    )
+
+
+def _config(args: argparse.Namespace, method: str | None = None) -> CaptionConfig:
+    return CaptionConfig(
+        method=method or args.method, fusion=args.fusion, layer=args.layer, fused_dim=args.fused_dim
+    )
+
+
+def _row(label: str, scores: dict[str, float]) -> str:
+    values = "  ".join(f"{scores[key]:7.2f}" if key in scores else "    n/a" for key, _ in METRICS)
+    return f"  {label:<14} {values}"
+
+
+def _header() -> str:
+    return f"  {'model':<14} " + "  ".join(f"{name:>7}" for _, name in METRICS)
+
+
+def _print_samples(prepared: Prepared, model: Any, split: str, count: int, seed: int) -> list[dict[str, str]]:
+    part = prepared.splits[split]
+    picked = np.sort(
+        np.random.default_rng(seed).choice(
+            len(part.segments), size=min(count, len(part.segments)), replace=False
+        )
+    )
+    inputs = part.inputs(prepared.vocabulary, model.config.layer).take(picked)
+    greedy = generate(model, inputs, prepared.vocabulary)
+    sampled = [generate(model, inputs, prepared.vocabulary, temperature=0.3, seed=seed + k) for k in range(2)]
+    rows = []
+    for row, index in enumerate(picked):
+        segments = part.segments
+        rows.append(
+            {
+                "drive": str(int(segments.drive[index])),
+                "frames": f"{int(segments.start[index])}-{int(segments.stop[index])}",
+                "human": f"{segments.actions[index]} {segments.justifications[index]}",
+                "T=0": greedy[row],
+                "T=0.3 (a)": sampled[0][row],
+                "T=0.3 (b)": sampled[1][row],
+            }
+        )
+        print(f"segment {index} (test drive {rows[-1]['drive']}, frames {rows[-1]['frames']})")
+        for key in ("human", "T=0", "T=0.3 (a)", "T=0.3 (b)"):
+            print(f"  {key:<10} {rows[-1][key]}")
+    return rows
+
+
+def caption_train(args: argparse.Namespace) -> None:
+    if not args.no_meteor:
+        require_java()
+    start = time.perf_counter()
+    run, config = _run(args), _config(args)
+    prepared = prepare(run, ("train", "val", "test"), cache=args.cache, progress=not args.no_progress)
+    segments = {split: len(part.segments) for split, part in prepared.splits.items()}
+    print(f"segments: {segments}; vocabulary: {len(prepared.vocabulary)} words")
+    model, losses = train_captioner(config, prepared, seed=args.seed)
+    results: dict[str, Any] = {
+        "config": config.label,
+        "segments": segments,
+        "final_loss": float(np.mean(losses[-100:])),
+    }
+    print(_header())
+    for split in ("val", "test"):
+        scores, _ = evaluate(model, prepared, split, meteor=not args.no_meteor)
+        results[split] = scores
+        print(_row(f"{config.label} {split}", scores))
+    test = results["test"]
+    print(
+        f"driver on test: course MAE {test['course_mae']:.2f} deg, acceleration MAE {test['acceleration_mae']:.3f} m/s^2"
+    )
+    results["samples"] = _print_samples(prepared, model, "test", args.samples, args.seed)
+    save_captioner(args.out / CHECKPOINT, config, prepared, model, args.seed)
+    results["seconds"] = round(time.perf_counter() - start, 1)
+    write_json(args.out / "caption-train.json", results)
+    print(f"done in {results['seconds']:.0f} s; checkpoint and results in {args.out}")
+
+
+def caption_evaluate(args: argparse.Namespace) -> None:
+    if not args.no_meteor:
+        require_java()
+    path = args.checkpoint or args.out / CHECKPOINT
+    config, prepared, model = load_captioner(
+        path, (args.split,), cache=args.cache, progress=not args.no_progress
+    )
+    scores, _hypotheses = evaluate(model, prepared, args.split, meteor=not args.no_meteor)
+    print(_header())
+    print(_row(f"{config.label} {args.split}", scores))
+    write_json(args.out / f"caption-evaluate-{args.split}.json", {"config": config.label, "scores": scores})
+
+
+def caption_samples(args: argparse.Namespace) -> None:
+    path = args.checkpoint or args.out / CHECKPOINT
+    _, prepared, model = load_captioner(path, ("test",), cache=args.cache, progress=not args.no_progress)
+    rows = _print_samples(prepared, model, "test", args.samples, args.seed)
+    write_json(args.out / "caption-samples.json", {"samples": rows})
+
+
+def caption_compare(args: argparse.Namespace) -> None:
+    """The paper's BDD-X table: BEEF, Layer 2 and Decision features over seeds, one frozen driver."""
+    if not args.no_meteor:
+        require_java()
+    start = time.perf_counter()
+    run = _run(args)
+    prepared = prepare(run, ("train", "test"), cache=args.cache, progress=not args.no_progress)
+    table: dict[str, list[dict[str, float]]] = {}
+    for method in METHODS:
+        config = _config(args, method)
+        for seed in range(args.seeds):
+            model, _ = train_captioner(config, prepared, seed=seed, log=lambda _: None)
+            scores, _ = evaluate(model, prepared, "test", meteor=not args.no_meteor)
+            table.setdefault(config.label, []).append(scores)
+            print(_row(f"{config.label} s{seed}", scores))
+    summary = {
+        label: {
+            key: (float(np.mean([r[key] for r in runs])), float(np.std([r[key] for r in runs])))
+            for key in runs[0]
+        }
+        for label, runs in table.items()
+    }
+    _write_table(args.out, summary, args.seeds, time.perf_counter() - start)
+
+
+def _write_table(
+    out: Path, summary: dict[str, dict[str, tuple[float, float]]], seeds: int, seconds: float
+) -> None:
+    present = [(key, name) for key, name in METRICS if key in next(iter(summary.values()))]
+    lines = [
+        "| model | " + " | ".join(name for _, name in present) + " |",
+        "|---|" + "---|" * len(present),
+    ]
+    for label, values in summary.items():
+        lines.append(
+            f"| {label} | "
+            + " | ".join(f"{values[k][0]:.2f} ± {values[k][1]:.2f}" for k, _ in present)
+            + " |"
+        )
+    text = "\n".join(lines) + "\n"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "caption-compare.md").write_text(text)
+    with open(out / "caption-compare.csv", "w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(["model", *(f"{k}_{stat}" for k, _ in present for stat in ("mean", "std"))])
+        for label, values in summary.items():
+            writer.writerow([label, *(f"{v:.4f}" for k, _ in present for v in values[k])])
+    write_json(
+        out / "caption-compare.json", {"seeds": seeds, "seconds": round(seconds, 1), "summary": summary}
+    )
+    print(f"test segments, mean ± std over {seeds} seeds:\n{text}done in {seconds:.0f} s; tables in {out}")
+
+
+HANDLERS = {
+    "train": caption_train,
+    "evaluate": caption_evaluate,
+    "compare": caption_compare,
+    "samples": caption_samples,
+}
+
+
+def command_caption(args: argparse.Namespace) -> None:
+    HANDLERS[args.caption_command](args)
