@@ -202,7 +202,14 @@ def _process(root: Path, session: HDDSession, events: dict[str, np.ndarray]) -> 
     csv_dir = session.folder / "general" / "csv"
     gps = _read_csv(csv_dir / "rtk_pos.csv", ["# unix_timestamp", "lat", "lng"])
     turn = _read_csv(csv_dir / "turn_signal.csv", ["# unix_timestamp", "lturn", "rturn"])
-    video = _read_csv(session.timestamps / "png_scu_merged.csv", ["#unix_timestamp", "frame_number"])
+    video_csv = session.timestamps / "png_scu_merged.csv"
+    video = _read_csv(video_csv, ["#unix_timestamp", "frame_number"])
+    interval = float(np.median(np.diff(video["#unix_timestamp"])))
+    if not 1 / 100 <= interval <= 1 / 10:
+        raise DatasetError(
+            video_csv,
+            f"expected unix timestamps in seconds at about 30 frames/s, got a median interval of {interval:g}",
+        )
     png_path = session.timestamps / "png_timestamp.csv"
     import pandas as pd
 
@@ -219,7 +226,14 @@ def _process(root: Path, session: HDDSession, events: dict[str, np.ndarray]) -> 
     if end <= start:
         raise DatasetError(session.folder, "the video, GPS and turn-signal streams do not overlap in time")
     kept = np.flatnonzero((video["#unix_timestamp"] >= start) & (video["#unix_timestamp"] <= end))
-    kept = kept[:: subsample_step(video["#unix_timestamp"], session.timestamps / "png_scu_merged.csv")]
+    video_csv = session.timestamps / "png_scu_merged.csv"
+    interval = float(np.median(np.diff(video["#unix_timestamp"])))
+    if not 1 / 100 <= interval <= 1 / 10:
+        raise DatasetError(
+            video_csv,
+            f"expected unix timestamps in seconds at about 30 frames/s, got a median interval of {interval:g}",
+        )
+    kept = kept[:: subsample_step(video["#unix_timestamp"], video_csv)]
     times = video["#unix_timestamp"][kept]
 
     def nearest(source: np.ndarray) -> np.ndarray:

@@ -89,6 +89,7 @@ def test_ego_rotation_puts_a_left_turn_on_positive_x():
         (lambda root: (root / "train.txt").write_text("2017022710\n"), "train.txt", "line 1: expected a 12-digit session id"),
         (lambda root: (root / "train.txt").write_text("201801011200\n"), "train.txt", "session 201801011200"),
         (lambda root: _corrupt_frame(root, 17), "000017.jpg", "corrupt frame"),
+        (lambda root: _milliseconds(root), "png_scu_merged.csv", "expected unix timestamps in seconds at about 30 frames/s"),
         (lambda root: _event_outside(root), "saved_index.pkl", "lies outside its video of 120 frames"),
         (lambda root: (root / "EAF_parsing" / "saved_index.pkl").write_bytes(b"not a pickle"), "saved_index.pkl", "unreadable"),
     ],
@@ -97,6 +98,13 @@ def test_malformed_files_are_named(tmp_path, damage, named, message):
     root = write_hdd(tmp_path)
     damage(root)
     assert_error_names(_load, root, named, message)
+
+
+def _milliseconds(root):
+    path = next(root.rglob("png_scu_merged.csv"))
+    lines = path.read_text().splitlines()
+    rows = [line.split(",") for line in lines[1:]]
+    path.write_text("\n".join([lines[0], *(f"{float(t) * 1000:.3f},{k}" for t, k in rows)]) + "\n")
 
 
 def _corrupt_frame(root, number):
