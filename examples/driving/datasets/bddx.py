@@ -39,6 +39,7 @@ __all__ = ["ANNOTATIONS", "BDDXSplit", "load_bddx", "read_split"]
 ANNOTATIONS = "BDD-X-Annotations_v1.csv"
 FPS = 10.0
 ANSWERS = range(1, 15)
+ANSWER_FIELDS = ("start", "end", "action", "justification")
 STRIDE = 5  # 10 Hz frames kept for attention: 2 Hz
 
 
@@ -81,7 +82,7 @@ def _annotations(root: Path) -> dict[str, list[tuple[float, float, str, str]]]:
         columns,
         [
             "Input.Video",
-            *(f"Answer.{k}{f}" for k in (1,) for f in ("start", "end", "action", "justification")),
+            *(f"Answer.1{field}" for field in ANSWER_FIELDS),
         ],
     )
     out: dict[str, list[tuple[float, float, str, str]]] = {}
@@ -89,7 +90,7 @@ def _annotations(root: Path) -> dict[str, list[tuple[float, float, str, str]]]:
         values = dict(zip(columns, row))
         name = Path(values["Input.Video"]).stem
         for k in ANSWERS:
-            fields = [values.get(f"Answer.{k}{f}", "") for f in ("start", "end", "action", "justification")]
+            fields = [values.get(f"Answer.{k}{field}", "") for field in ANSWER_FIELDS]
             if not all(str(field).strip() for field in fields):
                 continue
             try:
