@@ -57,8 +57,12 @@ def _run(args: argparse.Namespace) -> CaptionRun:
         caption_lr=args.caption_lr,
         drives=drives,
         data=args.data,
-        data_dir=None if args.data_dir is None else str(args.data_dir),
+        data_dir=_data_dir(args),
     )
+
+
+def _data_dir(args: argparse.Namespace) -> str | None:
+    return None if args.data_dir is None else str(args.data_dir)
 
 
 def _config(args: argparse.Namespace, method: str | None = None) -> CaptionConfig:
@@ -140,7 +144,7 @@ def caption_evaluate(args: argparse.Namespace) -> None:
         require_java()
     path = args.checkpoint or args.out / CHECKPOINT
     config, prepared, model = load_captioner(
-        path, (args.split,), cache=args.cache, progress=not args.no_progress
+        path, (args.split,), data_dir=_data_dir(args), cache=args.cache, progress=not args.no_progress
     )
     scores, _hypotheses = evaluate(model, prepared, args.split, meteor=not args.no_meteor)
     print(_header())
@@ -150,7 +154,9 @@ def caption_evaluate(args: argparse.Namespace) -> None:
 
 def caption_samples(args: argparse.Namespace) -> None:
     path = args.checkpoint or args.out / CHECKPOINT
-    _, prepared, model = load_captioner(path, ("test",), cache=args.cache, progress=not args.no_progress)
+    _, prepared, model = load_captioner(
+        path, ("test",), data_dir=_data_dir(args), cache=args.cache, progress=not args.no_progress
+    )
     rows = _print_samples(prepared, model, "test", args.samples, args.seed)
     write_json(args.out / "caption-samples.json", {"samples": rows})
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -207,14 +207,18 @@ def load_captioner(
     path: Path,
     splits: tuple[str, ...],
     *,
+    data_dir: str | None = None,
     cache: Path | None = None,
     progress: bool = False,
     log: Log = print,
 ) -> tuple[CaptionConfig, Prepared, CaptionNet]:
-    """A trained caption model with its frozen driver, re-run over the ``splits`` it will be used on."""
+    """A trained caption model with its frozen driver, re-run over the ``splits`` it will be used on.
+    ``data_dir`` replaces the dataset folder the checkpoint recorded (a BDD-X copy moved elsewhere)."""
     values, contents = load_checkpoint(path)
     try:
         run = CaptionRun(**values["run"])
+        if data_dir is not None:
+            run = replace(run, data_dir=data_dir)
         config = CaptionConfig(**values["caption"])
         vocabulary = Vocabulary(tuple(contents["vocabulary"]))
         stats = ControlStatistics(

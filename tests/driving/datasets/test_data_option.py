@@ -53,6 +53,13 @@ def test_caption_train_on_bddx(tmp_path):
     results = json.loads((out / "caption-train.json").read_text())
     assert results["segments"] == {"train": 1, "val": 1, "test": 1}
     assert results["samples"][0]["human"] == "The car slows down because the light is red"
+    # The dataset moved: --data-dir overrides the folder the checkpoint recorded.
+    moved = root.rename(tmp_path / "bddx-moved")
+    evaluate = ["caption", "evaluate", "--out", str(out), "--no-meteor", "--no-progress"]
+    assert main([*evaluate, "--data-dir", str(moved)]) == 0
+    scores = json.loads((out / "caption-evaluate-test.json").read_text())["scores"]
+    assert scores == pytest.approx(results["test"])
+    assert main(evaluate) == 2  # the recorded folder is gone
 
 
 @pytest.mark.parametrize(
