@@ -56,7 +56,7 @@ def test_evaluate_reproduces_the_scores_of_train(trained, capsys):
     assert "BLEU-4" in capsys.readouterr().out
 
 
-def test_evaluate_with_meteor(trained):
+def test_evaluate_with_meteor(trained, java):
     out, cache = trained
     assert main(["caption", "evaluate", "--out", str(out), "--cache", str(cache), "--no-progress"]) == 0
     scores = json.loads((out / "caption-evaluate-test.json").read_text())["scores"]

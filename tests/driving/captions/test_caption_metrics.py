@@ -56,7 +56,7 @@ def test_bleu4_is_the_corpus_bleu():
     assert set(scores) == {"bleu4", "cider"}
 
 
-def test_perfect_captions_score_highest():
+def test_perfect_captions_score_highest(java):
     perfect = metrics.caption_scores(REFERENCES, REFERENCES)
     assert perfect["bleu4"] == pytest.approx(100.0)
     assert perfect["meteor"] > 99.0
