@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib
 import os
+import shutil
 
 import pytest
 import torch
@@ -28,6 +29,14 @@ def import_extra(module: str, extra: str):
         if extra in REQUIRED_EXTRAS:
             pytest.fail(f"the {extra!r} extra was requested but {module!r} is not installed")
         pytest.skip(f"needs the {extra!r} extra ({module})")
+
+
+def require_command(command: str, why: str) -> None:
+    """Skip unless ``command`` is on PATH; fail instead when CI listed it in FUSIONLIB_REQUIRE_EXTRAS."""
+    if shutil.which(command) is None:
+        if command in REQUIRED_EXTRAS:
+            pytest.fail(f"{command} was requested but is not on PATH")
+        pytest.skip(why)
 
 
 @pytest.fixture(autouse=True)

@@ -123,10 +123,10 @@ def spec_from_options(options: Mapping[str, Any], source: str = "block") -> Refe
     )
     output_dim = values.positive_int(ref, "output_dim", options["output_dim"])
     resolved = {**ref.defaults, **given}
-    name, kwargs = _fusion_kwargs(found, ref, resolved)
+    kwargs = _fusion_kwargs(found, ref, resolved)
     if ref.kind == "cat_mlp":
         resolved["dimensions"] = list(kwargs["dimensions"])
-    return ReferenceSpec(found, ref, input_dims, output_dim, resolved, name, kwargs)
+    return ReferenceSpec(found, ref, input_dims, output_dim, resolved, ref.kind, kwargs)
 
 
 def _rename_hint(ref: ReferenceType, option: str) -> str:
@@ -139,8 +139,15 @@ def _rename_hint(ref: ReferenceType, option: str) -> str:
     return ""
 
 
-def _fusion_kwargs(source: Dialect, ref: ReferenceType, opts: dict[str, Any]) -> tuple[str, dict[str, Any]]:
+def _fusion_kwargs(source: Dialect, ref: ReferenceType, opts: dict[str, Any]) -> dict[str, Any]:
+    """fusionlib's hyperparameters for the reference options (the fusion's registry name is ``ref.kind``)."""
     kind = ref.kind
+    if kind == "cat_mlp":
+        return {
+            "dimensions": tuple(values.dimensions(ref, opts["dimensions"], source)),
+            "activation": values.activation(ref, "activation", opts["activation"], optional=False),
+            "dropout": values.dropout(ref, "dropout", opts["dropout"]),
+        }
     kwargs: dict[str, Any] = {}
     for name, value in opts.items():
         if name.startswith("dropout"):
@@ -166,13 +173,7 @@ def _fusion_kwargs(source: Dialect, ref: ReferenceType, opts: dict[str, Any]) ->
         kwargs["dropout_pre_lin"] = kwargs.pop("dropout_pre_norm", kwargs.get("dropout_pre_lin", 0.0))
     if kind == "mcb":
         kwargs["normalize"] = False
-    if kind == "cat_mlp":
-        kwargs = {
-            "dimensions": tuple(values.dimensions(ref, opts["dimensions"], source)),
-            "activation": values.activation(ref, "activation", opts["activation"], optional=False),
-            "dropout": values.dropout(ref, "dropout", opts["dropout"]),
-        }
-    return kind, kwargs
+    return kwargs
 
 
 def _fusionlib_chunks(ref: ReferenceType, mm_dim: int, chunks: int) -> int:

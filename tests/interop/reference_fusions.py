@@ -93,35 +93,36 @@ def _circular_convolution(a: Tensor, b: Tensor) -> Tensor:
 
 
 # -------------------------------------------------------------------------------------- forwards
-def _block(state: State, o: dict[str, Any], x0: Tensor, x1: Tensor, train: bool) -> Tensor:
+def _chunked(state: State, o: dict[str, Any], x0: Tensor, x1: Tensor, train: bool, chunk_core) -> Tensor:
+    """Block and BlockTucker: projections, a loop over the chunks, normalisation before or after the
+    concatenation; ``chunk_core(chunk, part0, part1)`` is each chunk's own bilinear map."""
     x0, x1 = _linear(state, "linear0", x0), _linear(state, "linear1", x1)
     x0, x1 = _drop(x0, o["dropout_input"], train), _drop(x1, o["dropout_input"], train)
     zs, begin = [], 0
     for chunk, size in enumerate(reference_chunk_sizes(o["mm_dim"], o["chunks"])):
-        left = _linear(state, f"merge_linears0.{chunk}", x0[:, begin : begin + size])
-        right = _linear(state, f"merge_linears1.{chunk}", x1[:, begin : begin + size])
-        z = (left * right).view(x0.shape[0], o["rank"], -1).sum(1)
+        z = chunk_core(chunk, x0[:, begin : begin + size], x1[:, begin : begin + size])
         zs.append(_ssq_l2(z) if o["pos_norm"] == "before_cat" else z)
         begin += size
     z = torch.cat(zs, 1)
     z = _ssq_l2(z) if o["pos_norm"] == "after_cat" else z
     out = _linear(state, "linear_out", _drop(z, o["dropout_pre_lin"], train))
     return _drop(out, o["dropout_output"], train)
+
+
+def _block(state: State, o: dict[str, Any], x0: Tensor, x1: Tensor, train: bool) -> Tensor:
+    def rank_terms(chunk: int, part0: Tensor, part1: Tensor) -> Tensor:
+        left = _linear(state, f"merge_linears0.{chunk}", part0)
+        right = _linear(state, f"merge_linears1.{chunk}", part1)
+        return (left * right).view(part0.shape[0], o["rank"], -1).sum(1)  # rank is the slow index
+
+    return _chunked(state, o, x0, x1, train, rank_terms)
 
 
 def _block_tucker(state: State, o: dict[str, Any], x0: Tensor, x1: Tensor, train: bool) -> Tensor:
-    x0, x1 = _linear(state, "linear0", x0), _linear(state, "linear1", x1)
-    x0, x1 = _drop(x0, o["dropout_input"], train), _drop(x1, o["dropout_input"], train)
-    zs, begin = [], 0
-    for chunk, size in enumerate(reference_chunk_sizes(o["mm_dim"], o["chunks"])):
-        part0, part1 = x0[:, begin : begin + size], x1[:, begin : begin + size]
-        z = F.bilinear(part0, part1, state[f"bilinears.{chunk}.weight"], state[f"bilinears.{chunk}.bias"])
-        zs.append(_ssq_l2(z) if o["pos_norm"] == "before_cat" else z)
-        begin += size
-    z = torch.cat(zs, 1)
-    z = _ssq_l2(z) if o["pos_norm"] == "after_cat" else z
-    out = _linear(state, "linear_out", _drop(z, o["dropout_pre_lin"], train))
-    return _drop(out, o["dropout_output"], train)
+    def full_core(chunk: int, part0: Tensor, part1: Tensor) -> Tensor:
+        return F.bilinear(part0, part1, state[f"bilinears.{chunk}.weight"], state[f"bilinears.{chunk}.bias"])
+
+    return _chunked(state, o, x0, x1, train, full_core)
 
 
 def _mutan(state: State, o: dict[str, Any], x0: Tensor, x1: Tensor, train: bool) -> Tensor:

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from .metrics import require_java
-from .model import METHODS, CaptionConfig
+from .model import METHODS, CaptionConfig, CaptionNet
 from .pipeline import (
     CaptionRun,
     Prepared,
@@ -80,7 +80,9 @@ def _header() -> str:
     return f"  {'model':<14} " + "  ".join(f"{name:>7}" for _, name in METRICS)
 
 
-def _print_samples(prepared: Prepared, model: Any, split: str, count: int, seed: int) -> list[dict[str, str]]:
+def _print_samples(
+    prepared: Prepared, model: CaptionNet, split: str, count: int, seed: int
+) -> list[dict[str, str]]:
     part = prepared.splits[split]
     picked = np.sort(
         np.random.default_rng(seed).choice(

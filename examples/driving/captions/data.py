@@ -57,7 +57,6 @@ class CaptionSegments:
     mask: np.ndarray
     actions: tuple[str, ...]
     justifications: tuple[str, ...]
-    reasons: tuple[str, ...]
 
     def __len__(self) -> int:
         return len(self.drive)
@@ -66,19 +65,18 @@ class CaptionSegments:
 def caption_segments(data: DrivingData, fps: float, seed: int, split: str) -> CaptionSegments:
     """Cut every drive of ``data`` into segments; the wording is drawn from ``(seed, split, drive)``."""
     rows: list[tuple[int, int, Segment]] = []
+    slots, masks = [], []
     for drive in range(data.num_drives):
         frames = data.drive(drive)
+        offset, end = int(frames[0]), int(frames[-1]) + 1
         rng = np.random.default_rng([seed, SPLITS.index(split), drive, 7])
         for segment in cut_drive(
             data.causes[frames], data.blinkers[frames], data.speeds[frames], data.headings[frames], fps, rng
         ):
-            rows.append((drive, int(frames[0]), segment))
-    slots, masks = zip(
-        *(
-            attended_slots(offset + s.start, offset + s.stop, offset, offset + len(data.drive(d)), fps)
-            for d, offset, s in rows
-        )
-    )
+            rows.append((drive, offset, segment))
+            slot, mask = attended_slots(offset + segment.start, offset + segment.stop, offset, end, fps)
+            slots.append(slot)
+            masks.append(mask)
     return CaptionSegments(
         drive=np.array([d for d, _, _ in rows], np.int64),
         start=np.array([offset + s.start for _, offset, s in rows], np.int64),
@@ -87,7 +85,6 @@ def caption_segments(data: DrivingData, fps: float, seed: int, split: str) -> Ca
         mask=np.stack(masks),
         actions=tuple(s.action_text for _, _, s in rows),
         justifications=tuple(s.justification for _, _, s in rows),
-        reasons=tuple(s.reason for _, _, s in rows),
     )
 
 

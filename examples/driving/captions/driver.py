@@ -44,13 +44,9 @@ class ControlDriver(nn.Module):
         return pooled
 
 
-def _batch(
-    data: DrivingData, controls: Controls, stats: ControlStatistics, indices: np.ndarray
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    frames = data.batch(indices)["frames"]
-    signals = torch.from_numpy(controls.inputs()[indices])
-    targets = torch.from_numpy(stats.standardise(controls.targets()[indices]))
-    return frames, signals, targets
+def _signals_and_targets(controls: Controls, stats: ControlStatistics) -> tuple[torch.Tensor, torch.Tensor]:
+    """The driver's scalar inputs and standardised targets for every frame, stacked once per split."""
+    return torch.from_numpy(controls.inputs()), torch.from_numpy(stats.standardise(controls.targets()))
 
 
 def train_driver(
@@ -70,12 +66,13 @@ def train_driver(
     driver = ControlDriver(spec)
     optimizer = torch.optim.Adam(driver.parameters(), lr=learning_rate)
     losses = []
+    signals, targets = _signals_and_targets(controls, stats)
     driver.train()
     for step in range(steps):
         indices = np.random.default_rng([seed, step]).integers(len(data), size=batch_size)
-        frames, signals, targets = _batch(data, controls, stats, indices)
-        predicted = driver(frames, signals)["controls"]
-        loss = ((predicted - targets) ** 2).mean(0).sum()  # MSE of each column, summed
+        rows = torch.from_numpy(indices)
+        predicted = driver(data.batch(indices)["frames"], signals[rows])["controls"]
+        loss = ((predicted - targets[rows]) ** 2).mean(0).sum()  # MSE of each column, summed
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
@@ -105,10 +102,10 @@ def extract_driver_features(
     driver.eval()
     layers: dict[str, list[np.ndarray]] = {}
     predicted = []
+    signals, _ = _signals_and_targets(controls, stats)
     for start in range(0, len(data), batch_size):
         indices = np.arange(start, min(start + batch_size, len(data)))
-        frames, signals, _ = _batch(data, controls, stats, indices)
-        outputs = driver(frames, signals)
+        outputs = driver(data.batch(indices)["frames"], signals[start : start + len(indices)])
         predicted.append(outputs.pop("controls").numpy())
         for name, value in outputs.items():
             layers.setdefault(name, []).append(value.numpy())

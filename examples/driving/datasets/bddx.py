@@ -210,6 +210,5 @@ def load_bddx(
         mask=np.stack([m for _, m in slots]) if rows else np.zeros((0, SLOTS), np.float32),
         actions=tuple(r[5] for r in rows),
         justifications=tuple(r[6] for r in rows),
-        reasons=tuple("annotated" for _ in rows),
     )
     return BDDXSplit(data, controls, segments)

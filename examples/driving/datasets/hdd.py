@@ -130,10 +130,14 @@ def _read_csv(path: Path, columns: list[str]) -> dict[str, np.ndarray]:
 
 
 def subsample_step(timestamps: np.ndarray, path: Path, fps: float = FPS) -> int:
-    """``round(rate / fps)``, the rate estimated from the median interval (timestamps in seconds)."""
+    """``round(rate / fps)`` for the video stream, its rate estimated from the median interval; a stream
+    that is not in unix seconds at about 30 frames/s (10 to 100) is refused."""
     interval = float(np.median(np.diff(timestamps)))
-    if interval <= 0:
-        raise DatasetError(path, "timestamps do not increase")
+    if not 1 / 100 <= interval <= 1 / 10:
+        raise DatasetError(
+            path,
+            f"expected unix timestamps in seconds at about 30 frames/s, got a median interval of {interval:g}",
+        )
     return max(1, round((1.0 / interval) / fps))
 
 
@@ -204,12 +208,9 @@ def _process(root: Path, session: HDDSession, events: dict[str, np.ndarray]) -> 
     turn = _read_csv(csv_dir / "turn_signal.csv", ["# unix_timestamp", "lturn", "rturn"])
     video_csv = session.timestamps / "png_scu_merged.csv"
     video = _read_csv(video_csv, ["#unix_timestamp", "frame_number"])
-    interval = float(np.median(np.diff(video["#unix_timestamp"])))
-    if not 1 / 100 <= interval <= 1 / 10:
-        raise DatasetError(
-            video_csv,
-            f"expected unix timestamps in seconds at about 30 frames/s, got a median interval of {interval:g}",
-        )
+    step = subsample_step(
+        video["#unix_timestamp"], video_csv
+    )  # checked before the overlap: it names the unit
     png_path = session.timestamps / "png_timestamp.csv"
     import pandas as pd
 
@@ -226,14 +227,7 @@ def _process(root: Path, session: HDDSession, events: dict[str, np.ndarray]) -> 
     if end <= start:
         raise DatasetError(session.folder, "the video, GPS and turn-signal streams do not overlap in time")
     kept = np.flatnonzero((video["#unix_timestamp"] >= start) & (video["#unix_timestamp"] <= end))
-    video_csv = session.timestamps / "png_scu_merged.csv"
-    interval = float(np.median(np.diff(video["#unix_timestamp"])))
-    if not 1 / 100 <= interval <= 1 / 10:
-        raise DatasetError(
-            video_csv,
-            f"expected unix timestamps in seconds at about 30 frames/s, got a median interval of {interval:g}",
-        )
-    kept = kept[:: subsample_step(video["#unix_timestamp"], video_csv)]
+    kept = kept[::step]
     times = video["#unix_timestamp"][kept]
 
     def nearest(source: np.ndarray) -> np.ndarray:

@@ -2,16 +2,11 @@
 
 from __future__ import annotations
 
-import shutil
-
 import pytest
 
-from ...conftest import REQUIRED_EXTRAS
+from ...conftest import require_command
 
 
 @pytest.fixture
 def java():
-    if shutil.which("java") is None:
-        if "java" in REQUIRED_EXTRAS:
-            pytest.fail("java was requested but is not on PATH")
-        pytest.skip("METEOR needs Java")
+    require_command("java", "METEOR needs Java")

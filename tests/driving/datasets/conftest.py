@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import shutil
-
 import pytest
 
-from ...conftest import REQUIRED_EXTRAS, import_extra
+from ...conftest import import_extra, require_command
 
 
 @pytest.fixture(autouse=True)
@@ -18,7 +16,4 @@ def _datasets_extra():
 @pytest.fixture
 def ffmpeg():
     """ffmpeg on PATH; CI installs it and asks for it (FUSIONLIB_REQUIRE_EXTRAS=...,ffmpeg)."""
-    if shutil.which("ffmpeg") is None:
-        if "ffmpeg" in REQUIRED_EXTRAS:
-            pytest.fail("ffmpeg was requested but is not on PATH")
-        pytest.skip("needs ffmpeg")
+    require_command("ffmpeg", "needs ffmpeg")

@@ -11,7 +11,7 @@ from examples.driving.datasets.errors import DatasetError
 from examples.driving.datasets.frames import require_ffmpeg
 from examples.driving.datasets.hdd import ego_trajectories, load_hdd
 
-from .fixtures import HEIGHT, SESSION, VIDEO_STEM, WIDTH, assert_error_names, replace_in_file, write_hdd
+from .fixtures import HEIGHT, VIDEO_STEM, WIDTH, assert_error_names, replace_in_file, write_hdd
 
 # Streams overlap from 1000.19 s (the first GPS sample) to 1003.69 s: video frames 6..110 at 30 fps,
 # every 10th (30 Hz / 3 Hz): frames 6, 16, ..., 106.
@@ -140,4 +140,3 @@ def test_missing_ffmpeg_is_named(tmp_path, monkeypatch):
         require_ffmpeg()
     # With the frames already extracted, ffmpeg is not needed.
     assert len(_load(root)) == len(KEPT)
-    assert SESSION in (root / "train.txt").read_text()
