@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import difflib
+import functools
 import inspect
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
@@ -9,6 +11,7 @@ from typing import Any, ClassVar
 import torch
 from torch import Tensor, nn
 
+from ._memory import check_fits
 from ._validation import check_input_dims, check_positive_int
 
 __all__ = ["Fusion"]
@@ -33,12 +36,29 @@ class Fusion(nn.Module):
 
     max_inputs: ClassVar[int | None] = None
 
-    def __init__(self, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> None:
+    def __new__(cls, *args: Any, **kwargs: Any) -> Fusion:
+        # Python would name the private base whose __init__ it called and no valid option; this names the
+        # class the user wrote, its options and the close match. (pickle and copy call __new__ bare.)
+        if kwargs:
+            check_option_names(cls, kwargs)
+        return super().__new__(cls)
+
+    def __init__(
+        self,
+        input_dims: Sequence[int],
+        output_dim: int,
+        *,
+        device: torch.device | str | None = None,
+        dtype: torch.dtype | None = None,
+        **hyperparameters: Any,
+    ) -> None:
         super().__init__()
         owner = type(self).__name__
         self.input_dims: tuple[int, ...] = check_input_dims(owner, input_dims, self.max_inputs)
         self.output_dim: int = check_positive_int(owner, "output_dim", output_dim)
         checked = self.check_hyperparameters(self.input_dims, self.output_dim, dict(hyperparameters))
+        # device and dtype are where the subclass will allocate: refuse now what cannot fit there.
+        check_fits(type(self), self.input_dims, self.output_dim, checked, device, dtype)
         self._hyperparameter_names = tuple(checked)
         for name, value in checked.items():
             setattr(self, name, value)
@@ -66,7 +86,7 @@ class Fusion(nn.Module):
         names = cls.hyperparameter_names()
         unknown = sorted(set(hyperparameters) - set(names))
         if unknown:
-            raise TypeError(f"{owner}: unknown hyperparameters {unknown}; allowed: {sorted(names)}")
+            raise TypeError(_unknown_options_message(owner, unknown, names))
         signature = inspect.signature(cls.__init__).parameters
         resolved = {name: hyperparameters.get(name, signature[name].default) for name in names}
         dims = check_input_dims(owner, input_dims, cls.max_inputs)
@@ -109,10 +129,16 @@ class Fusion(nn.Module):
                 f"{[tuple(x.shape) for x in inputs]}"
             ) from None
 
-    def forward(self, *inputs: Tensor) -> Tensor:
-        """Check the inputs, then fuse them: ``(*, input_dims[i])`` for each i -> ``(*, output_dim)``."""
+    def forward(self, *inputs: Tensor | Sequence[Tensor]) -> Tensor:
+        """Check the inputs, then fuse them: ``(*, input_dims[i])`` for each i -> ``(*, output_dim)``.
+
+        ``fusion(x, y)`` and ``fusion([x, y])`` are the same call: block.bootstrap.pytorch and MMF models
+        pass their fusion one list of inputs.
+        """
+        if len(inputs) == 1 and isinstance(inputs[0], (list, tuple)):
+            inputs = tuple(inputs[0])
         self.check_inputs(inputs)
-        return self.fusion_forward(*inputs)
+        return self.fusion_forward(*inputs)  # type: ignore[arg-type]
 
     def fusion_forward(self, *inputs: Tensor) -> Tensor:
         """The fusion itself, on inputs that `check_inputs` accepted. Subclasses implement it."""
@@ -155,9 +181,37 @@ class Fusion(nn.Module):
         raise NotImplementedError(f"{cls.__name__} does not define flops")
 
 
+@functools.cache
+def _constructor_options(cls: type) -> tuple[tuple[str, ...], bool]:
+    """The keyword names ``cls(...)`` accepts, and whether it takes any (``**kwargs``)."""
+    parameters = list(inspect.signature(cls.__init__).parameters.values())[1:]
+    names = tuple(p.name for p in parameters if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD))
+    return names, any(p.kind is p.VAR_KEYWORD for p in parameters)
+
+
+def check_option_names(cls: type, kwargs: Mapping[str, Any]) -> None:
+    """``TypeError`` naming ``cls``, the unknown keywords, the close matches and every valid option."""
+    names, any_keyword = _constructor_options(cls)
+    unknown = [name for name in kwargs if name not in names]
+    if unknown and not any_keyword:
+        raise TypeError(_unknown_options_message(cls.__name__, unknown, names))
+
+
+def _unknown_options_message(owner: str, unknown: Sequence[str], names: Sequence[str]) -> str:
+    hints = []
+    for name in unknown:
+        close = difflib.get_close_matches(name, names, n=1, cutoff=0.6)
+        hints.append(f"{name!r} (did you mean {close[0]!r}?)" if close else repr(name))
+    plural = "s" if len(unknown) > 1 else ""
+    return f"{owner}: unknown option{plural} {', '.join(hints)}; {owner} takes {', '.join(names)}"
+
+
 def _json_safe(value: Any) -> Any:
-    if isinstance(value, tuple):
+    """Tuples as lists, numpy and tensor scalars and arrays as plain numbers and lists (``.tolist()``)."""
+    if isinstance(value, (tuple, list)):
         return [_json_safe(item) for item in value]
     if isinstance(value, Mapping):
         return {str(key): _json_safe(item) for key, item in value.items()}
+    if not isinstance(value, (str, bytes)) and callable(getattr(value, "tolist", None)):
+        return _json_safe(value.tolist())
     return value

@@ -33,7 +33,8 @@ def batch_tiles(
     if torch.compiler.is_compiling():
         return [(0, batch)]
     rows = max(min_rows, TILE_BYTES // max(per_row_elements * element_size, 1))
-    return [(start, min(start + rows, batch)) for start in range(0, batch, rows)]
+    # An empty batch is one empty tile, so the results still have their shapes (and gradients).
+    return [(start, min(start + rows, batch)) for start in range(0, max(batch, 1), rows)]
 
 
 def _project_right(y: Tensor, weight: Tensor) -> Tensor:

@@ -3,31 +3,70 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import torch
 from torch import Tensor, nn
+from torch.nn import functional as torch_F
 
 from . import functional as F
 
-__all__ = ["ACTIVATIONS", "ChunkedBilinear", "ChunkedLinear", "InputProjections", "activation", "dropout"]
+__all__ = [
+    "ACTIVATIONS",
+    "Activation",
+    "ChunkedBilinear",
+    "ChunkedLinear",
+    "InputProjections",
+    "activation",
+    "dropout",
+]
 
-# Names accepted by the activation options, mapped to modules (no getattr on torch.nn.functional).
-ACTIVATIONS: dict[str, type[nn.Module]] = {
-    "relu": nn.ReLU,
-    "tanh": nn.Tanh,
-    "sigmoid": nn.Sigmoid,
-    "gelu": nn.GELU,
-    "silu": nn.SiLU,
-    "elu": nn.ELU,
-    "leaky_relu": nn.LeakyReLU,
+# Every elementwise activation of torch.nn.functional, by its name there: block.bootstrap.pytorch, MMF and
+# ConfigILM call ``getattr(F, name)(x)``, so a checkpoint names one of these and runs it with its defaults
+# (``rrelu`` included: the functional form is deterministic). An explicit table, not a getattr.
+ACTIVATIONS: dict[str, Callable[[Tensor], Tensor]] = {
+    "celu": torch_F.celu,
+    "elu": torch_F.elu,
+    "gelu": torch_F.gelu,
+    "hardshrink": torch_F.hardshrink,
+    "hardsigmoid": torch_F.hardsigmoid,
+    "hardswish": torch_F.hardswish,
+    "hardtanh": torch_F.hardtanh,
+    "leaky_relu": torch_F.leaky_relu,
+    "logsigmoid": torch_F.logsigmoid,
+    "mish": torch_F.mish,
+    "relu": torch_F.relu,
+    "relu6": torch_F.relu6,
+    "rrelu": torch_F.rrelu,
+    "selu": torch_F.selu,
+    "sigmoid": torch.sigmoid,
+    "silu": torch_F.silu,
+    "softplus": torch_F.softplus,
+    "softshrink": torch_F.softshrink,
+    "softsign": torch_F.softsign,
+    "tanh": torch.tanh,
+    "tanhshrink": torch_F.tanhshrink,
 }
+
+
+class Activation(nn.Module):
+    """The activation ``torch.nn.functional.<name>`` with its defaults, as a module."""
+
+    def __init__(self, name: str) -> None:
+        super().__init__()
+        self.name = name
+
+    def forward(self, x: Tensor) -> Tensor:
+        return ACTIVATIONS[self.name](x)
+
+    def extra_repr(self) -> str:
+        return self.name
 
 
 def activation(name: str | None) -> nn.Module:
     """The activation module for a validated name; ``None`` gives the identity."""
-    return nn.Identity() if name is None else ACTIVATIONS[name]()
+    return nn.Identity() if name is None else Activation(name)
 
 
 def dropout(p: float) -> nn.Module:

@@ -6,13 +6,13 @@ import difflib
 from collections.abc import Callable, Iterable
 from typing import Any, TypeVar
 
-from torch import nn
+from ._base import Fusion
 
 __all__ = ["create", "get_fusion_class", "list_fusions", "register", "registered_name", "unregister"]
 
-ModuleType = TypeVar("ModuleType", bound=type[nn.Module])
+FusionType = TypeVar("FusionType", bound=type[Fusion])
 
-_CLASSES: dict[str, type[nn.Module]] = {}  # canonical name -> class
+_CLASSES: dict[str, type[Fusion]] = {}  # canonical name -> class
 _ALIASES: dict[str, str] = {}  # every accepted normalised name (canonical ones included) -> canonical
 
 
@@ -23,28 +23,44 @@ def normalize_name(name: str) -> str:
     return name.strip().lower().replace("-", "_").replace(" ", "_")
 
 
-def register(name: str, *, aliases: Iterable[str] = ()) -> Callable[[ModuleType], ModuleType]:
-    """Class decorator adding a fusion to the registry under ``name`` and ``aliases``.
+def register(name: str, *, aliases: Iterable[str] = ()) -> Callable[[FusionType], FusionType]:
+    """Class decorator adding a `Fusion` subclass to the registry under ``name``, ``aliases`` and its class
+    name (``"BlockTucker"`` reaches ``block_tucker``; the class name is skipped where another fusion
+    has it).
 
     Names are normalised (`normalize_name`) before the duplicate check, so ``"My-Fusion"`` and
-    ``"my_fusion"`` collide. A duplicate raises ``ValueError``.
+    ``"my_fusion"`` collide: a name held by another fusion raises ``ValueError``. Registering the same
+    class under the same name again is allowed, and so is a class of the same module and qualified name
+    (a notebook cell run twice): the new definition replaces the old.
     """
     canonical = normalize_name(name)
     accepted = [canonical, *(normalize_name(alias) for alias in aliases)]
 
-    def decorator(cls: ModuleType) -> ModuleType:
-        if not (isinstance(cls, type) and issubclass(cls, nn.Module)):
-            raise TypeError(f"register({name!r}): expected an nn.Module subclass, got {cls!r}")
+    def decorator(cls: FusionType) -> FusionType:
+        if not (isinstance(cls, type) and issubclass(cls, Fusion)):
+            raise TypeError(f"register({name!r}): expected a fusionlib.Fusion subclass, got {cls!r}")
+        previous = _CLASSES.get(canonical)
+        if previous is not None and _same_definition(previous, cls):
+            unregister(canonical)  # a re-run of the same definition replaces it
         taken = sorted({n for n in accepted if n in _ALIASES})
         if taken or len(set(accepted)) != len(accepted):
             owners = {n: _CLASSES[_ALIASES[n]].__qualname__ for n in taken}
             raise ValueError(f"register({name!r}): names already registered: {owners or accepted}")
+        class_name = normalize_name(cls.__name__)
+        if class_name not in _ALIASES and class_name not in accepted:
+            accepted.append(class_name)
         _CLASSES[canonical] = cls
         for accepted_name in accepted:
             _ALIASES[accepted_name] = canonical
         return cls
 
     return decorator
+
+
+def _same_definition(registered: type, cls: type) -> bool:
+    return registered is cls or (
+        registered.__module__ == cls.__module__ and registered.__qualname__ == cls.__qualname__
+    )
 
 
 def unregister(name: str) -> None:
@@ -62,7 +78,7 @@ def list_fusions(*, include_aliases: bool = False) -> list[str]:
     return sorted(_ALIASES if include_aliases else _CLASSES)
 
 
-def get_fusion_class(name: str | type[nn.Module]) -> type[nn.Module]:
+def get_fusion_class(name: str | type[Fusion]) -> type[Fusion]:
     """The class registered under ``name`` (or an alias); a class passes through unchanged."""
     if isinstance(name, type):
         return name
@@ -72,7 +88,7 @@ def get_fusion_class(name: str | type[nn.Module]) -> type[nn.Module]:
     return _CLASSES[canonical]
 
 
-def registered_name(cls: type[nn.Module]) -> str:
+def registered_name(cls: type[Fusion]) -> str:
     """The canonical registry name of ``cls``; ``ValueError`` if it is not registered."""
     for canonical, registered in _CLASSES.items():
         if registered is cls:
@@ -83,13 +99,13 @@ def registered_name(cls: type[nn.Module]) -> str:
     )
 
 
-def create(name: str | type[nn.Module] | nn.Module, *args: Any, **kwargs: Any) -> nn.Module:
-    """Build the fusion registered under ``name`` with the given arguments.
+def create(name: str | type[Fusion] | Fusion, *args: Any, **kwargs: Any) -> Fusion:
+    """Build the fusion registered under ``name`` (a registry name, an alias or a class name).
 
     ``create(**fusion.config())`` rebuilds a fusion; a class is instantiated directly and an instance
     passes through unchanged (with no arguments).
     """
-    if isinstance(name, nn.Module):
+    if isinstance(name, Fusion):
         if args or kwargs:
             raise TypeError("create: an nn.Module instance passes through and takes no arguments")
         return name

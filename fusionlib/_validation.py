@@ -7,6 +7,8 @@ what is allowed, and returns the normalised value so constructors can write ``x 
 from __future__ import annotations
 
 import math
+import numbers
+import operator
 from collections.abc import Sequence
 from typing import Any
 
@@ -25,29 +27,47 @@ def _describe(value: Any) -> str:
     return f"{value!r} (type {type(value).__name__})"
 
 
+def _is_bool(value: Any) -> bool:
+    # numpy.bool_ is no subclass of bool; its type name is the way to know it without importing numpy.
+    return isinstance(value, bool) or (type(value).__name__ in ("bool_", "bool") and hasattr(value, "item"))
+
+
+def as_int(value: Any) -> int | None:
+    """``value`` as a plain ``int`` if it is integral (``int``, ``numpy.int64``, a 0-d integer tensor:
+    anything ``operator.index`` takes), bools excepted; else ``None``."""
+    if _is_bool(value):
+        return None
+    try:
+        return operator.index(value)
+    except TypeError:
+        return None
+
+
 def check_positive_int(owner: str, name: str, value: Any, *, minimum: int = 1) -> int:
-    """Return ``value`` if it is an ``int`` (not a bool) of at least ``minimum``."""
-    if isinstance(value, bool) or not isinstance(value, int):
+    """Return ``value`` as a plain ``int`` if it is integral (not a bool) and at least ``minimum``."""
+    number = as_int(value)
+    if number is None:
         raise TypeError(f"{owner}: {name} must be an int, got {_describe(value)}")
-    if value < minimum:
-        raise ValueError(f"{owner}: {name} must be >= {minimum}, got {value}")
-    return int(value)
+    if number < minimum:
+        raise ValueError(f"{owner}: {name} must be >= {minimum}, got {number}")
+    return number
 
 
 def check_bool(owner: str, name: str, value: Any) -> bool:
-    """Return ``value`` if it is a ``bool``."""
-    if not isinstance(value, bool):
+    """Return ``value`` as a plain ``bool`` if it is a ``bool`` or a ``numpy.bool_``."""
+    if not _is_bool(value):
         raise TypeError(f"{owner}: {name} must be a bool, got {_describe(value)}")
-    return value
+    return bool(value)
 
 
 def check_probability(owner: str, name: str, value: Any) -> float:
-    """Return ``value`` as a float if it is a dropout probability in [0, 1)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
+    """Return ``value`` as a plain float if it is a real number in [0, 1) (numpy scalars included)."""
+    if _is_bool(value) or not isinstance(value, numbers.Real):
         raise TypeError(f"{owner}: {name} must be a float in [0, 1), got {_describe(value)}")
-    if not (0.0 <= value < 1.0) or math.isnan(value):
+    probability = float(value)
+    if not (0.0 <= probability < 1.0) or math.isnan(probability):
         raise ValueError(f"{owner}: {name} must be in [0, 1), got {value}")
-    return float(value)
+    return probability
 
 
 def check_choice(owner: str, name: str, value: Any, choices: Sequence[str]) -> str:
@@ -70,6 +90,8 @@ def check_activation(owner: str, name: str, value: Any, choices: Sequence[str]) 
 
 def check_dims(owner: str, name: str, value: Any, *, min_length: int = 0) -> tuple[int, ...]:
     """Return ``value`` as a tuple of positive ints, with at least ``min_length`` entries."""
+    if hasattr(value, "tolist") and getattr(value, "ndim", None) == 1:
+        value = value.tolist()  # a 1-d numpy array or tensor of sizes
     if isinstance(value, (str, bytes)) or not isinstance(value, Sequence):
         raise TypeError(f"{owner}: {name} must be a sequence of ints, got {_describe(value)}")
     dims = tuple(check_positive_int(owner, f"{name}[{index}]", dim) for index, dim in enumerate(value))

@@ -71,11 +71,18 @@ def signed_sqrt(z: Tensor, eps: float = 1e-12) -> Tensor:
 def l2_normalize(z: Tensor, eps: float = 1e-12) -> Tensor:
     r"""$z / \max(\lVert z \rVert_2, \varepsilon)$ over the last dimension, in float32 for half precision.
 
+    Scale-robust: the norm is taken of $z / \max_j |z_j|$, so no square overflows or underflows, and
+    the result at any magnitude equals the result at a moderate one.
+
     Shape: ``(*, d) -> (*, d)``.
     """
     work = _widen(z)
-    norm = torch.linalg.vector_norm(work, dim=-1, keepdim=True).clamp_min(eps)
-    return _cast(work / norm, z.dtype)
+    # Scaled by the largest magnitude first, as LAPACK's nrm2 does: the squares of float32 values beyond
+    # about 1e19 overflow, and z / inf would be 0. z / max(|z|, eps) = u / max(|u|, eps / s) for u = z / s.
+    scale = work.abs().amax(dim=-1, keepdim=True).clamp_min(torch.finfo(work.dtype).tiny)
+    unit = work / scale
+    norm = torch.linalg.vector_norm(unit, dim=-1, keepdim=True)
+    return _cast(unit / torch.maximum(norm, eps / scale), z.dtype)
 
 
 def power_normalize(z: Tensor) -> Tensor:
@@ -258,6 +265,9 @@ def circular_convolution(sketches: Sequence[Tensor]) -> Tensor:
     """
     dtype = sketches[0].dtype
     length = sketches[0].shape[-1]
+    if any(s.numel() == 0 for s in sketches):
+        # MKL's FFT refuses an empty batch; the convolution of no rows is no rows, of the broadcast shape.
+        return hadamard(sketches)
     spectra = [torch.fft.rfft(s.to(_accumulation_dtype(dtype)), dim=-1) for s in sketches]
     return torch.fft.irfft(hadamard(spectra), n=length, dim=-1).to(dtype)
 

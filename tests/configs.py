@@ -38,7 +38,12 @@ SHAREABLE = {"block", "block_tucker", "mutan", "tucker"}
 
 def three_inputs(name: str) -> dict[str, Any]:
     """The small config of an n-ary fusion with a third input."""
-    return {**SMALL[name], "input_dims": (6, 9, 4)}
+    config = {**SMALL[name], "input_dims": (6, 9, 4)}
+    if name == "mfh":
+        # Three ReLU'd factors of 16 features leave MFH's second stage with at most one live feature
+        # per row, whose normalised value is constant: its weights' true gradient is exactly 0.
+        config["activ_input"] = "tanh"
+    return config
 
 
 def shared(name: str) -> dict[str, Any]:

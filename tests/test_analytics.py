@@ -108,7 +108,7 @@ def test_count_parameters_counts_shared_weights_once_and_can_skip_frozen_ones():
 def test_analytics_validate_like_the_constructor():
     with pytest.raises(ValueError, match="chunks must be at most mm_dim=4"):
         fl.Block.num_parameters((3, 4), 2, mm_dim=4, chunks=5)
-    with pytest.raises(TypeError, match=r"unknown hyperparameters \['chunk'\]"):
+    with pytest.raises(TypeError, match=r"Block: unknown option 'chunk' \(did you mean 'chunks'\?\)"):
         fl.Block.flops((3, 4), 2, chunk=5)
 
 

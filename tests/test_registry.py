@@ -117,8 +117,11 @@ def test_a_registered_user_fusion_passes_the_contract(gated):
 
 
 def test_duplicates_are_caught_after_normalisation(gated):
+    class Other(Gated):
+        pass
+
     with pytest.raises(ValueError, match=r"names already registered: \{'gated': 'Gated'\}"):
-        fl.register("Gated")(Gated)
+        fl.register("Gated")(Other)
     with pytest.raises(ValueError, match="names already registered"):
         fl.register("other", aliases=("GATED-SUM",))(Gated)
     with pytest.raises(ValueError, match="names already registered"):
@@ -133,8 +136,10 @@ def test_unregister_removes_the_aliases_too(gated):
 
 
 def test_register_rejects_what_is_not_a_module_class():
-    with pytest.raises(TypeError, match=r"expected an nn\.Module subclass"):
+    with pytest.raises(TypeError, match=r"expected a fusionlib\.Fusion subclass"):
         fl.register("thing")(lambda: None)
+    with pytest.raises(TypeError, match=r"expected a fusionlib\.Fusion subclass"):
+        fl.register("thing")(torch.nn.Linear)
 
 
 def test_config_of_an_unregistered_fusion_says_how_to_fix_it():

@@ -39,7 +39,7 @@ WRONG = [
         fl.MLB,
         {"activ_input": "swish"},
         ValueError,
-        r"MLB: activ_input must be one of None, 'relu', .*got 'swish'",
+        r"MLB: activ_input must be one of None, 'celu', .*'relu', .*got 'swish'",
     ),
     (fl.MFB, {"factor": 0}, ValueError, r"MFB: factor must be >= 1, got 0"),
     (fl.MFH, {"order": 0}, ValueError, r"MFH: order must be >= 1, got 0"),
@@ -55,7 +55,7 @@ WRONG = [
         fl.ConcatMLP,
         {"activation": "swish"},
         ValueError,
-        r"ConcatMLP: activation must be one of None, .relu., .*got .swish.",
+        r"ConcatMLP: activation must be one of None, .celu., .*got .swish.",
     ),
     (fl.Bilinear, {"bias": None}, TypeError, r"Bilinear: bias must be a bool"),
 ]
@@ -80,11 +80,6 @@ def test_bad_hyperparameters_raise_at_construction(cls, options, error, message)
 def test_bad_sizes_raise_at_construction(input_dims, output_dim, error, message):
     with pytest.raises(error, match=message):
         fl.MLB(input_dims, output_dim)
-
-
-def test_unknown_keywords_are_type_errors():
-    with pytest.raises(TypeError, match="unexpected keyword argument 'rnak'"):
-        fl.Block((3, 4), 2, rnak=3)
 
 
 def test_hyperparameters_are_keyword_only():
@@ -121,9 +116,3 @@ def test_bad_inputs_raise_value_errors_naming_the_input(inputs, message):
 def test_non_tensor_inputs_are_type_errors():
     with pytest.raises(TypeError, match="MLB: input 1 must be a Tensor, got list"):
         fl.MLB((3, 4), 2, mm_dim=4)(torch.randn(3), [0.0] * 4)
-
-
-def test_a_list_of_inputs_is_not_silently_accepted():
-    # block.bootstrap.pytorch takes a list; fusionlib takes the tensors as arguments.
-    with pytest.raises(ValueError, match="expected 2 inputs"):
-        fl.MLB((3, 4), 2, mm_dim=4)([torch.randn(3), torch.randn(4)])

@@ -75,7 +75,7 @@ class Bilinear(Fusion):
         dtype: torch.dtype | None = None,
     ) -> None:
         super().__init__(
-            input_dims, output_dim, bias=bias, activ_output=activ_output,
+            input_dims, output_dim, device=device, dtype=dtype, bias=bias, activ_output=activ_output,
             dropout_input=dropout_input, dropout_output=dropout_output,
         )  # fmt: skip
         factory: dict[str, Any] = {"device": device, "dtype": dtype}

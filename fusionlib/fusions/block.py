@@ -123,7 +123,7 @@ class Block(_ChunkedFusion):
         dtype: torch.dtype | None = None,
     ) -> None:
         super().__init__(
-            input_dims, output_dim, mm_dim=mm_dim, chunks=chunks, rank=rank, shared=shared,
+            input_dims, output_dim, device=device, dtype=dtype, mm_dim=mm_dim, chunks=chunks, rank=rank, shared=shared,
             normalize=normalize, pos_norm=pos_norm, dropout_input=dropout_input,
             dropout_pre_lin=dropout_pre_lin, dropout_output=dropout_output,
         )  # fmt: skip
@@ -226,7 +226,7 @@ class BlockTucker(_ChunkedFusion):
         dtype: torch.dtype | None = None,
     ) -> None:
         super().__init__(
-            input_dims, output_dim, mm_dim=mm_dim, chunks=chunks, shared=shared, normalize=normalize,
+            input_dims, output_dim, device=device, dtype=dtype, mm_dim=mm_dim, chunks=chunks, shared=shared, normalize=normalize,
             pos_norm=pos_norm, dropout_input=dropout_input, dropout_pre_lin=dropout_pre_lin,
             dropout_output=dropout_output,
         )  # fmt: skip

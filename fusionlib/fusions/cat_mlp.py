@@ -69,7 +69,13 @@ class ConcatMLP(Fusion):
         dtype: torch.dtype | None = None,
     ) -> None:
         super().__init__(
-            input_dims, output_dim, dimensions=dimensions, activation=activation, dropout=dropout
+            input_dims,
+            output_dim,
+            device=device,
+            dtype=dtype,
+            dimensions=dimensions,
+            activation=activation,
+            dropout=dropout,
         )
         widths = (sum(self.input_dims), *self.dimensions, self.output_dim)
         self.linears = nn.ModuleList(

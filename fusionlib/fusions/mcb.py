@@ -77,7 +77,7 @@ class MCB(Fusion):
         dtype: torch.dtype | None = None,
     ) -> None:
         super().__init__(
-            input_dims, output_dim, mm_dim=mm_dim, activ_output=activ_output, normalize=normalize,
+            input_dims, output_dim, device=device, dtype=dtype, mm_dim=mm_dim, activ_output=activ_output, normalize=normalize,
             dropout_output=dropout_output,
         )  # fmt: skip
         for index, dim in enumerate(self.input_dims):
@@ -111,6 +111,26 @@ class MCB(Fusion):
         cls, input_dims: tuple[int, ...], output_dim: int, hyperparameters: dict[str, Any]
     ) -> dict[str, Any]:
         return check_projected_hyperparameters(cls.__name__, input_dims, hyperparameters)
+
+    def check_inputs(self, inputs: Sequence[Any]) -> None:
+        """The shape checks of every fusion, and the dtypes: MCB has no matrix multiply on its inputs that
+        would refuse a mismatch, so a float64 input would silently run in float32 and an integer one
+        truncate. Under autocast the output layer casts, as ``nn.Linear`` does."""
+        super().check_inputs(inputs)
+        expected = self.linear_out.weight.dtype
+        for index, x in enumerate(inputs):
+            if x.dtype == expected:
+                continue
+            if not x.is_floating_point():
+                raise TypeError(
+                    f"MCB: input {index} must be a floating-point tensor of the fusion's dtype {expected}, "
+                    f"got {x.dtype}"
+                )
+            if not torch.is_autocast_enabled(x.device.type):
+                raise TypeError(
+                    f"MCB: input {index} has dtype {x.dtype} but the fusion's parameters are {expected}; "
+                    f"convert the input, or the fusion with .to({x.dtype})"
+                )
 
     def fusion_forward(self, *inputs: Tensor) -> Tensor:
         sketched = [

@@ -135,7 +135,7 @@ class MFB(_FactorizedFusion):
         dtype: torch.dtype | None = None,
     ) -> None:
         super().__init__(
-            input_dims, output_dim, mm_dim=mm_dim, factor=factor, activ_input=activ_input,
+            input_dims, output_dim, device=device, dtype=dtype, mm_dim=mm_dim, factor=factor, activ_input=activ_input,
             activ_output=activ_output, normalize=normalize, dropout_input=dropout_input,
             dropout_pre_norm=dropout_pre_norm, dropout_output=dropout_output,
         )  # fmt: skip
@@ -201,7 +201,7 @@ class MFH(_FactorizedFusion):
         dtype: torch.dtype | None = None,
     ) -> None:
         super().__init__(
-            input_dims, output_dim, mm_dim=mm_dim, factor=factor, order=order,
+            input_dims, output_dim, device=device, dtype=dtype, mm_dim=mm_dim, factor=factor, order=order,
             activ_input=activ_input, activ_output=activ_output, normalize=normalize,
             dropout_input=dropout_input, dropout_pre_lin=dropout_pre_lin, dropout_output=dropout_output,
         )  # fmt: skip

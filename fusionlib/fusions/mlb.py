@@ -48,7 +48,7 @@ class _ElementwiseFusion(Fusion):
         dtype: torch.dtype | None = None,
     ) -> None:
         super().__init__(
-            input_dims, output_dim, mm_dim=mm_dim, activ_input=activ_input, activ_output=activ_output,
+            input_dims, output_dim, device=device, dtype=dtype, mm_dim=mm_dim, activ_input=activ_input, activ_output=activ_output,
             normalize=normalize, dropout_input=dropout_input, dropout_pre_lin=dropout_pre_lin,
             dropout_output=dropout_output,
         )  # fmt: skip

@@ -75,7 +75,7 @@ class Mutan(ProjectedFusion):
         dtype: torch.dtype | None = None,
     ) -> None:
         super().__init__(
-            input_dims, output_dim, mm_dim=mm_dim, rank=rank, shared=shared, normalize=normalize,
+            input_dims, output_dim, device=device, dtype=dtype, mm_dim=mm_dim, rank=rank, shared=shared, normalize=normalize,
             dropout_input=dropout_input, dropout_pre_lin=dropout_pre_lin, dropout_output=dropout_output,
         )  # fmt: skip
         factory: dict[str, Any] = {"device": device, "dtype": dtype}
@@ -172,7 +172,7 @@ class Tucker(ProjectedFusion):
         dtype: torch.dtype | None = None,
     ) -> None:
         super().__init__(
-            input_dims, output_dim, mm_dim=mm_dim, shared=shared, normalize=normalize,
+            input_dims, output_dim, device=device, dtype=dtype, mm_dim=mm_dim, shared=shared, normalize=normalize,
             dropout_input=dropout_input, dropout_pre_lin=dropout_pre_lin, dropout_output=dropout_output,
         )  # fmt: skip
         factory: dict[str, Any] = {"device": device, "dtype": dtype}

@@ -106,13 +106,16 @@ def from_reference(
         The fusion; in eval mode it computes the reference fusion's outputs (up to float rounding).
     """
     spec = spec_from_options(options, source)
+    if state_dict is not None and not isinstance(state_dict, Mapping):
+        raise InteropError(
+            f"state_dict must be a mapping of names to tensors (or None), got {type(state_dict).__name__}"
+        )
     config = spec.fusion_config()
     fusion = create(config.pop("name"), **config, device=device, dtype=dtype)
     if state_dict is not None:
         own = {key: value for key, value in state_dict.items() if key.startswith(prefix)}
         converted = reference_to_fusionlib(spec, own, prefix)
         fusion.load_state_dict(split_prefix(converted, prefix), strict=True)
-    assert isinstance(fusion, Fusion)
     return fusion
 
 

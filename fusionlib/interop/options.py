@@ -143,9 +143,11 @@ def _fusion_kwargs(source: Dialect, ref: ReferenceType, opts: dict[str, Any]) ->
     """fusionlib's hyperparameters for the reference options (the fusion's registry name is ``ref.kind``)."""
     kind = ref.kind
     if kind == "cat_mlp":
+        dimensions = tuple(values.dimensions(ref, opts["dimensions"], source))
+        # With no hidden layer the reference never calls its activation, so None builds and runs there.
         return {
-            "dimensions": tuple(values.dimensions(ref, opts["dimensions"], source)),
-            "activation": values.activation(ref, "activation", opts["activation"], optional=False),
+            "dimensions": dimensions,
+            "activation": values.activation(ref, "activation", opts["activation"], optional=not dimensions),
             "dropout": values.dropout(ref, "dropout", opts["dropout"]),
         }
     kwargs: dict[str, Any] = {}

@@ -49,8 +49,14 @@ def activation(ref: ReferenceType, name: str, value: Any, *, optional: bool = Tr
     if not isinstance(value, str) or value not in ACTIVATIONS:
         choices = ", ".join(map(repr, ACTIVATIONS))
         off = " (or None for no activation)" if optional else ""
+        if value is None:
+            raise InteropError(
+                f"{where(ref, name)}=None: the reference applies it between its layers and cannot run "
+                f"without one; use one of {choices}"
+            )
         raise InteropError(
-            f"{where(ref, name)}={value!r} has no fusionlib counterpart; use one of {choices}{off}"
+            f"{where(ref, name)}={value!r} is not an elementwise activation of torch.nn.functional; "
+            f"use one of {choices}{off}"
         )
     return value
 

@@ -16,13 +16,21 @@ __all__ = [
     "assert_fusion_contract",
     "broadcastable_shapes",
     "fusion_configs",
+    "fusion_hyperparameters",
     "fusion_inputs",
     "fusions",
     "input_dims",
     "make_inputs",
 ]
 
-_STRATEGIES = ("broadcastable_shapes", "fusion_configs", "fusion_inputs", "fusions", "input_dims")
+_STRATEGIES = (
+    "broadcastable_shapes",
+    "fusion_configs",
+    "fusion_hyperparameters",
+    "fusion_inputs",
+    "fusions",
+    "input_dims",
+)
 
 
 def __getattr__(name: str) -> Any:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import inspect
 import io
 import json
 import pickle
@@ -12,7 +13,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from .._registry import create
+from .._base import Fusion
+from .._registry import create, registered_name
 from ..analytics import count_parameters
 from ._inputs import make_inputs
 
@@ -29,6 +31,36 @@ def _close(actual: Tensor, expected: Tensor, what: str, *, rtol: float = 1e-4, a
 
 def _eval(module: Any) -> Any:
     return module.eval()
+
+
+def _accepts(factory: Factory, keyword: str) -> bool:
+    try:
+        parameters = inspect.signature(factory).parameters.values()
+    except (TypeError, ValueError):  # a callable without a signature: assume it takes the keywords
+        return True
+    return any(
+        p.kind is p.VAR_KEYWORD or (p.name == keyword and p.kind is not p.POSITIONAL_ONLY) for p in parameters
+    )
+
+
+def build(
+    factory: Factory, *, device: torch.device | str | None = None, dtype: torch.dtype | None = None
+) -> Any:
+    """``factory(device=..., dtype=...)``, or for a factory that takes no such keyword the same fusion
+    built under ``torch.device(device)`` and converted with ``.to(dtype)``."""
+    kwargs: dict[str, Any] = {}
+    if device is not None and _accepts(factory, "device"):
+        kwargs["device"] = device
+    if dtype is not None and _accepts(factory, "dtype"):
+        kwargs["dtype"] = dtype
+    if device is not None and "device" not in kwargs:
+        with torch.device(device):
+            fusion = factory(**kwargs)
+    else:
+        fusion = factory(**kwargs)
+    if dtype is not None and "dtype" not in kwargs:
+        fusion = fusion.to(dtype)
+    return fusion
 
 
 def check_attributes(factory: Factory) -> None:
@@ -90,6 +122,37 @@ def check_input_errors(factory: Factory) -> None:
     _expect_value_error(fusion, leading, "broadcast")
 
 
+def check_empty_batch(factory: Factory) -> None:
+    """A batch of 0 rows gives ``(0, output_dim)``, and its backward runs."""
+    fusion = _eval(factory())
+    inputs = make_inputs(fusion, (0,), requires_grad=True)
+    out = fusion(*inputs)
+    assert out.shape == (0, fusion.output_dim), f"a batch of 0 gave output shape {tuple(out.shape)}"
+    out.sum().backward()
+    for index, x in enumerate(inputs):
+        assert x.grad is not None and x.grad.shape == x.shape, (
+            f"input {index} of a batch of 0 has no gradient"
+        )
+
+
+def check_input_dtypes(factory: Factory) -> None:
+    """Inputs of another dtype than the fusion's (float64, int64 into float32) are refused, not silently
+    cast or truncated."""
+    fusion = _eval(factory())
+    inputs = make_inputs(fusion, (2,))
+    for wrong in (torch.float64, torch.int64):
+        mixed = [x.to(wrong) for x in inputs]
+        try:
+            with torch.no_grad():
+                out = fusion(*mixed)
+        except (TypeError, ValueError, RuntimeError):
+            continue
+        raise AssertionError(
+            f"{wrong} inputs into a float32 fusion were accepted (output {out.dtype}); refuse them with a "
+            "TypeError naming the input and both dtypes"
+        )
+
+
 def _expect_value_error(fusion: Callable[..., Any], inputs: Sequence[Tensor], fragment: str) -> None:
     __tracebackhide__ = True
     try:
@@ -110,7 +173,7 @@ def check_dtypes(factory: Factory) -> None:
         expected = reference(*inputs)
         # float32 is the less precise side here; square roots near 0 amplify its rounding.
         for dtype, rtol, atol in [(torch.float64, 1e-3, 1e-4), (torch.bfloat16, 0.1, 0.1)]:
-            fusion = _eval(factory(dtype=dtype))
+            fusion = _eval(build(factory, dtype=dtype))
             for name, tensor in [*fusion.named_parameters(), *fusion.named_buffers()]:
                 if tensor.is_floating_point():
                     assert tensor.dtype == dtype, f"{name} is {tensor.dtype}, expected {dtype}"
@@ -123,7 +186,7 @@ def check_dtypes(factory: Factory) -> None:
 
 def check_meta_device(factory: Factory) -> None:
     """Construction on the meta device allocates nothing and the forward gives meta outputs."""
-    fusion = _eval(factory(device="meta"))
+    fusion = _eval(build(factory, device="meta"))
     for name, tensor in [*fusion.named_parameters(), *fusion.named_buffers()]:
         assert tensor.is_meta, f"{name} is on {tensor.device}, expected meta"
     out = fusion(*make_inputs(fusion, (2,), device="meta"))
@@ -157,6 +220,14 @@ def check_serialization(factory: Factory) -> None:
         other.load_state_dict(torch.load(buffer, weights_only=True))
         _close(other(*inputs), expected, "after a state_dict round trip into a new fusion")
         if hasattr(fusion, "config"):
+            if isinstance(fusion, Fusion):
+                try:
+                    registered_name(type(fusion))
+                except ValueError as error:
+                    raise AssertionError(
+                        f"{error}; or skip the 'serialization' check for a fusion that is not meant to be "
+                        "rebuilt from its config"
+                    ) from None
             config = json.loads(json.dumps(fusion.config()))
             rebuilt = _eval(create(**config))
             rebuilt.load_state_dict(fusion.state_dict())
@@ -188,6 +259,10 @@ def check_determinism(factory: Factory) -> None:
         second = factory()
         for key, value in first.state_dict().items():
             assert torch.equal(value, second.state_dict()[key]), f"{key} differs under the same seed"
+        assert callable(getattr(first, "reset_parameters", None)), (
+            f"{type(first).__name__} has no reset_parameters(): the fusion must provide one that "
+            "re-initialises every parameter and buffer (fusionlib.Fusion gives one that resets every submodule)"
+        )
         before = copy.deepcopy(first.state_dict())
         torch.manual_seed(4)
         first.reset_parameters()
@@ -222,22 +297,24 @@ def check_autocast(factory: Factory) -> None:
 
 
 def check_compile(factory: Factory) -> None:
-    """``torch.compile(fullgraph=True)`` (aot_eager) matches eager; compiled input errors stay ValueError."""
+    """``torch.compile(fullgraph=True)`` (aot_eager) matches eager; compiled input errors stay ValueError.
+
+    The process's other compiled code is left as it is (no ``torch._dynamo.reset()``): the recompile
+    limit is raised for this check alone, and reaching it fails the check instead of running eagerly.
+    """
     import torch._dynamo
 
     fusion = _eval(factory())
-    torch._dynamo.reset()
-    compiled = torch.compile(fusion, backend="aot_eager", fullgraph=True)
-    with torch.no_grad():
-        for leading in [(3,), (2, 5)]:
-            inputs = make_inputs(fusion, leading)
-            _close(compiled(*inputs), fusion(*inputs), f"compiled output for leading dims {leading}")
-    torch._dynamo.reset()
-    lenient = torch.compile(fusion, backend="aot_eager")
-    wrong = make_inputs(fusion, (2,))
-    wrong[0] = torch.randn(2, fusion.input_dims[0] + 1)
-    _expect_value_error(lenient, wrong, "input 0 must have last dimension")
-    torch._dynamo.reset()
+    with torch._dynamo.config.patch(recompile_limit=64, fail_on_recompile_limit_hit=True):
+        compiled = torch.compile(fusion, backend="aot_eager", fullgraph=True)
+        with torch.no_grad():
+            for leading in [(3,), (2, 5)]:
+                inputs = make_inputs(fusion, leading)
+                _close(compiled(*inputs), fusion(*inputs), f"compiled output for leading dims {leading}")
+        lenient = torch.compile(fusion, backend="aot_eager")
+        wrong = make_inputs(fusion, (2,))
+        wrong[0] = torch.randn(2, fusion.input_dims[0] + 1)
+        _expect_value_error(lenient, wrong, "input 0 must have last dimension")
 
 
 def check_parameter_count(factory: Factory) -> None:
@@ -259,6 +336,8 @@ CHECKS: dict[str, Callable[[Factory], None]] = {
     "attributes": check_attributes,
     "shapes": check_shapes_and_broadcasting,
     "input_errors": check_input_errors,
+    "empty_batch": check_empty_batch,
+    "input_dtypes": check_input_dtypes,
     "dtypes": check_dtypes,
     "meta": check_meta_device,
     "repr": check_repr,
@@ -275,12 +354,15 @@ def assert_fusion_contract(factory: Factory, *, skip: Sequence[str] = ()) -> Non
     """Run every generic check on the fusion that ``factory(**factory_kwargs)`` builds.
 
     Args:
-        factory: a callable returning a new fusion; it must accept ``device=`` and ``dtype=`` keywords
-            (``functools.partial(MyFusion, (16, 8), 4)`` or a lambda taking ``**kwargs``).
+        factory: a callable returning a new fusion, such as ``functools.partial(MyFusion, (16, 8), 4)``.
+            Where it accepts ``device=`` and ``dtype=`` keywords they are passed; a factory without them
+            (``lambda: MyFusion((16, 8), 4)``) is called under ``torch.device("meta")`` and its fusion
+            converted with ``.to(dtype)`` instead.
         skip: names of checks to leave out (keys of `CHECKS`), for a fusion that cannot support one.
 
     Raises:
-        AssertionError: naming the first check that failed and why.
+        AssertionError: naming the first check that failed and why, also where the fusion raised
+            another exception (the message says what the fusion or the factory must provide).
 
     Examples:
         >>> import functools, fusionlib as fl
@@ -300,3 +382,7 @@ def assert_fusion_contract(factory: Factory, *, skip: Sequence[str] = ()) -> Non
                 check(factory)
             except AssertionError as error:
                 raise AssertionError(f"fusion contract check {name!r} failed: {error}") from error
+            except Exception as error:
+                raise AssertionError(
+                    f"fusion contract check {name!r} failed: it raised {type(error).__name__}: {error}"
+                ) from error

@@ -24,13 +24,15 @@ import torch
 from hypothesis import strategies as st
 from torch import Tensor, nn
 
-from .._registry import create, get_fusion_class, list_fusions
+from .._base import Fusion
+from .._registry import create, get_fusion_class, list_fusions, registered_name
 from ._inputs import make_inputs
 
 __all__ = [
     "HYPERPARAMETERS",
     "broadcastable_shapes",
     "fusion_configs",
+    "fusion_hyperparameters",
     "fusion_inputs",
     "fusions",
     "input_dims",
@@ -131,20 +133,31 @@ HYPERPARAMETERS: dict[str, Callable[[Draw, tuple[int, ...]], dict[str, Any]]] = 
 }
 
 
+def input_dims(
+    *, min_inputs: int = 2, max_inputs: int = 3, max_dim: int = 12
+) -> st.SearchStrategy[tuple[int, ...]]:
+    """Tuples of ``min_inputs``..``max_inputs`` feature sizes in ``[1, max_dim]`` (equal ones now and then)."""
+    return _input_dims(min_inputs, max_inputs, max_dim)
+
+
 @st.composite
-def input_dims(draw: Draw, *, min_inputs: int = 2, max_inputs: int = 3, max_dim: int = 12) -> tuple[int, ...]:
-    """A tuple of ``min_inputs``..``max_inputs`` feature sizes in ``[1, max_dim]`` (equal ones now and then)."""
+def _input_dims(draw: Draw, min_inputs: int, max_inputs: int, max_dim: int) -> tuple[int, ...]:
     count = draw(st.integers(min_inputs, max_inputs))
     if draw(st.integers(0, 4)) == 0:
         return (draw(st.integers(1, max_dim)),) * count
     return tuple(draw(st.lists(st.integers(1, max_dim), min_size=count, max_size=count)))
 
 
-@st.composite
 def broadcastable_shapes(
-    draw: Draw, count: int, *, max_dims: int = 3, max_side: int = 3
-) -> list[tuple[int, ...]]:
-    """``count`` leading shapes of 0..``max_dims`` dims that broadcast together (some dims 1 or dropped)."""
+    count: int, *, max_dims: int = 3, max_side: int = 3
+) -> st.SearchStrategy[list[tuple[int, ...]]]:
+    """Lists of ``count`` leading shapes of 0..``max_dims`` dims that broadcast together (some dims 1 or
+    dropped)."""
+    return _broadcastable_shapes(count, max_dims, max_side)
+
+
+@st.composite
+def _broadcastable_shapes(draw: Draw, count: int, max_dims: int, max_side: int) -> list[tuple[int, ...]]:
     full = draw(st.lists(st.integers(1, max_side), max_size=max_dims))
     shapes = []
     for _ in range(count):
@@ -153,38 +166,110 @@ def broadcastable_shapes(
     return shapes
 
 
+HyperparameterDraws = dict[str, Callable[[Draw, tuple[int, ...]], dict[str, Any]]]
+
+
+def fusion_hyperparameters(
+    name: str, input_dims: Sequence[int], *, hyperparameters: HyperparameterDraws | None = None
+) -> st.SearchStrategy[dict[str, Any]]:
+    """Small hyperparameters of the fusion ``name`` that are valid for the given ``input_dims``.
+
+    For a model that fixes its sizes: ``shared=True`` is drawn only for equal dims, and so on.
+    ``hyperparameters`` adds or overrides draws by registry name (a user's fusion); a fusion with no
+    draw gets ``{}``, its defaults. ``ValueError`` if the fusion cannot take ``len(input_dims)`` inputs.
+    """
+    cls = get_fusion_class(name)
+    dims = tuple(int(d) for d in input_dims)
+    limit = getattr(cls, "max_inputs", None)
+    if limit is not None and len(dims) > limit:
+        raise ValueError(
+            f"fusion_hyperparameters: {name!r} fuses at most {limit} inputs, got input_dims={list(dims)}"
+        )
+    canonical = registered_name(cls)
+    table = {**HYPERPARAMETERS, **(hyperparameters or {})}
+    draws = table.get(canonical) or table.get(name)
+    if draws is None:
+        return st.just({})
+    return _drawn_hyperparameters(draws, dims)
+
+
 @st.composite
+def _drawn_hyperparameters(
+    draw: Draw, draws: Callable[[Draw, tuple[int, ...]], dict[str, Any]], dims: tuple[int, ...]
+) -> dict[str, Any]:
+    return draws(draw, dims)
+
+
 def fusion_configs(
-    draw: Draw,
     *,
     names: Sequence[str] | None = None,
     max_dim: int = 12,
     max_inputs: int = 3,
-    hyperparameters: dict[str, Callable[[Draw, tuple[int, ...]], dict[str, Any]]] | None = None,
-) -> dict[str, Any]:
-    """A config dict for ``fusionlib.create(**config)``: a registered name, sizes and small hyperparameters.
+    input_dims: Sequence[int] | None = None,
+    output_dim: int | None = None,
+    hyperparameters: HyperparameterDraws | None = None,
+) -> st.SearchStrategy[dict[str, Any]]:
+    """Config dicts for ``fusionlib.create(**config)``: a registered name, sizes and small hyperparameters.
 
-    ``hyperparameters`` adds or overrides draws for names (a user's fusion); a name with no draw keeps
-    its defaults.
+    Args:
+        names: the fusions to draw from (default: every registered one).
+        max_dim: the largest drawn feature size.
+        max_inputs: the most inputs drawn (binary fusions get two).
+        input_dims: fix the input sizes (a model's): only the fusions that take that many inputs are
+            drawn, with hyperparameters valid for those sizes (see `fusion_hyperparameters`).
+        output_dim: fix the output size.
+        hyperparameters: draws to add or override by registry name (a user's fusion); a name with no
+            draw keeps its defaults.
     """
-    table = {**HYPERPARAMETERS, **(hyperparameters or {})}
-    name = draw(st.sampled_from(sorted(names) if names is not None else list_fusions()))
-    cls = get_fusion_class(name)
-    limit = getattr(cls, "max_inputs", None) or max_inputs
-    dims = draw(input_dims(max_inputs=min(limit, max_inputs), max_dim=max_dim))
-    hp = table[name](draw, dims) if name in table else {}
-    return {"name": name, "input_dims": list(dims), "output_dim": draw(st.integers(1, max_dim)), **hp}
+    fixed = None if input_dims is None else tuple(int(d) for d in input_dims)
+    pool = sorted(names) if names is not None else list_fusions()
+    if fixed is not None:
+        fits = [
+            n for n in pool if (getattr(get_fusion_class(n), "max_inputs", None) or len(fixed)) >= len(fixed)
+        ]
+        if not fits:
+            raise ValueError(
+                f"fusion_configs: none of {pool} takes {len(fixed)} inputs (input_dims={list(fixed)})"
+            )
+        pool = fits
+    return _fusion_configs(pool, max_dim, max_inputs, fixed, output_dim, hyperparameters)
 
 
-def fusions(**config_options: Any) -> st.SearchStrategy[nn.Module]:
+@st.composite
+def _fusion_configs(
+    draw: Draw,
+    pool: list[str],
+    max_dim: int,
+    max_inputs: int,
+    fixed: tuple[int, ...] | None,
+    output_dim: int | None,
+    hyperparameters: HyperparameterDraws | None,
+) -> dict[str, Any]:
+    name = draw(st.sampled_from(pool))
+    if fixed is None:
+        limit = getattr(get_fusion_class(name), "max_inputs", None) or max_inputs
+        dims = draw(_input_dims(2, min(limit, max_inputs), max_dim))
+    else:
+        dims = fixed
+    hp = draw(fusion_hyperparameters(name, dims, hyperparameters=hyperparameters))
+    out = output_dim if output_dim is not None else draw(st.integers(1, max_dim))
+    return {"name": name, "input_dims": list(dims), "output_dim": out, **hp}
+
+
+def fusions(**config_options: Any) -> st.SearchStrategy[Fusion]:
     """Fusions built from `fusion_configs` (same options)."""
     return fusion_configs(**config_options).map(lambda config: create(**config))
 
 
-@st.composite
 def fusion_inputs(
-    draw: Draw, fusion: nn.Module, *, dtype: torch.dtype = torch.float32, max_dims: int = 3
-) -> list[Tensor]:
-    """Standard-normal inputs for ``fusion`` with broadcastable leading shapes of 0..``max_dims`` dims."""
-    shapes = draw(broadcastable_shapes(len(fusion.input_dims), max_dims=max_dims))  # type: ignore[arg-type]
+    fusion: nn.Module, *, dtype: torch.dtype = torch.float32, max_dims: int = 3
+) -> st.SearchStrategy[list[Tensor]]:
+    """Lists of standard-normal inputs for ``fusion`` with broadcastable leading shapes of 0..``max_dims``
+    dims."""
+    return _fusion_inputs(fusion, dtype, max_dims)
+
+
+@st.composite
+def _fusion_inputs(draw: Draw, fusion: nn.Module, dtype: torch.dtype, max_dims: int) -> list[Tensor]:
+    shapes = draw(_broadcastable_shapes(len(fusion.input_dims), max_dims, 3))  # type: ignore[arg-type]
     return make_inputs(fusion, shapes, dtype=dtype, seed=draw(st.integers(0, 2**31 - 1)))

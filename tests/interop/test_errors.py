@@ -42,9 +42,9 @@ SHARED_MUTAN = {
         ("block", {**BLOCK, "pos_norm": "middle"}, "Block option 'pos_norm' must be 'before_cat' or 'after_cat', got 'middle'"),
         ("block", {**BLOCK, "mm_dim": 4, "chunks": 7}, "splits into [1, 1, 1, 1, 0, 0, 0], which the reference cannot build"),
         ("block", {**SIZES, "type": "block_tucker", "mm_dim": 20, "chunks": 6}, "BlockTucker with mm_dim=20 and chunks=6 splits into [4, 4, 4, 4, 4, 0]"),
-        ("block", {**SIZES, "type": "mlb", "activ_input": "selu"}, "MLB option 'activ_input'='selu' has no fusionlib counterpart"),
+        ("block", {**SIZES, "type": "mlb", "activ_input": "swish"}, "MLB option 'activ_input'='swish' is not an elementwise activation of torch.nn.functional"),
         ("block", {**SIZES, "type": "cat_mlp", "dimensions": None}, "ConcatMLP option 'dimensions' must be a list of ints, got None"),
-        ("block", {**SIZES, "type": "cat_mlp", "activation": None}, "ConcatMLP option 'activation'=None has no fusionlib counterpart"),
+        ("block", {**SIZES, "type": "cat_mlp", "activation": None}, "ConcatMLP option 'activation'=None: the reference applies it between its layers"),
         ("mxnet", BLOCK, "source must be one of 'block', 'mmf', 'configilm', got 'mxnet'"),
     ],
 )  # fmt: skip

@@ -1,0 +1,220 @@
+"""Realistic hostile input to the fusions and the registry: each case fails by name or works, never silently."""
+
+from __future__ import annotations
+
+import json
+import typing
+
+import numpy as np
+import pytest
+import torch
+
+import fusionlib as fl
+from fusionlib import _memory
+from fusionlib import functional as F
+
+from .configs import SMALL
+
+
+# ------------------------------------------------------------------------------------------ batch of 0
+@pytest.mark.parametrize("name", fl.list_fusions())
+def test_a_batch_of_zero_rows_gives_zero_rows_and_gradients(name):
+    fusion = fl.create(name, **SMALL[name]).train()
+    inputs = [torch.randn(0, d, requires_grad=True) for d in fusion.input_dims]
+    out = fusion(*inputs)
+    assert out.shape == (0, fusion.output_dim)
+    out.sum().backward()
+    assert [tuple(x.grad.shape) for x in inputs] == [(0, d) for d in fusion.input_dims]
+    # A batch of 0 beside a batch of rows: the rows' outputs are unchanged by the empty neighbour.
+    fusion.eval()
+    rows = [torch.randn(3, d) for d in fusion.input_dims]
+    with torch.no_grad():
+        both = fusion(*(torch.cat([torch.empty(0, d), x]) for d, x in zip(fusion.input_dims, rows)))
+        torch.testing.assert_close(both, fusion(*rows))
+
+
+# --------------------------------------------------------------------------------------------- MCB dtypes
+def test_mcb_refuses_integer_inputs_instead_of_truncating():
+    fusion = fl.MCB((6, 9), 5, mm_dim=32)
+    with pytest.raises(
+        TypeError, match=r"MCB: input 0 must be a floating-point tensor .*float32, got torch.int64"
+    ):
+        fusion(torch.ones(2, 6, dtype=torch.long), torch.ones(2, 9, dtype=torch.long))
+
+
+def test_mcb_refuses_float64_inputs_into_a_float32_fusion():
+    fusion = fl.MCB((6, 9), 5, mm_dim=32)
+    with pytest.raises(
+        TypeError, match=r"MCB: input 1 has dtype torch.float64 but the fusion's parameters are"
+    ):
+        fusion(torch.randn(2, 6), torch.randn(2, 9, dtype=torch.float64))
+
+
+def test_mcb_still_runs_under_autocast_and_in_float64():
+    fusion = fl.MCB((6, 9), 5, mm_dim=32)
+    x, y = torch.randn(2, 6), torch.randn(2, 9)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        assert fusion(x.bfloat16(), y.bfloat16()).dtype == torch.bfloat16
+    double = fl.MCB((6, 9), 5, mm_dim=32, dtype=torch.float64)
+    double.load_state_dict(fusion.state_dict())
+    torch.testing.assert_close(double(x.double(), y.double()).float(), fusion(x, y), rtol=1e-5, atol=1e-6)
+
+
+# ----------------------------------------------------------------------------------------- numpy scalars
+def test_numpy_integers_and_bools_are_accepted_and_stored_as_python_values():
+    torch.manual_seed(0)
+    from_numpy = fl.Block(
+        (np.int64(6), np.int32(6)), np.int64(3), mm_dim=np.int64(8), chunks=np.int64(2), rank=np.uint8(2),
+        shared=np.bool_(True), dropout_input=np.float32(0.25),
+    )  # fmt: skip
+    torch.manual_seed(0)
+    plain = fl.Block((6, 6), 3, mm_dim=8, chunks=2, rank=2, shared=True, dropout_input=0.25)
+    assert from_numpy.input_dims == (6, 6) and type(from_numpy.input_dims[0]) is int
+    assert type(from_numpy.mm_dim) is int and type(from_numpy.rank) is int and from_numpy.shared is True
+    assert type(from_numpy.dropout_input) is float
+    config = from_numpy.config()
+    assert json.loads(json.dumps(config)) == {**plain.config(), "dropout_input": config["dropout_input"]}
+    x, y = torch.randn(2, 6), torch.randn(2, 6)
+    torch.testing.assert_close(from_numpy.eval()(x, y), plain.eval()(x, y), rtol=0, atol=0)
+
+
+def test_bools_are_still_not_ints_nor_ints_bools():
+    with pytest.raises(TypeError, match=r"Block: mm_dim must be an int, got np.True_"):
+        fl.Block((6, 5), 3, mm_dim=np.bool_(True))
+    with pytest.raises(TypeError, match=r"Block: shared must be a bool, got np.int64\(1\)"):
+        fl.Block((6, 6), 3, shared=np.int64(1))
+
+
+def test_config_of_a_users_fusion_that_keeps_numpy_values_is_json_safe():
+    class Scaled(fl.Fusion):
+        def __init__(self, input_dims, output_dim, *, width=np.int64(4), scales=(np.float32(0.5),)):
+            super().__init__(input_dims, output_dim, width=width, scales=scales)  # stored as given
+
+        def fusion_forward(self, x, y):
+            return x.new_zeros((*torch.broadcast_shapes(x.shape[:-1], y.shape[:-1]), self.output_dim))
+
+    fl.register("scaled_for_test")(Scaled)
+    try:
+        config = Scaled((2, 3), 1, width=np.int64(7), scales=np.array([0.5, 2.0])).config()
+        assert json.loads(json.dumps(config))["width"] == 7
+        assert config["scales"] == [0.5, 2.0]
+    finally:
+        fl.unregister("scaled_for_test")
+
+
+# ------------------------------------------------------------------------------------ sizes that cannot fit
+def test_a_fusion_too_large_for_memory_names_the_option_and_the_size():
+    with pytest.raises(
+        ValueError, match=r"Tucker: 125,000,085,003 parameters need 500,000,340,012 bytes"
+    ) as error:
+        fl.Tucker((6, 5), 3, mm_dim=5000)
+    assert "mostly from mm_dim=5000" in str(error.value)
+    assert "device='meta'" in str(error.value)
+
+
+def test_the_refusal_uses_the_device_memory_and_the_dtype(monkeypatch):
+    monkeypatch.setattr(_memory, "available_bytes", lambda device: 300 * 2**20)
+    fl.Mutan((6, 5), 3, mm_dim=1600, rank=15)  # 77 M parameters in float32 = 296 MiB: fits
+    with pytest.raises(ValueError, match=r"Mutan: .*in torch.float64, more than the 314,572,800 bytes"):
+        fl.Mutan((6, 5), 3, mm_dim=1600, rank=15, dtype=torch.float64)
+    with pytest.raises(ValueError, match=r"mostly from mm_dim=1600 \(halving it divides the size by 4.0\)"):
+        fl.Mutan((6, 5), 3, mm_dim=1600, rank=15, dtype=torch.float64)
+
+
+def test_meta_construction_is_allowed_at_any_size():
+    assert fl.Tucker((6, 5), 3, mm_dim=5000, device="meta").core.shape == (5000, 5000, 5000)
+    with torch.device("meta"):
+        assert fl.Bilinear((60_000, 50_000), 3000).weight.is_meta
+
+
+# ------------------------------------------------------------------------------ normalisation at any scale
+# Per fusion, sizes and an input scale at which the fused vector is still finite in float32 but the sum of
+# its squared signed square roots is not: each fusion's product has its own degree in the inputs.
+NORMALIZING = {
+    "block": ({"mm_dim": 600, "chunks": 4, "rank": 3}, 1e19),
+    "block_tucker": ({"mm_dim": 400, "chunks": 8, "pos_norm": "after_cat"}, 3e18),
+    "linear_sum": ({"mm_dim": 600, "normalize": True, "activ_input": None}, 1e37),
+    "mcb": ({"mm_dim": 600, "normalize": True}, 5e17),
+    "mfb": ({"mm_dim": 300, "factor": 2, "normalize": True, "activ_input": None}, 3e18),
+    "mfh": ({"mm_dim": 300, "factor": 2, "normalize": True, "activ_input": None}, 3e9),
+    "mlb": ({"mm_dim": 600, "normalize": True, "activ_input": None}, 3e18),
+    "mutan": ({"mm_dim": 300, "rank": 3, "normalize": True}, 3e18),
+    "tucker": ({"mm_dim": 48, "normalize": True}, 3e18),
+}
+
+
+def test_every_normalising_fusion_is_in_the_scale_table():
+    normalising = [
+        n for n in fl.list_fusions() if "normalize" in fl.get_fusion_class(n).hyperparameter_names()
+    ]
+    assert sorted(NORMALIZING) == normalising
+
+
+@pytest.mark.parametrize("name", sorted(NORMALIZING))
+def test_normalised_fusions_are_scale_robust(name):
+    config, scale = NORMALIZING[name]
+    torch.manual_seed(0)
+    fusion = fl.create(name, (64, 80), 5, **config).eval()
+    inputs = [
+        torch.randn(4, d, generator=torch.Generator().manual_seed(i)) for i, d in enumerate(fusion.input_dims)
+    ]
+    with torch.no_grad():
+        huge = fusion(*(x * scale for x in inputs))
+        smaller = fusion(*(x * (scale / 30) for x in inputs))
+    assert torch.isfinite(huge).all()
+    torch.testing.assert_close(huge, smaller, rtol=1e-4, atol=1e-5)
+
+
+def test_l2_normalize_matches_the_float64_reference_at_every_magnitude():
+    z = torch.randn(3, 7, dtype=torch.float64)
+    expected = z / z.norm(dim=-1, keepdim=True)
+    for scale, dtype in [
+        (1e-6, torch.float32),
+        (1.0, torch.float32),
+        (1e30, torch.float32),
+        (1e300, torch.float64),
+    ]:
+        scaled = (z * scale).to(dtype)
+        torch.testing.assert_close(F.l2_normalize(scaled).double(), expected, rtol=1e-5, atol=1e-6)
+    # Below eps the old semantics hold: z / eps, not a unit vector.
+    tiny = torch.tensor([[1e-20, 0.0]], dtype=torch.float64)
+    torch.testing.assert_close(F.l2_normalize(tiny), tiny / 1e-12)
+    assert torch.equal(F.l2_normalize(torch.zeros(2, 3)), torch.zeros(2, 3))
+
+
+# ------------------------------------------------------------------------------------------ misspellings
+def test_a_misspelled_option_names_the_public_fusion_and_the_close_match():
+    with pytest.raises(
+        TypeError, match=r"^MLB: unknown option 'mm_dims' \(did you mean 'mm_dim'\?\); MLB takes .*mm_dim"
+    ):
+        fl.MLB((6, 5), 3, mm_dims=8)
+    with pytest.raises(
+        TypeError, match=r"^Block: unknown options 'rnak' \(did you mean 'rank'\?\), 'colour'"
+    ):
+        fl.create("block", (6, 5), 3, rnak=3, colour="red")
+
+
+# ---------------------------------------------------------------------------------- class names, typing
+@pytest.mark.parametrize("name", fl.list_fusions())
+def test_every_class_name_reaches_its_fusion(name):
+    cls = fl.get_fusion_class(name)
+    assert fl.get_fusion_class(cls.__name__) is cls
+    assert type(fl.create(cls.__name__, **SMALL[name])) is cls
+
+
+def test_create_is_typed_as_returning_a_fusion():
+    assert typing.get_type_hints(fl.create)["return"] is fl.Fusion
+    assert typing.get_type_hints(fl.get_fusion_class)["return"] == type[fl.Fusion]
+
+
+# ------------------------------------------------------------------------------- one sequence of inputs
+@pytest.mark.parametrize("name", fl.list_fusions())
+def test_a_list_or_tuple_of_inputs_is_the_same_call(name):
+    fusion = fl.create(name, **SMALL[name]).eval()
+    inputs = [torch.randn(3, d) for d in fusion.input_dims]
+    with torch.no_grad():
+        unpacked = fusion(*inputs)
+        assert torch.equal(fusion(list(inputs)), unpacked)
+        assert torch.equal(fusion(tuple(inputs)), unpacked)
+    with pytest.raises(ValueError, match="expected 2 inputs"):
+        fusion([inputs[0]])
