@@ -157,11 +157,15 @@ class Fusion(nn.Module):
         items += [f"{name}={getattr(self, name)!r}" for name in self._hyperparameter_names]
         return ", ".join(items)
 
+    def hyperparameters(self) -> dict[str, Any]:
+        """The validated hyperparameters the fusion was built with, by name (sizes excepted)."""
+        return {name: getattr(self, name) for name in self._hyperparameter_names}
+
     def config(self) -> dict[str, Any]:
         """A JSON-safe dict that ``fusionlib.create(**config)`` turns back into this fusion."""
         from ._registry import registered_name
 
-        hyperparameters = {name: _json_safe(getattr(self, name)) for name in self._hyperparameter_names}
+        hyperparameters = {name: _json_safe(value) for name, value in self.hyperparameters().items()}
         return {
             "name": registered_name(type(self)),
             "input_dims": list(self.input_dims),

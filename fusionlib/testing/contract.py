@@ -320,10 +320,9 @@ def check_compile(factory: Factory) -> None:
 def check_parameter_count(factory: Factory) -> None:
     """The class's closed-form ``num_parameters`` equals the count of the built module."""
     fusion = factory()
-    if not hasattr(fusion, "config") or not hasattr(type(fusion), "num_parameters"):
+    if not isinstance(fusion, Fusion):
         return
-    config = fusion.config()
-    hyperparameters = {k: v for k, v in config.items() if k not in ("name", "input_dims", "output_dim")}
+    hyperparameters = fusion.hyperparameters()
     try:
         expected = type(fusion).num_parameters(fusion.input_dims, fusion.output_dim, **hyperparameters)
     except NotImplementedError:

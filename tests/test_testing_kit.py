@@ -1,0 +1,179 @@
+"""The testing kit as users call it: factories of every shape, unregistered and incomplete fusions, the
+compile check beside the user's own compiled code, and strategies for a model whose sizes are fixed."""
+
+from __future__ import annotations
+
+import functools
+import inspect
+
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import fusionlib as fl
+from fusionlib.testing import (
+    assert_fusion_contract,
+    broadcastable_shapes,
+    fusion_configs,
+    fusion_hyperparameters,
+    fusion_inputs,
+    fusions,
+    input_dims,
+)
+from fusionlib.testing.contract import check_compile, check_input_dtypes
+
+NO_COMPILE = ("compile",)
+
+
+def test_a_zero_argument_factory_is_accepted():
+    assert_fusion_contract(lambda: fl.MLB((6, 5), 3, mm_dim=8), skip=NO_COMPILE)
+
+
+def test_a_zero_argument_factory_still_gets_the_dtype_and_meta_checks():
+    class Float32Only(fl.MLB):
+        def to(self, *args, **kwargs):  # a fusion that ignores the dtype it is asked for
+            return self
+
+    fl.register("float32_only_for_test")(Float32Only)
+    try:
+        with pytest.raises(
+            AssertionError, match=r"'dtypes' failed: .* is torch.float32, expected torch.float64"
+        ):
+            assert_fusion_contract(lambda: Float32Only((6, 5), 3, mm_dim=8), skip=NO_COMPILE)
+    finally:
+        fl.unregister("float32_only_for_test")
+
+
+class Unregistered(fl.Fusion):
+    def __init__(self, input_dims=(3, 4), output_dim=2, *, device=None, dtype=None):
+        super().__init__(input_dims, output_dim)
+        self.linear = torch.nn.Linear(sum(self.input_dims), output_dim, device=device, dtype=dtype)
+
+    def fusion_forward(self, x, y):
+        shape = torch.broadcast_shapes(x.shape[:-1], y.shape[:-1])
+        return self.linear(torch.cat([x.expand(*shape, -1), y.expand(*shape, -1)], dim=-1))
+
+
+def test_an_unregistered_fusion_is_a_named_contract_failure():
+    with pytest.raises(
+        AssertionError, match=r"'serialization' failed: Unregistered is not registered; decorate"
+    ):
+        assert_fusion_contract(Unregistered, skip=NO_COMPILE)
+    assert_fusion_contract(Unregistered, skip=(*NO_COMPILE, "serialization"))
+
+
+def test_a_module_without_reset_parameters_is_a_named_contract_failure():
+    class Plain(torch.nn.Module):
+        def __init__(self, device=None, dtype=None):
+            super().__init__()
+            self.input_dims, self.output_dim = (3, 4), 2
+            self.inner = fl.MLB((3, 4), 2, mm_dim=4, device=device, dtype=dtype)
+
+        def forward(self, *inputs):
+            return self.inner(*inputs)
+
+    with pytest.raises(
+        AssertionError, match=r"'determinism' failed: Plain has no reset_parameters\(\): the fusion must"
+    ):
+        assert_fusion_contract(Plain, skip=(*NO_COMPILE, "repr", "serialization"))
+
+
+def test_an_exception_inside_a_check_names_the_check():
+    class Broken(Unregistered):
+        def extra_repr(self):
+            raise KeyError("no repr today")
+
+    with pytest.raises(AssertionError, match=r"fusion contract check 'repr' failed: it raised KeyError"):
+        assert_fusion_contract(Broken, skip=(*NO_COMPILE, "serialization"))
+
+
+def test_a_fusion_that_silently_casts_its_inputs_fails_the_dtype_check():
+    class Casting(Unregistered):
+        def forward(self, *inputs):
+            return super().forward(*(x.to(self.linear.weight.dtype) for x in inputs))
+
+    with pytest.raises(AssertionError, match=r"torch.float64 inputs into a float32 fusion were accepted"):
+        check_input_dtypes(Casting)
+
+
+def test_registering_the_same_class_again_is_allowed():
+    class Again(Unregistered):
+        pass
+
+    fl.register("again_for_test")(Again)
+    try:
+        fl.register("again_for_test")(Again)  # the same class: nothing changes
+        assert fl.get_fusion_class("again_for_test") is Again
+        redefined = type(
+            "Again", (Unregistered,), {"__module__": Again.__module__, "__qualname__": Again.__qualname__}
+        )
+        fl.register("again_for_test")(redefined)  # a notebook cell run twice: the new definition wins
+        assert fl.get_fusion_class("again_for_test") is redefined
+        with pytest.raises(ValueError, match="names already registered"):
+            fl.register("again_for_test")(Unregistered)  # another class under a taken name
+    finally:
+        fl.unregister("again_for_test")
+
+
+def test_the_compile_check_leaves_the_users_compiled_code_alone():
+    compilations = []
+
+    def counting_backend(graph, example_inputs):
+        compilations.append(graph)
+        return graph.forward
+
+    @torch.compile(backend=counting_backend)
+    def users_model(x):
+        return torch.sin(x) * 2
+
+    x = torch.randn(3)
+    users_model(x)
+    assert len(compilations) == 1
+    check_compile(functools.partial(fl.MLB, (6, 5), 3, mm_dim=8))
+    torch.testing.assert_close(users_model(x), torch.sin(x) * 2)
+    assert len(compilations) == 1, "the user's function was compiled again: its cache was cleared"
+
+
+# ------------------------------------------------------------------------------------------ strategies
+@settings(max_examples=60, deadline=None)
+@given(fusion_configs(input_dims=(8, 8)))
+def test_configs_for_fixed_equal_dims_build(config):
+    assert config["input_dims"] == [8, 8]
+    fusion = fl.create(**config)
+    assert fusion.input_dims == (8, 8)
+
+
+@settings(max_examples=60, deadline=None)
+@given(fusion_configs(input_dims=(6, 9, 4), output_dim=5))
+def test_configs_for_fixed_unequal_dims_build_and_never_share(config):
+    assert config.get("shared", False) is False
+    fusion = fl.create(**config)
+    assert (fusion.input_dims, fusion.output_dim) == ((6, 9, 4), 5)
+    assert fl.get_fusion_class(config["name"]).max_inputs is None  # binary fusions are not drawn
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.data())
+def test_fusion_hyperparameters_are_valid_for_the_given_dims(data):
+    name = data.draw(st.sampled_from(fl.list_fusions()))
+    hp = data.draw(fusion_hyperparameters(name, (5, 5)))
+    fusion = fl.create(name, (5, 5), 2, **hp)
+    assert {k: getattr(fusion, k) for k in hp} == {
+        k: tuple(v) if isinstance(v, list) else v for k, v in hp.items()
+    }
+
+
+def test_fusion_hyperparameters_refuses_too_many_inputs_for_a_binary_fusion():
+    with pytest.raises(ValueError, match=r"'tucker' fuses at most 2 inputs, got input_dims=\[3, 4, 5\]"):
+        fusion_hyperparameters("tucker", (3, 4, 5))
+
+
+@pytest.mark.parametrize(
+    "strategy",
+    [input_dims, broadcastable_shapes, fusion_configs, fusion_hyperparameters, fusion_inputs, fusions],
+)
+def test_strategies_show_their_public_signature(strategy):
+    parameters = inspect.signature(strategy).parameters
+    assert "draw" not in parameters
+    assert strategy.__doc__
