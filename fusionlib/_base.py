@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import difflib
-import functools
 import inspect
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
@@ -185,15 +184,14 @@ class Fusion(nn.Module):
         raise NotImplementedError(f"{cls.__name__} does not define flops")
 
 
-@functools.cache
-def _constructor_options(cls: type) -> tuple[tuple[str, ...], bool]:
+def _constructor_options(cls: type[Fusion]) -> tuple[tuple[str, ...], bool]:
     """The keyword names ``cls(...)`` accepts, and whether it takes any (``**kwargs``)."""
     parameters = list(inspect.signature(cls.__init__).parameters.values())[1:]
     names = tuple(p.name for p in parameters if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD))
     return names, any(p.kind is p.VAR_KEYWORD for p in parameters)
 
 
-def check_option_names(cls: type, kwargs: Mapping[str, Any]) -> None:
+def check_option_names(cls: type[Fusion], kwargs: Mapping[str, Any]) -> None:
     """``TypeError`` naming ``cls``, the unknown keywords, the close matches and every valid option."""
     names, any_keyword = _constructor_options(cls)
     unknown = [name for name in kwargs if name not in names]

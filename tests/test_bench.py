@@ -7,11 +7,13 @@ from __future__ import annotations
 
 import csv
 import json
+import sys
 
 import pytest
 import torch
 
 import fusionlib as fl
+import fusionlib.bench as bench_runner
 from fusionlib.bench import Case, reference_for, run_benchmark
 from fusionlib.bench.cli import main
 from fusionlib.bench.memory import peak_step_memory, saved_for_backward
@@ -112,3 +114,44 @@ def test_cli_gemm_peak_and_fraction(capsys):
 def test_cli_errors_are_one_line(args, message, capsys):
     assert main([*args, "--no-peak", "--no-progress", "--min-run-time", "0.01"]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_a_sweep_option_one_fusion_lacks_fails_before_any_case(capsys, monkeypatch):
+    ran = []
+    monkeypatch.setattr(bench_runner, "run_case", lambda case, **_: ran.append(case) or {})
+    args = ["mlb", "mutan", "--sweep", "rank=2,4", "--batch", "1", "--no-peak", "--no-progress"]
+    assert main(args) == 2
+    assert ran == [], "cases ran before the option was found wrong"
+    error = capsys.readouterr().err
+    assert "error: mlb with {'mm_dim': 256, 'rank': 2}: MLB: unknown option 'rank'" in error
+
+
+def test_plot_without_matplotlib_fails_at_the_start(capsys, monkeypatch, tmp_path):
+    ran = []
+    monkeypatch.setattr(bench_runner, "run_case", lambda case, **_: ran.append(case) or {})
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # as if not installed
+    assert main(["mlb", "--batch", "1", "--no-peak", "--no-progress", f"--plot={tmp_path}"]) == 2
+    assert ran == []
+    assert "--plot needs matplotlib: pip install 'torch-fusionlib[bench]'" in capsys.readouterr().err
+
+
+def test_no_peak_says_the_peak_was_not_measured(capsys):
+    assert (
+        main(
+            [
+                "mlb",
+                "--batch",
+                "1",
+                "--pass",
+                "forward",
+                "--min-run-time",
+                "0.01",
+                "--no-peak",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
+    printed = capsys.readouterr().out
+    assert "measured GEMM peak: not measured (--no-peak)" in printed
+    assert "measured GEMM peak: \n" not in printed

@@ -69,8 +69,9 @@ def test_numpy_integers_and_bools_are_accepted_and_stored_as_python_values():
     )  # fmt: skip
     torch.manual_seed(0)
     plain = fl.Block((6, 6), 3, mm_dim=8, chunks=2, rank=2, shared=True, dropout_input=0.25)
-    assert from_numpy.input_dims == (6, 6) and type(from_numpy.input_dims[0]) is int
-    assert type(from_numpy.mm_dim) is int and type(from_numpy.rank) is int and from_numpy.shared is True
+    assert from_numpy.input_dims == (6, 6)
+    assert [type(d) for d in from_numpy.input_dims] == [int, int]
+    assert (type(from_numpy.mm_dim), type(from_numpy.rank), from_numpy.shared) == (int, int, True)
     assert type(from_numpy.dropout_input) is float
     config = from_numpy.config()
     assert json.loads(json.dumps(config)) == {**plain.config(), "dropout_input": config["dropout_input"]}
@@ -87,7 +88,7 @@ def test_bools_are_still_not_ints_nor_ints_bools():
 
 def test_config_of_a_users_fusion_that_keeps_numpy_values_is_json_safe():
     class Scaled(fl.Fusion):
-        def __init__(self, input_dims, output_dim, *, width=np.int64(4), scales=(np.float32(0.5),)):
+        def __init__(self, input_dims, output_dim, *, width=4, scales=(0.5,)):
             super().__init__(input_dims, output_dim, width=width, scales=scales)  # stored as given
 
         def fusion_forward(self, x, y):

@@ -12,7 +12,7 @@ from typing import Any
 from .. import list_fusions
 from . import run_benchmark
 from .presets import PRESETS
-from .runner import DTYPES, MODES, PASSES
+from .runner import DTYPES, MODES, PASSES, build_cases
 
 
 def parse_hyperparameter(text: str) -> tuple[str, Any]:
@@ -93,6 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        check_plotting(args)
         report = run_from_args(args)
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
@@ -111,6 +112,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         for path in plot_report(report, args.plot, sweep=args.sweep):
             print(f"plot: {path}")
     return 0
+
+
+def check_plotting(args: argparse.Namespace) -> None:
+    """``--plot`` needs matplotlib: say so before the run, not after it."""
+    if not args.plot:
+        return
+    try:
+        import matplotlib  # noqa: F401
+    except ModuleNotFoundError:
+        raise ValueError(
+            "--plot needs matplotlib: pip install 'torch-fusionlib[bench]' (or leave out --plot)"
+        ) from None
 
 
 def run_from_args(args: argparse.Namespace) -> Any:
@@ -136,6 +149,11 @@ def run_from_args(args: argparse.Namespace) -> Any:
     if not args.sweep:
         return run_benchmark(hyperparameters=settings, **common)
     name, values = args.sweep
+    for value in values:  # every value against every fusion, before the first case runs
+        build_cases(
+            common["fusions"], preset, args.batch, args.dtype, args.passes, args.threads, args.mode,
+            args.input_dims, args.output_dim, {**settings, name: value},
+        )  # fmt: skip
     report = None
     for value in values:
         part = run_benchmark(hyperparameters={**settings, name: value}, **common)

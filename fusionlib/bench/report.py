@@ -53,6 +53,7 @@ class Report:
     def header(self) -> str:
         machine = self.machine
         peaks = ", ".join(f"{key}: {value:.0f} GFLOP/s" for key, value in self.peaks.items())
+        peaks = peaks or "not measured (--no-peak)"
         isa = " ".join(machine["isa"]) or "no AVX"
         return (
             f"{machine['cpu']} ({machine['logical_cores']} logical cores; {isa}; AMX bf16: "

@@ -154,7 +154,7 @@ def run_case(
     module = create(case.fusion, case.input_dims, case.output_dim, **case.hyperparameters).to(
         DTYPES[case.dtype]
     )
-    flops = cls.flops(case.input_dims, case.output_dim, batch=case.batch, **case.hyperparameters)  # type: ignore[attr-defined]
+    flops = cls.flops(case.input_dims, case.output_dim, batch=case.batch, **case.hyperparameters)
     flops *= 3 if case.pass_name == "backward" else 1
     row: dict[str, Any] = {
         "fusion": case.fusion,
@@ -224,6 +224,10 @@ def build_cases(
         dims = tuple(input_dims) if input_dims else (settings.input_dims if settings else (26, 256))
         out = output_dim or (settings.output_dim if settings else 7)
         hp = {**(settings.hyperparameters(name) if settings else {}), **(hyperparameters or {})}
+        try:  # every fusion's options are checked before the first case runs
+            get_fusion_class(name).resolve_hyperparameters(dims, out, **hp)
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"{name} with {hp or 'its defaults'}: {error}") from None
         for batch in batches:
             for dtype in dtypes:
                 for pass_name in passes:
