@@ -118,6 +118,14 @@ def _log(path: Path) -> dict[str, np.ndarray]:
         ) from None
     if len(values["timestamp"]) < 2:
         raise DatasetError(path, "needs at least two logged locations")
+    for key, column in values.items():
+        bad = np.flatnonzero(~np.isfinite(column))
+        if len(bad):
+            raise DatasetError(
+                path,
+                f"{len(bad)} of {len(column)} locations have a non-finite {key!r} (the first is location "
+                f"{bad[0]}: {column[bad[0]]}); the controls would be NaN",
+            )
     return values
 
 

@@ -24,7 +24,6 @@ video frame ``f`` is ``{f + 1:06d}.jpg``.
 
 from __future__ import annotations
 
-import pickle
 import re
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -35,6 +34,7 @@ import numpy as np
 from ..dataset import DrivingData
 from .errors import DatasetError, require_columns
 from .frames import extract_frames, read_frame
+from .safe_pickle import load_restricted_pickle
 
 __all__ = ["CAUSE_EVENT_IDS", "HDDSession", "ego_trajectories", "load_hdd", "read_split", "subsample_step"]
 
@@ -90,14 +90,14 @@ def read_events(root: Path) -> dict[str, np.ndarray]:
     path = root / "EAF_parsing" / "saved_index.pkl"
     if not path.is_file():
         raise DatasetError(path, "annotation index not found")
-    try:
-        with open(path, "rb") as handle:
-            index = pickle.load(handle)  # the dataset's own file; it holds a pandas DataFrame
-    except (pickle.UnpicklingError, EOFError, ModuleNotFoundError, AttributeError) as error:
-        raise DatasetError(path, f"unreadable annotation index ({error})") from None
+    import pandas as pd
+
+    index = load_restricted_pickle(path)  # a pandas DataFrame in a dict; nothing else may be named
     if not isinstance(index, dict) or "events_pd" not in index:
         raise DatasetError(path, "expected a dict with the key 'events_pd'")
     events = index["events_pd"]
+    if not isinstance(events, pd.DataFrame):
+        raise DatasetError(path, f"'events_pd' must be a pandas DataFrame, got {type(events).__name__}")
     require_columns(
         path, [str(c) for c in events.columns], ["layer", "event_type", "session_id", "start", "end"]
     )
@@ -123,10 +123,41 @@ def _read_csv(path: Path, columns: list[str]) -> dict[str, np.ndarray]:
     names = [str(c).strip() for c in table.columns]
     table.columns = names
     require_columns(path, names, columns)
-    values = {name: table[name].to_numpy(np.float64) for name in columns}
+    values = {name: _numeric_column(path, name, table[name]) for name in columns}
     if any(len(v) < 2 for v in values.values()):
         raise DatasetError(path, "needs at least two rows")
-    return values
+    # Rows out of time order would make the streams look disjoint and the nearest-sample matching wrong.
+    order = np.argsort(values[columns[0]], kind="stable")
+    return {name: column[order] for name, column in values.items()}
+
+
+def _numeric_column(path: Path, name: str, column: object) -> np.ndarray:
+    """A column as float64; an empty or non-numeric cell is named with its row (1 is the first data row)."""
+    import pandas as pd
+
+    converted = pd.to_numeric(column, errors="coerce").to_numpy(np.float64)  # type: ignore[call-overload]
+    bad = np.flatnonzero(~np.isfinite(converted))
+    if len(bad):
+        raw = column.iloc[bad[0]]  # type: ignore[attr-defined]
+        shown = "an empty cell" if pd.isna(raw) else repr(raw)
+        raise DatasetError(
+            path,
+            f"column {name!r} must be numeric: {len(bad)} rows are not, the first row {bad[0] + 1} holds {shown}",
+        )
+    return converted
+
+
+def _read_video_times(path: Path) -> np.ndarray:
+    """``png_timestamp.csv``: no header, the first column a unix timestamp per 30 fps video frame."""
+    import pandas as pd
+
+    if not path.is_file():
+        raise DatasetError(path, "file not found")
+    try:
+        table = pd.read_csv(path, header=None, usecols=[0])
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, ValueError) as error:
+        raise DatasetError(path, f"unreadable CSV ({error})") from None
+    return _numeric_column(path, "0", table.iloc[:, 0])
 
 
 def subsample_step(timestamps: np.ndarray, path: Path, fps: float = FPS) -> int:
@@ -161,9 +192,21 @@ def ego_trajectories(xy: np.ndarray) -> np.ndarray:
 def _gps_xy(latitude: np.ndarray, longitude: np.ndarray, path: Path) -> np.ndarray:
     import utm
 
+    # A latitude column that is mostly outside [-90, 90] holds longitudes: refuse it before the official
+    # wrap of stray values below -90 would turn it into wrong trajectories.
+    if not -90 <= float(np.median(latitude)) <= 90 and -90 <= float(np.median(longitude)) <= 90:
+        raise DatasetError(
+            path,
+            f"'lat' and 'lng' look swapped: 'lat' has a median of {np.median(latitude):.4f}, outside "
+            f"[-90, 90], while 'lng' has {np.median(longitude):.4f}",
+        )
     latitude = np.where(latitude < -90, np.fmod(latitude, -90), latitude)
     if np.abs(latitude).max() > 84 or np.abs(longitude).max() > 180:
-        raise DatasetError(path, "latitude/longitude outside the UTM range")
+        raise DatasetError(
+            path,
+            f"latitude/longitude outside the UTM range (|lat| <= 84, |lng| <= 180): lat in "
+            f"[{latitude.min():.4f}, {latitude.max():.4f}], lng in [{longitude.min():.4f}, {longitude.max():.4f}]",
+        )
     easting, northing, _, _ = utm.from_latlon(latitude, longitude)
     return np.stack([-np.asarray(easting), np.asarray(northing)], axis=1)
 
@@ -211,12 +254,7 @@ def _process(root: Path, session: HDDSession, events: dict[str, np.ndarray]) -> 
     step = subsample_step(
         video["#unix_timestamp"], video_csv
     )  # checked before the overlap: it names the unit
-    png_path = session.timestamps / "png_timestamp.csv"
-    import pandas as pd
-
-    if not png_path.is_file():
-        raise DatasetError(png_path, "file not found")
-    video_times = pd.read_csv(png_path, header=None, usecols=[0]).iloc[:, 0].to_numpy(np.float64)
+    video_times = _read_video_times(session.timestamps / "png_timestamp.csv")
     streams = {
         "gps": gps["# unix_timestamp"],
         "turn": turn["# unix_timestamp"],

@@ -63,6 +63,23 @@ def test_malformed_files_are_named(tmp_path, damage, named, message):
     assert_error_names(_load, root, named, message)
 
 
+def test_nan_speeds_are_refused_with_their_count(tmp_path):
+    import json
+
+    root = write_bddx(tmp_path)
+    path = root / "info" / f"{BDDX_NAME}.json"
+    log = json.loads(path.read_text())
+    for index in (1, 3):
+        log["locations"][index]["speed"] = float("nan")
+    path.write_text(json.dumps(log))  # json writes NaN, as a logger of non-finite speeds does
+    assert_error_names(
+        _load,
+        root,
+        f"{BDDX_NAME}.json",
+        "2 of 5 locations have a non-finite 'speed' (the first is location 1",
+    )
+
+
 def _corrupt(root):
     (root / "processed" / "img" / f"1_{BDDX_NAME}-{HEIGHT}x{WIDTH}" / "000007.jpg").write_bytes(b"\x00")
 

@@ -123,6 +123,79 @@ def _event_outside(root):
         pickle.dump(index, handle)
 
 
+class _Payload:
+    """What a crafted annotation index holds: unpickling it calls ``os.system``."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        import os
+
+        return os.system, (f"touch {self.marker}",)
+
+
+def test_a_crafted_annotation_index_cannot_run_code(tmp_path):
+    root = write_hdd(tmp_path / "hdd")
+    marker = tmp_path / "pwned"
+    with open(root / "EAF_parsing" / "saved_index.pkl", "wb") as handle:
+        pickle.dump({"events_pd": _Payload(marker)}, handle)
+    assert_error_names(_load, root, "saved_index.pkl", "refuses to unpickle posix.system")
+    assert not marker.exists(), "the payload ran"
+
+
+def test_the_annotation_index_must_hold_a_dataframe(tmp_path):
+    root = write_hdd(tmp_path)
+    with open(root / "EAF_parsing" / "saved_index.pkl", "wb") as handle:
+        pickle.dump({"events_pd": [[1, 18, 0.0, 1.0]]}, handle)
+    assert_error_names(_load, root, "saved_index.pkl", "'events_pd' must be a pandas DataFrame, got list")
+
+
+def _set_cell(path, row, column, value):
+    lines = path.read_text().splitlines()
+    header = [c.strip() for c in lines[0].split(",")]
+    cells = lines[row].split(",")
+    cells[header.index(column)] = value
+    lines[row] = ",".join(cells)
+    path.write_text("\n".join(lines) + "\n")
+
+
+@pytest.mark.parametrize(
+    ("value", "message"),
+    [("north", "column 'lat' must be numeric: 1 rows are not, the first row 3 holds 'north'"),
+     ("", "column 'lat' must be numeric: 1 rows are not, the first row 3 holds an empty cell")],
+)  # fmt: skip
+def test_a_non_numeric_or_empty_latitude_is_named_with_its_file_and_row(tmp_path, value, message):
+    root = write_hdd(tmp_path)
+    _set_cell(next(root.rglob("rtk_pos.csv")), 3, "lat", value)
+    assert_error_names(_load, root, "rtk_pos.csv", message)
+
+
+def test_an_empty_png_timestamp_file_is_named(tmp_path):
+    root = write_hdd(tmp_path)
+    next(root.rglob("png_timestamp.csv")).write_bytes(b"")
+    assert_error_names(_load, root, "png_timestamp.csv", "unreadable CSV")
+
+
+def test_unsorted_turn_signal_rows_are_sorted(tmp_path):
+    expected = _load(write_hdd(tmp_path / "sorted"))
+    root = write_hdd(tmp_path / "shuffled")
+    path = next(root.rglob("turn_signal.csv"))
+    header, *rows = path.read_text().splitlines()
+    path.write_text("\n".join([header, *reversed(rows)]) + "\n")
+    data = _load(root)
+    np.testing.assert_array_equal(data.blinkers, expected.blinkers)
+    np.testing.assert_array_equal(data.causes, expected.causes)
+
+
+def test_swapped_latitude_and_longitude_are_refused(tmp_path):
+    root = write_hdd(tmp_path)
+    replace_in_file(next(root.rglob("rtk_pos.csv")), "# unix_timestamp,lat,lng", "# unix_timestamp,lng,lat")
+    assert_error_names(
+        _load, root, "rtk_pos.csv", "'lat' and 'lng' look swapped: 'lat' has a median of -122."
+    )
+
+
 def test_frames_are_extracted_with_ffmpeg(tmp_path, ffmpeg):
     data = _load(write_hdd(tmp_path, video=True))
     np.testing.assert_allclose(data.frames[:, 0, 0, 0].astype(float), 2 * KEPT, atol=8)
