@@ -103,9 +103,15 @@ def print_scores(result: dict[str, Any], title: str) -> None:
     if "ap" in result:
         print(f"  {'cause':<22}{'AP':>8}{'chance':>9}")
         for cause in FOREGROUND:
-            print(f"  {cause:<22}{result['ap'][cause]:>8.2f}{result['chance_ap'][cause]:>9.2f}")
-        print(f"  {'mAP':<22}{result['map']:>8.2f}{result['chance_map']:>9.2f}")
+            print(f"  {cause:<22}{_number(result['ap'][cause]):>8}{_number(result['chance_ap'][cause]):>9}")
+        print(f"  {'mAP':<22}{_number(result['map']):>8}{_number(result['chance_map']):>9}")
+        if result.get("absent_causes"):
+            print(f"  (no frame of {', '.join(result['absent_causes'])} here: left out of both mAPs)")
     print(f"  driver error (mean L2 over the 6 future points): {result['driver_error_m']:.2f} m")
+
+
+def _number(value: float) -> str:
+    return "n/a" if np.isnan(value) else f"{value:.2f}"
 
 
 def example_frames(data: DrivingData, count: int = 7) -> list[int]:

@@ -43,9 +43,23 @@ def mean_average_precision(precisions: dict[str, float]) -> float:
 
 
 def chance_average_precisions(causes: np.ndarray) -> dict[str, float]:
-    """The AP x 100 a scorer that knows nothing gets on average: each cause's frequency."""
+    """The AP x 100 a scorer that knows nothing gets on average: each cause's frequency.
+
+    A cause with no positive frame is NaN, as in `average_precisions`, so both mAPs average the same
+    causes.
+    """
     causes = np.asarray(causes)
-    return {name: float((causes == index).mean() * 100) for index, name in enumerate(FOREGROUND, start=1)}
+    result = {}
+    for index, name in enumerate(FOREGROUND, start=1):
+        frequency = (causes == index).mean() if len(causes) else 0.0
+        result[name] = float(frequency * 100) if frequency > 0 else float("nan")
+    return result
+
+
+def absent_causes(causes: np.ndarray) -> list[str]:
+    """The foreground causes with no frame in ``causes``: left out of the mAP and of the chance mAP."""
+    present = set(np.asarray(causes).tolist())
+    return [name for index, name in enumerate(FOREGROUND, start=1) if index not in present]
 
 
 def driver_error(predicted: np.ndarray, target: np.ndarray) -> float:

@@ -24,7 +24,13 @@ from .config import Preset, get_preset
 from .dataset import DrivingData
 from .distributed import Process
 from .losses import class_weights, explanation_loss, trajectory_loss
-from .metrics import average_precisions, chance_average_precisions, driver_error, mean_average_precision
+from .metrics import (
+    absent_causes,
+    average_precisions,
+    chance_average_precisions,
+    driver_error,
+    mean_average_precision,
+)
 from .model import DrivingModel, ModelConfig
 
 CHECKPOINT = "checkpoint.pt"
@@ -197,6 +203,7 @@ def score(data: DrivingData, predictions: dict[str, np.ndarray]) -> dict[str, An
         "frames": len(data),
         "driver_error_m": driver_error(predictions["trajectories"], data.trajectories),
         "chance_ap": chance_average_precisions(data.causes),
+        "absent_causes": absent_causes(data.causes),
     }
     result["chance_map"] = mean_average_precision(result["chance_ap"])
     if "probabilities" in predictions:

@@ -8,8 +8,10 @@ import numpy as np
 import pytest
 import torch
 
+from examples.driving.labels import CAUSES
 from examples.driving.losses import class_weights, explanation_loss, trajectory_loss
 from examples.driving.metrics import (
+    absent_causes,
     average_precisions,
     chance_average_precisions,
     driver_error,
@@ -75,3 +77,18 @@ def test_class_weights_are_inverse_frequencies_and_refuse_absent_classes():
     expected = expected / weights[causes].double().sum()
     assert explanation_loss(logits, causes, weights.double()).item() == pytest.approx(expected.item())
     torch.testing.assert_close(weights[0] / weights[1], torch.tensor(0.25))
+
+
+def test_map_and_chance_map_leave_out_the_same_absent_causes():
+    # No crossing-vehicle, parked-car or pedestrian frame: a scorer that knows nothing (uniform scores)
+    # must land on the chance mAP, not above it.
+    causes = np.array([0, 0, 0, 1, 1, 2, 3, 0, 2, 0, 0, 3])
+    uniform = np.full((len(causes), len(CAUSES)), 1 / len(CAUSES))
+    precisions, chance = average_precisions(causes, uniform), chance_average_precisions(causes)
+    assert absent_causes(causes) == ["crossing vehicle", "parked vehicle", "crossing pedestrian"]
+    assert [name for name, value in chance.items() if np.isnan(value)] == absent_causes(causes)
+    assert [name for name, value in precisions.items() if np.isnan(value)] == absent_causes(causes)
+    # With tied scores sklearn's AP of a cause is its frequency: the two mAPs are equal.
+    expected = np.mean([2 / 12, 2 / 12, 2 / 12]) * 100
+    assert mean_average_precision(precisions) == pytest.approx(expected)
+    assert mean_average_precision(chance) == pytest.approx(expected)
