@@ -12,6 +12,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NoReturn
 
 import torch
 
@@ -24,12 +25,21 @@ from .config import PRESETS
 from .datasets import add_data_options
 from .datasets.errors import DatasetError
 from .model import METHODS
+from .options import non_negative_int, positive_float, positive_int
+from .run_folder import RunFolderError
 
 COMMANDS = ("demo", "train", "evaluate", "compare", "layers", "explain", "caption")
 
 
-def common_options() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(add_help=False)
+class OneLineParser(argparse.ArgumentParser):
+    """An option error is one ``error:`` line naming the option, as every other error of the example."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"error: {message} (see {self.prog} --help)\n")
+
+
+def common_options() -> OneLineParser:
+    parser = OneLineParser(add_help=False)
     group = parser.add_argument_group("run")
     group.add_argument(
         "--preset", help=f"sizes of world, network and run: {', '.join(PRESETS)} (default: tiny)"
@@ -37,14 +47,21 @@ def common_options() -> argparse.ArgumentParser:
     group.add_argument(
         "--frame-size", help="frame heightxwidth in pixels, e.g. 36x64 (default: the preset's)"
     )
-    group.add_argument("--steps", type=int, help="training steps (default: the preset's)")
-    group.add_argument("--batch-size", type=int, help="samples per step (default: the preset's)")
-    group.add_argument("--lr", type=float, help="Adam learning rate (default: the preset's)")
-    group.add_argument("--seed", type=int, default=0, help="seed of the model's initialisation and batches")
+    group.add_argument("--steps", type=positive_int, help="training steps (default: the preset's)")
+    group.add_argument("--batch-size", type=positive_int, help="samples per step (default: the preset's)")
+    group.add_argument("--lr", type=positive_float, help="Adam learning rate (default: the preset's)")
+    group.add_argument(
+        "--seed", type=non_negative_int, default=0, help="seed of the model's initialisation and batches"
+    )
     group.add_argument(
         "--out", type=Path, default=Path("runs/driving"), help="folder for checkpoints and results"
     )
-    group.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
+    group.add_argument("--threads", type=positive_int, help="torch threads (default: torch's choice)")
+    group.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the results of another run in --out (default: refuse)",
+    )
     group.add_argument("--no-progress", action="store_true", help="no progress bars")
     model = parser.add_argument_group("model")
     model.add_argument("--method", default="beef", help=f"explainer: {', '.join(METHODS)}")
@@ -57,17 +74,19 @@ def common_options() -> argparse.ArgumentParser:
     add_data_options(
         data, "the rendered world, or HDD read from --data-dir (BDD-X is for the caption commands)"
     )
-    data.add_argument("--data-seed", type=int, default=0, help="seed of the generated drives")
-    data.add_argument("--train-drives", type=int, help="drives in the train split (default: the preset's)")
-    data.add_argument("--val-drives", type=int, help="drives in the validation split")
-    data.add_argument("--test-drives", type=int, help="drives in the test split")
-    data.add_argument("--drive-seconds", type=float, help="length of each drive")
+    data.add_argument("--data-seed", type=non_negative_int, default=0, help="seed of the generated drives")
+    data.add_argument(
+        "--train-drives", type=positive_int, help="drives in the train split (default: the preset's)"
+    )
+    data.add_argument("--val-drives", type=positive_int, help="drives in the validation split")
+    data.add_argument("--test-drives", type=positive_int, help="drives in the test split")
+    data.add_argument("--drive-seconds", type=positive_float, help="length of each drive")
     data.add_argument("--cache", type=Path, help="folder to keep generated splits in and reuse them from")
     return parser
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m examples.driving", description=__doc__.split("\n\n")[0])
+    parser = OneLineParser(prog="python -m examples.driving", description=__doc__.split("\n\n")[0])
     commands = parser.add_subparsers(dest="command", metavar="COMMAND")
     common = common_options()
     commands.add_parser("demo", parents=[common], help="the main job: train BEEF with BLOCK, test, explain")
@@ -75,27 +94,31 @@ def build_parser() -> argparse.ArgumentParser:
     train_parser.add_argument(
         "--no-resume", action="store_true", help="start over even if --out has a checkpoint"
     )
-    train_parser.add_argument("--checkpoint-every", type=int, default=200, help="steps between checkpoints")
+    train_parser.add_argument(
+        "--checkpoint-every", type=positive_int, default=200, help="steps between checkpoints"
+    )
     evaluate = commands.add_parser("evaluate", parents=[common], help="evaluate a checkpoint")
     evaluate.add_argument("--checkpoint", type=Path, help="default: OUT/checkpoint.pt")
     evaluate.add_argument("--split", choices=("val", "test"), default="test")
     for name, text in (("compare", "the fusion table over seeds"), ("layers", "BEEF's mAP by fused layer")):
         study = commands.add_parser(name, parents=[common], help=text)
-        study.add_argument("--seeds", type=int, default=3, help="training seeds per method")
+        study.add_argument("--seeds", type=positive_int, default=3, help="training seeds per method")
         study.add_argument(
             "--frozen-backbone", action="store_true", help="train one driver, then explainers only"
         )
         study.add_argument(
-            "--explainer-steps", type=int, default=3000, help="steps per explainer when frozen"
+            "--explainer-steps", type=positive_int, default=3000, help="steps per explainer when frozen"
         )
         if name == "compare":
             study.add_argument("--fusions", nargs="+", help="fusions to compare (default: all registered)")
     explain = commands.add_parser("explain", parents=[common], help="draw a test drive with the explanations")
     explain.add_argument("--checkpoint", type=Path, help="default: OUT/checkpoint.pt")
-    explain.add_argument("--drive", type=int, default=0, help="test drive to draw")
-    explain.add_argument("--start", type=int, default=0, help="first frame of the drive")
-    explain.add_argument("--frames", type=int, default=10, help="frames in the picture")
-    explain.add_argument("--stride", type=int, default=3, help="frames between two panels of the strip")
+    explain.add_argument("--drive", type=non_negative_int, default=0, help="test drive to draw")
+    explain.add_argument("--start", type=non_negative_int, default=0, help="first frame of the drive")
+    explain.add_argument("--frames", type=positive_int, default=10, help="frames in the picture")
+    explain.add_argument(
+        "--stride", type=positive_int, default=3, help="frames between two panels of the strip"
+    )
     explain.add_argument(
         "--gif", action="store_true", help="an animated GIF of every frame instead of a strip"
     )
@@ -118,12 +141,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] not in (*COMMANDS, "-h", "--help"):
         argv = ["demo", *argv]
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exit:  # argparse printed the usage and "error: argument --name: ..."
+        return int(exit.code or 0)
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     try:
         HANDLERS[args.command](args)
-    except (ValueError, CheckpointError, DatasetError) as error:
+    except (ValueError, CheckpointError, DatasetError, RunFolderError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     return 0

@@ -30,6 +30,7 @@ from .explain import describe_frame, explanation_gif, explanation_strip
 from .labels import CAUSES
 from .metrics import FOREGROUND
 from .model import ModelConfig
+from .run_folder import check_checkpoint_owner, check_record_owner, run_identity
 from .training import CHECKPOINT, RunConfig, load_model, predict, score, train
 
 
@@ -47,9 +48,6 @@ def resolve_preset(args: argparse.Namespace, trained: Preset | None = None) -> P
         "test_drives": args.test_drives,
         "drive_seconds": args.drive_seconds,
     }
-    for name, value in changes.items():
-        if value is not None and value <= 0:
-            raise ValueError(f"--{name.replace('_', '-')} must be positive, got {value}")
     if args.frame_size is not None:
         if trained is not None:
             raise ValueError(
@@ -61,7 +59,7 @@ def resolve_preset(args: argparse.Namespace, trained: Preset | None = None) -> P
 
 def parse_frame_size(text: str) -> tuple[int, int]:
     try:
-        height, width = (int(part) for part in text.lower().replace("x", "x").split("x"))
+        height, width = (int(part) for part in text.lower().replace("\u00d7", "x").split("x"))
     except ValueError:
         raise ValueError(f"--frame-size must look like HEIGHTxWIDTH (e.g. 36x64), got {text!r}") from None
     return height, width
@@ -134,6 +132,7 @@ def command_demo(args: argparse.Namespace) -> None:
     print(
         f"BEEF on a synthetic driving world: {run.model.label} on {run.model.layer}, preset {preset.name!r}"
     )
+    check_checkpoint_owner(args.out / CHECKPOINT, run.to_dict(), overwrite=args.overwrite)
     train_data, test_data = load_split(preset, "train", args), load_split(preset, "test", args)
     print(describe(train_data, "train"))
     print(describe(test_data, "test"))
@@ -166,7 +165,7 @@ def command_train(args: argparse.Namespace) -> None:
             data,
             args.out,
             process=process,
-            resume=not args.no_resume,
+            resume=not (args.no_resume or args.overwrite),
             checkpoint_every=args.checkpoint_every,
             progress=not args.no_progress,
             log=log,
@@ -193,11 +192,15 @@ def checkpoint_path(args: argparse.Namespace) -> Path:
 
 def command_evaluate(args: argparse.Namespace) -> None:
     run, model = load_model(checkpoint_path(args))
+    check_checkpoint_owner(args.out / CHECKPOINT, run.to_dict(), overwrite=args.overwrite)
     preset = resolve_preset(args, run.preset)
     data = load_split(preset, args.split, args)
+    record = args.out / f"evaluate-{args.split}.json"
+    identity = {"trained": run.to_dict()}  # re-evaluating the same model refreshes its record
+    check_record_owner(record, identity, overwrite=args.overwrite)
     result = score(data, predict(model, data, progress=not args.no_progress))
     print_scores(result, f"{run.model.label}, {args.split} drives ({result['frames']} frames)")
-    write_json(args.out / f"evaluate-{args.split}.json", {"config": run.to_dict(), args.split: result})
+    write_json(record, {"run": identity, "config": run.to_dict(), args.split: result})
 
 
 def command_study(args: argparse.Namespace) -> None:
@@ -213,6 +216,8 @@ def command_study(args: argparse.Namespace) -> None:
         configs = fusion_study_configs(fusions, args.layer)
     else:
         configs = [*layer_study_configs(args.fusion), ModelConfig(method="multihead")]
+    identity = run_identity(args)
+    check_record_owner(args.out / f"{args.command}.json", identity, overwrite=args.overwrite)
     study = Study(args.command, configs, seeds, args.frozen_backbone, args.explainer_steps)
     train_data, test_data = load_split(preset, "train", args), load_split(preset, "test", args)
     started = time.perf_counter()
@@ -226,11 +231,11 @@ def command_study(args: argparse.Namespace) -> None:
     )
     title = f"{args.command} ({mode}, {len(seeds)} seeds)"
     if args.command == "compare":
-        table = write_outputs(rows, args.out, "compare", note=note)
+        table = write_outputs(rows, args.out, "compare", note=note, run=identity)
         plot_methods(summarize(rows), args.out / "compare.png", title)
     else:
         layer_rows = [values for values in rows if values["method"] != "multihead"]
-        table = write_outputs(layer_rows, args.out, "layers", key="layer", note=note)
+        table = write_outputs(layer_rows, args.out, "layers", key="layer", note=note, run=identity)
         baseline = summarize([values for values in rows if values["method"] == "multihead"])
         plot_layers(
             summarize(layer_rows, "layer"),
@@ -243,6 +248,7 @@ def command_study(args: argparse.Namespace) -> None:
 
 def command_explain(args: argparse.Namespace) -> None:
     run, model = load_model(checkpoint_path(args))
+    check_checkpoint_owner(args.out / CHECKPOINT, run.to_dict(), overwrite=args.overwrite)
     preset = resolve_preset(args, run.preset)
     data = load_split(preset, "test", args)
     indices = data.drive(args.drive)

@@ -123,9 +123,15 @@ def format_mean_std(mean: float, std: float) -> str:
 
 
 def write_outputs(
-    rows: list[dict[str, Any]], out: Path, name: str, key: str = "method", note: str = ""
+    rows: list[dict[str, Any]],
+    out: Path,
+    name: str,
+    key: str = "method",
+    note: str = "",
+    run: dict[str, Any] | None = None,
 ) -> str:
-    """Write ``NAME.csv`` (every run), ``NAME.md`` (mean ± std) and ``NAME.json``; return the table."""
+    """Write ``NAME.csv`` (every run), ``NAME.md`` (mean ± std) and ``NAME.json`` (with ``run``, the
+    options that made it); return the table."""
     out.mkdir(parents=True, exist_ok=True)
     with open(out / f"{name}.csv", "w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
@@ -134,7 +140,7 @@ def write_outputs(
     summary = summarize(rows, key)
     table = markdown_table(summary, key)
     (out / f"{name}.md").write_text((note + "\n\n" if note else "") + table + "\n")
-    (out / f"{name}.json").write_text(json.dumps({"runs": rows, "summary": summary}, indent=2))
+    (out / f"{name}.json").write_text(json.dumps({"run": run, "runs": rows, "summary": summary}, indent=2))
     return table
 
 

@@ -50,12 +50,49 @@ class RunConfig:
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> RunConfig:
+        """The run a checkpoint's configuration describes; ``TypeError`` naming a wrong-typed field."""
+        check_field_types(Preset, values["preset"], "preset", skip=("backbone",))
+        check_field_types(BackboneSpec, values["preset"]["backbone"], "preset.backbone")
+        check_field_types(ModelConfig, values["model"], "model")
+        check_field_types(RunConfig, values, "", skip=("preset", "model"))
         preset = dict(values["preset"])
         backbone = preset.pop("backbone")
         spec = BackboneSpec(
             stem_mid=backbone["stem_mid"], widths=tuple(backbone["widths"]), blocks=tuple(backbone["blocks"])
         )
         return cls(Preset(backbone=spec, **preset), ModelConfig(**values["model"]), values["seed"])
+
+
+_FIELD_TYPES: dict[str, tuple[type, ...]] = {
+    "int": (int,),
+    "float": (int, float),
+    "str": (str,),
+    "bool": (bool,),
+}
+
+
+def check_field_types(cls: type, values: Any, where: str, skip: tuple[str, ...] = ()) -> None:
+    """Each field of the dataclass ``cls`` in ``values`` has its annotated type (tuples of ints as lists)."""
+    if not isinstance(values, dict):
+        raise TypeError(f"config field {where or 'config'} must be a mapping, got {type(values).__name__}")
+    for item in dataclasses.fields(cls):
+        if item.name in skip or item.name not in values:
+            continue  # a missing field is reported by the constructor, naming it
+        value, name = values[item.name], f"{where}.{item.name}".lstrip(".")
+        annotation = str(item.type)
+        if annotation.startswith("tuple[int"):
+            ok = isinstance(value, (list, tuple)) and all(
+                isinstance(v, int) and not isinstance(v, bool) for v in value
+            )
+            expected = "a list of ints"
+        elif annotation in _FIELD_TYPES:
+            allowed = _FIELD_TYPES[annotation]
+            ok = isinstance(value, allowed) and (annotation == "bool" or not isinstance(value, bool))
+            expected = annotation
+        else:
+            continue
+        if not ok:
+            raise TypeError(f"config field {name} must be {expected}, got {value!r} ({type(value).__name__})")
 
 
 @dataclass
@@ -117,10 +154,16 @@ def train(
             explanation_loss(outputs["logits"], batch["cause"], weights) if "logits" in outputs else None
         )
         loss = driving if explaining is None else driving + explaining
+        values = [driving.item(), 0.0 if explaining is None else explaining.item()]
+        if not np.isfinite(values).all():
+            raise TrainingError(
+                f"step {step + 1}: the loss became non-finite (driving {values[0]}, explanation {values[1]}); "
+                f"training stopped{_kept(path)}. Lower --lr (it is {preset.learning_rate:g})"
+            )
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
-        losses.append([driving.item(), 0.0 if explaining is None else explaining.item()])
+        losses.append(values)
         if hasattr(steps, "set_postfix") and step % 10 == 0:
             recent = np.mean(losses[-50:], axis=0)
             steps.set_postfix(drive=f"{recent[0]:.2f} m", explain=f"{recent[1]:.3f}")
@@ -129,6 +172,11 @@ def train(
             and process.is_main
             and ((step + 1) % checkpoint_every == 0 or step + 1 == preset.steps)
         ):
+            if not all(torch.isfinite(p).all() for p in model.parameters()):
+                raise TrainingError(
+                    f"step {step + 1}: the model's parameters became non-finite; not saved{_kept(path)}. "
+                    f"Lower --lr (it is {preset.learning_rate:g})"
+                )
             state = {
                 "model": model.state_dict(),
                 "optimizer": optimizer.state_dict(),
@@ -137,6 +185,20 @@ def train(
             save_checkpoint(path, config=run.to_dict(), step=step + 1, state=state)
     model.eval()
     return Trained(model, losses, weights)
+
+
+class TrainingError(ValueError):
+    """Training cannot go on: its loss or its parameters stopped being finite numbers."""
+
+
+def _kept(path: Path | None) -> str:
+    if path is None or not path.exists():
+        return ""
+    try:
+        _, contents = load_checkpoint(path)
+    except CheckpointError:
+        return ""
+    return f"; {path} still holds step {int(contents['step'])}"
 
 
 def restore(
@@ -151,9 +213,15 @@ def restore(
             f"checkpoint {path} was trained with another configuration (differs in {changed}); "
             "use another --out or --no-resume"
         )
+    step = int(contents["step"])
+    if step > run.preset.steps:
+        raise CheckpointError(
+            f"checkpoint {path} is at step {step}, past --steps {run.preset.steps}: train on with --steps "
+            f"{step} or more, start over with --no-resume, or use another --out"
+        )
     model.load_state_dict(contents["model"])
     optimizer.load_state_dict(contents["optimizer"])
-    return int(contents["step"]), contents["losses"].tolist()
+    return step, contents["losses"].tolist()
 
 
 def without_steps(config: dict[str, Any]) -> dict[str, Any]:

@@ -109,7 +109,7 @@ def test_layers_study(tmp_path):
         (["--preset", "huge"], "unknown preset 'huge'"),
         (["--frame-size", "12x12"], "frames of 12x12 pixels"),
         (["--frame-size", "big"], "--frame-size must look like HEIGHTxWIDTH"),
-        (["--steps", "0"], "--steps must be positive"),
+        (["--steps", "0"], "argument --steps: must be at least 1, got 0"),
         (["compare", "--fusions", "nope"], "nope"),
     ],
 )

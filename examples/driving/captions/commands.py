@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from ..run_folder import RunFolderError, check_record_owner, run_identity
 from .metrics import require_java
 from .model import METHODS, CaptionConfig, CaptionNet
 from .pipeline import (
@@ -40,13 +41,6 @@ def _run(args: argparse.Namespace) -> CaptionRun:
         )
         if count is not None
     }
-    for name, value in (
-        ("driver-steps", args.driver_steps),
-        ("caption-steps", args.caption_steps),
-        *drives.items(),
-    ):
-        if value is not None and value <= 0:
-            raise ValueError(f"--{name} must be positive, got {value}")
     return CaptionRun(
         preset=args.preset,
         data_seed=args.data_seed,
@@ -115,12 +109,17 @@ def caption_train(args: argparse.Namespace) -> None:
     if not args.no_meteor:
         require_java()
     start = time.perf_counter()
+    identity = run_identity(args)
+    check_record_owner(args.out / "caption-train.json", identity, overwrite=args.overwrite)
+    if not (args.out / "caption-train.json").exists():  # a checkpoint whose run left no record
+        _refuse_unrecorded(args.out / CHECKPOINT, args.overwrite)
     run, config = _run(args), _config(args)
     prepared = prepare(run, ("train", "val", "test"), cache=args.cache, progress=not args.no_progress)
     segments = {split: len(part.segments) for split, part in prepared.splits.items()}
     print(f"segments: {segments}; vocabulary: {len(prepared.vocabulary)} words")
     model, losses = train_captioner(config, prepared, seed=args.seed)
     results: dict[str, Any] = {
+        "run": identity,
         "config": config.label,
         "segments": segments,
         "final_loss": float(np.mean(losses[-100:])),
@@ -141,6 +140,14 @@ def caption_train(args: argparse.Namespace) -> None:
     print(f"done in {results['seconds']:.0f} s; checkpoint and results in {args.out}")
 
 
+def _refuse_unrecorded(checkpoint: Path, overwrite: bool) -> None:
+    if checkpoint.exists() and not overwrite:
+        raise RunFolderError(
+            f"{checkpoint} holds a caption model whose run left no caption-train.json; this command would "
+            "replace it. Choose another --out for this run, or pass --overwrite to replace that one"
+        )
+
+
 def caption_evaluate(args: argparse.Namespace) -> None:
     if not args.no_meteor:
         require_java()
@@ -148,10 +155,13 @@ def caption_evaluate(args: argparse.Namespace) -> None:
     config, prepared, model = load_captioner(
         path, (args.split,), data_dir=_data_dir(args), cache=args.cache, progress=not args.no_progress
     )
+    record = args.out / f"caption-evaluate-{args.split}.json"
+    identity = {"checkpoint": str(Path(path).resolve())}  # re-evaluating one model refreshes its record
+    check_record_owner(record, identity, overwrite=args.overwrite)
     scores, _hypotheses = evaluate(model, prepared, args.split, meteor=not args.no_meteor)
     print(_header())
     print(_row(f"{config.label} {args.split}", scores))
-    write_json(args.out / f"caption-evaluate-{args.split}.json", {"config": config.label, "scores": scores})
+    write_json(record, {"run": identity, "config": config.label, "scores": scores})
 
 
 def caption_samples(args: argparse.Namespace) -> None:
@@ -159,8 +169,10 @@ def caption_samples(args: argparse.Namespace) -> None:
     _, prepared, model = load_captioner(
         path, ("test",), data_dir=_data_dir(args), cache=args.cache, progress=not args.no_progress
     )
+    identity = {"checkpoint": str(Path(path).resolve())}
+    check_record_owner(args.out / "caption-samples.json", identity, overwrite=args.overwrite)
     rows = _print_samples(prepared, model, "test", args.samples, args.seed)
-    write_json(args.out / "caption-samples.json", {"samples": rows})
+    write_json(args.out / "caption-samples.json", {"run": identity, "samples": rows})
 
 
 def caption_compare(args: argparse.Namespace) -> None:
@@ -168,6 +180,8 @@ def caption_compare(args: argparse.Namespace) -> None:
     if not args.no_meteor:
         require_java()
     start = time.perf_counter()
+    identity = run_identity(args)
+    check_record_owner(args.out / "caption-compare.json", identity, overwrite=args.overwrite)
     run = _run(args)
     prepared = prepare(run, ("train", "test"), cache=args.cache, progress=not args.no_progress)
     table: dict[str, list[dict[str, float]]] = {}
@@ -185,11 +199,15 @@ def caption_compare(args: argparse.Namespace) -> None:
         }
         for label, runs in table.items()
     }
-    _write_table(args.out, summary, args.seeds, time.perf_counter() - start)
+    _write_table(args.out, summary, args.seeds, time.perf_counter() - start, identity)
 
 
 def _write_table(
-    out: Path, summary: dict[str, dict[str, tuple[float, float]]], seeds: int, seconds: float
+    out: Path,
+    summary: dict[str, dict[str, tuple[float, float]]],
+    seeds: int,
+    seconds: float,
+    identity: dict[str, Any],
 ) -> None:
     present = [(key, name) for key, name in METRICS if key in next(iter(summary.values()))]
     lines = [
@@ -211,7 +229,8 @@ def _write_table(
         for label, values in summary.items():
             writer.writerow([label, *(f"{v:.4f}" for k, _ in present for v in values[k])])
     write_json(
-        out / "caption-compare.json", {"seeds": seeds, "seconds": round(seconds, 1), "summary": summary}
+        out / "caption-compare.json",
+        {"run": identity, "seeds": seeds, "seconds": round(seconds, 1), "summary": summary},
     )
     print(f"test segments, mean ± std over {seeds} seeds:\n{text}done in {seconds:.0f} s; tables in {out}")
 

@@ -135,7 +135,7 @@ def _numeric_column(path: Path, name: str, column: object) -> np.ndarray:
     """A column as float64; an empty or non-numeric cell is named with its row (1 is the first data row)."""
     import pandas as pd
 
-    converted = pd.to_numeric(column, errors="coerce").to_numpy(np.float64)  # type: ignore[call-overload]
+    converted = pd.to_numeric(column, errors="coerce").to_numpy(np.float64)
     bad = np.flatnonzero(~np.isfinite(converted))
     if len(bad):
         raw = column.iloc[bad[0]]  # type: ignore[attr-defined]

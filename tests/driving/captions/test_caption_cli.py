@@ -121,10 +121,9 @@ def test_errors_are_one_line_and_exit_2(tmp_path, capsys, monkeypatch):
     assert main(["caption", "train", "--fusion", "blok", "--out", str(tmp_path), *TINY, "--no-meteor"]) == 2
     assert "unknown fusion 'blok'" in capsys.readouterr().err
     assert main(["caption", "train", "--driver-steps", "0", "--out", str(tmp_path), "--no-meteor"]) == 2
-    assert "--driver-steps must be positive, got 0" in capsys.readouterr().err
+    assert "argument --driver-steps: must be at least 1, got 0" in capsys.readouterr().err
     monkeypatch.setattr(metrics.shutil, "which", lambda name: None)
     assert main(["caption", "train", "--out", str(tmp_path), *TINY]) == 2
     assert "METEOR needs Java" in capsys.readouterr().err
-    with pytest.raises(SystemExit) as exited:
-        main(["caption", "train", "--method", "words"])
-    assert exited.value.code == 2
+    assert main(["caption", "train", "--method", "words"]) == 2
+    assert "error: argument --method: invalid choice: 'words'" in capsys.readouterr().err

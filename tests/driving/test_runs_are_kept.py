@@ -1,0 +1,182 @@
+"""Users' runs are never destroyed, training stops on a non-finite loss, and every option is checked
+where it is parsed, the error naming it."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from examples.driving.checkpoint import load_checkpoint, save_checkpoint
+from examples.driving.cli import main
+from examples.driving.training import CHECKPOINT
+
+from .test_cli import TINY
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("cache")
+
+
+@pytest.fixture
+def three_step_run(tmp_path, cache):
+    out = tmp_path / "run"
+    assert main(["train", "--steps", "3", "--out", str(out), "--cache", str(cache), *TINY]) == 0
+    return out
+
+
+def _step_and_fusion(out):
+    config, contents = load_checkpoint(out / CHECKPOINT)
+    return int(contents["step"]), config["model"]["fusion"]
+
+
+def test_demo_refuses_to_replace_a_different_run(three_step_run, cache, capsys):
+    capsys.readouterr()
+    before = (three_step_run / CHECKPOINT).read_bytes()
+    args = [
+        "demo",
+        "--steps",
+        "1",
+        "--fusion",
+        "mlb",
+        "--out",
+        str(three_step_run),
+        "--cache",
+        str(cache),
+        *TINY,
+    ]
+    assert main(args) == 2
+    error = capsys.readouterr().err
+    assert "holds another run's checkpoint (step 3)" in error
+    assert "model.fusion: 'block' -> 'mlb'" in error
+    assert "choose another --out" in error.lower()
+    assert "--overwrite" in error
+    assert (three_step_run / CHECKPOINT).read_bytes() == before
+    assert main([*args, "--overwrite"]) == 0  # asked for on purpose
+    assert _step_and_fusion(three_step_run) == (1, "mlb")
+
+
+def test_demo_may_rerun_the_same_run(tmp_path, cache):
+    args = ["demo", "--steps", "1", "--out", str(tmp_path), "--cache", str(cache), *TINY]
+    assert main(args) == 0
+    first = json.loads((tmp_path / "results.json").read_text())["test"]
+    assert main(args) == 0  # the same configuration: the same deterministic result, nothing lost
+    assert json.loads((tmp_path / "results.json").read_text())["test"]["map"] == pytest.approx(first["map"])
+
+
+def test_train_refuses_fewer_steps_than_the_checkpoint_has(three_step_run, cache, capsys):
+    capsys.readouterr()
+    summary_before = (three_step_run / "train.json").read_text()
+    assert main(["train", "--steps", "1", "--out", str(three_step_run), "--cache", str(cache), *TINY]) == 2
+    assert "is at step 3, past --steps 1" in capsys.readouterr().err
+    assert _step_and_fusion(three_step_run) == (3, "block")
+    assert (three_step_run / "train.json").read_text() == summary_before  # the records still agree
+
+
+def test_evaluate_refuses_to_write_into_another_runs_folder(three_step_run, tmp_path, cache, capsys):
+    other = tmp_path / "other"
+    assert (
+        main(["train", "--steps", "1", "--fusion", "mlb", "--out", str(other), "--cache", str(cache), *TINY])
+        == 0
+    )
+    capsys.readouterr()
+    args = [
+        "evaluate",
+        "--checkpoint",
+        str(other / CHECKPOINT),
+        "--out",
+        str(three_step_run),
+        "--cache",
+        str(cache),
+    ]
+    assert main([*args, *TINY]) == 2
+    assert "holds another run's checkpoint (step 3)" in capsys.readouterr().err
+    assert not (three_step_run / "evaluate-test.json").exists()
+
+
+def test_a_study_refuses_to_replace_another_studys_tables(tmp_path, cache, capsys):
+    args = ["compare", "--fusions", "mlb", "--seeds", "1", "--steps", "1", "--frozen-backbone"]
+    common = ["--explainer-steps", "2", "--out", str(tmp_path), "--cache", str(cache), *TINY]
+    assert main([*args, *common]) == 0
+    table = (tmp_path / "compare.md").read_text()
+    capsys.readouterr()
+    assert main([*args[:2], "block", *args[3:], *common]) == 2
+    assert (
+        "compare.json holds another run's results (fusions: ['mlb'] -> ['block'])" in capsys.readouterr().err
+    )
+    assert (tmp_path / "compare.md").read_text() == table
+
+
+@pytest.mark.parametrize("lr", ["inf", "nan", "0", "-1e-3"])
+def test_a_non_finite_or_non_positive_learning_rate_is_refused(lr, tmp_path, capsys):
+    assert main(["train", f"--lr={lr}", "--out", str(tmp_path), *TINY]) == 2
+    assert f"argument --lr: must be a finite number above 0, got {lr}" in capsys.readouterr().err
+    assert not (tmp_path / CHECKPOINT).exists()
+
+
+def test_a_non_finite_loss_stops_training_and_keeps_the_good_checkpoint(
+    three_step_run, cache, capsys, monkeypatch
+):
+    capsys.readouterr()
+    before = (three_step_run / CHECKPOINT).read_bytes()
+    import examples.driving.training as training
+
+    monkeypatch.setattr(
+        training, "trajectory_loss", lambda *_: torch.tensor(float("nan"), requires_grad=True)
+    )
+    assert main(["train", "--steps", "5", "--out", str(three_step_run), "--cache", str(cache), *TINY]) == 2
+    error = capsys.readouterr().err
+    assert "step 4: the loss became non-finite (driving nan" in error
+    assert f"{three_step_run / CHECKPOINT} still holds step 3" in error
+    assert (three_step_run / CHECKPOINT).read_bytes() == before
+
+
+def test_parameters_that_became_non_finite_are_not_saved(tmp_path, cache, capsys, monkeypatch):
+    import examples.driving.training as training
+
+    class Exploding(torch.optim.Adam):
+        def step(self, closure=None):
+            for group in self.param_groups:
+                for parameter in group["params"]:
+                    parameter.data.fill_(float("inf"))
+
+    monkeypatch.setattr(training.torch.optim, "Adam", Exploding)
+    assert main(["train", "--steps", "1", "--out", str(tmp_path), "--cache", str(cache), *TINY]) == 2
+    assert "step 1: the model's parameters became non-finite; not saved" in capsys.readouterr().err
+    assert not (tmp_path / CHECKPOINT).exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["train", "--threads", "0"], "argument --threads: must be at least 1, got 0"),
+        (["train", "--checkpoint-every", "0"], "argument --checkpoint-every: must be at least 1, got 0"),
+        (["train", "--seed", "-1"], "argument --seed: must be at least 0, got -1"),
+        (["train", "--drive-seconds", "nan"], "argument --drive-seconds: must be a finite number above 0, got nan"),
+        (["train", "--batch-size", "two"], "argument --batch-size: expected an integer, got 'two'"),
+        (["explain", "--stride", "0"], "argument --stride: must be at least 1, got 0"),
+        (["explain", "--frames", "0"], "argument --frames: must be at least 1, got 0"),
+        (["caption", "train", "--caption-lr", "inf"], "argument --caption-lr: must be a finite number above 0, got inf"),
+    ],
+)  # fmt: skip
+def test_every_option_is_validated_where_it_is_parsed(args, message, tmp_path, capsys):
+    assert main([*args, "--out", str(tmp_path)]) == 2
+    error = capsys.readouterr().err
+    assert message in error
+    assert "Traceback" not in error
+    assert not any(tmp_path.iterdir())
+
+
+def test_a_wrong_typed_checkpoint_field_is_named(three_step_run, capsys):
+    config, contents = load_checkpoint(three_step_run / CHECKPOINT)
+    config["preset"]["height"] = "36"
+    broken = three_step_run / "broken.pt"
+    state = {key: value for key, value in contents.items() if key not in ("format", "config", "step")}
+    save_checkpoint(broken, config=config, step=int(contents["step"]), state=state)
+    capsys.readouterr()
+    assert main(["evaluate", "--checkpoint", str(broken), "--out", str(three_step_run), *TINY]) == 2
+    error = capsys.readouterr().err
+    assert "config field preset.height must be int, got '36' (str)" in error
+    assert "Traceback" not in error
