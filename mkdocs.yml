@@ -6,6 +6,7 @@ strict: true
 # Tables that benchmarks/choosing.py writes, included into choosing.md as snippets, not pages of their own.
 exclude_docs: |
   choosing/*.md
+  hooks/
 
 theme:
   name: material
@@ -71,9 +72,11 @@ markdown_extensions:
       base_path: [docs]
       check_paths: true
 
-extra_javascript:
-  - javascripts/mathjax.js
-  - https://cdn.jsdelivr.net/npm/mathjax@3/es5/tex-mml-chtml.js
+# The formulas become MathML when the site is built (docs/hooks/render_math.py): no script, no network.
+hooks:
+  - docs/hooks/render_math.py
+extra_css:
+  - stylesheets/math.css
 
 plugins:
   - search

@@ -1,0 +1,133 @@
+"""The documentation site as a reader sees it offline: built with mkdocs, served on localhost, loaded in
+headless Chromium with its scripts run; no formula may be left as raw TeX."""
+
+from __future__ import annotations
+
+import functools
+import http.server
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from html.parser import HTMLParser
+from pathlib import Path
+
+import pytest
+
+from .conftest import import_extra, require_command
+
+ROOT = Path(__file__).resolve().parents[1]
+DELIMITERS = ("\\(", "\\)", "\\[", "\\]", "$$")
+CHROMIUM_FLAGS = [
+    "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+    "--virtual-time-budget=3000",
+]  # fmt: skip
+
+
+class _Text(HTMLParser):
+    """The text a reader sees (scripts and styles left out), and the number of MathML elements."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.parts: list[str] = []
+        self.math = 0
+        self._hidden = 0
+
+    def handle_starttag(self, tag: str, attrs: list) -> None:
+        self._hidden += tag in ("script", "style")
+        self.math += tag == "math"
+
+    def handle_endtag(self, tag: str) -> None:
+        self._hidden -= tag in ("script", "style")
+
+    def handle_data(self, data: str) -> None:
+        if not self._hidden:
+            self.parts.append(data)
+
+
+def _render_math():
+    sys.path.insert(0, str(ROOT / "docs" / "hooks"))
+    try:
+        import render_math
+    finally:
+        sys.path.pop(0)
+    return render_math
+
+
+@pytest.fixture(scope="module")
+def site():
+    import_extra("mkdocs", "docs")
+    import_extra("latex2mathml", "docs")
+    require_command("chromium", "needs Debian's chromium to load the built site")
+    with tempfile.TemporaryDirectory() as folder:
+        environment = {**os.environ, "NO_MKDOCS_2_WARNING": "1"}
+        built = subprocess.run(
+            [sys.executable, "-m", "mkdocs", "build", "--strict", "--site-dir", folder],
+            cwd=ROOT, env=environment, capture_output=True, text=True, timeout=300,
+        )  # fmt: skip
+        assert built.returncode == 0, built.stderr[-3000:]
+        handler = functools.partial(http.server.SimpleHTTPRequestHandler, directory=folder)
+        handler.log_message = lambda *args: None  # type: ignore[attr-defined]
+        server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+        thread = threading.Thread(target=server.serve_forever, daemon=True)
+        thread.start()
+        try:
+            yield Path(folder), f"http://127.0.0.1:{server.server_address[1]}"
+        finally:
+            server.shutdown()
+
+
+def _dump(url: str) -> str:
+    with tempfile.TemporaryDirectory() as profile:
+        finished = subprocess.run(
+            ["chromium", *CHROMIUM_FLAGS, f"--user-data-dir={profile}", "--dump-dom", url],
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+    assert finished.returncode == 0, f"{url}: {finished.stderr[-2000:]}"
+    return finished.stdout
+
+
+def test_no_page_shows_raw_tex_after_its_scripts_run(site):
+    folder, base = site
+    pages = sorted(p.relative_to(folder).as_posix() for p in folder.rglob("index.html"))
+    assert len(pages) >= 20, pages
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        dumps = dict(zip(pages, pool.map(lambda page: _dump(f"{base}/{page}"), pages)))
+    raw = {}
+    for page, dom in dumps.items():
+        reader = _Text()
+        reader.feed(dom)
+        text = "".join(reader.parts)
+        found = [d for d in DELIMITERS if d in text]
+        if found:
+            at = text.index(found[0])
+            raw[page] = text[max(0, at - 60) : at + 60]
+    assert raw == {}, f"raw TeX left in the rendered pages: {raw}"
+    block = _Text()
+    block.feed(dumps["fusions/block/index.html"])
+    assert block.math >= 10, "the BLOCK page rendered almost no formula"
+
+
+def test_every_formula_is_rendered_to_mathml_at_build_time(site):
+    folder, _ = site
+    formulas = 0
+    for page in folder.rglob("*.html"):
+        text = page.read_text()
+        formulas += text.count("<math ")
+        assert "\\(" not in text.replace("\\\\(", ""), f"{page}: an inline formula was left as TeX"
+    assert formulas > 100
+
+
+def test_the_hook_names_a_formula_it_cannot_render():
+    import_extra("latex2mathml", "docs")
+    render_math = _render_math()
+    rendered = render_math.render_page('<span class="arithmatex">\\(x_1 &lt; y\\)</span>', "page.md")
+    assert rendered.startswith('<span class="arithmatex"><math')
+    assert "<msub><mi>x</mi><mn>1</mn></msub>" in rendered
+    with pytest.raises(
+        ValueError, match=r"page\.md: cannot render the formula '\\\\nocommand\{a\}': unknown TeX"
+    ):
+        render_math.render_page('<div class="arithmatex">\\[\\nocommand{a}\\]</div>', "page.md")
