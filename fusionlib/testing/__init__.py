@@ -12,17 +12,7 @@ from typing import Any
 from ._inputs import make_inputs
 from .contract import assert_fusion_contract
 
-__all__ = [
-    "assert_fusion_contract",
-    "broadcastable_shapes",
-    "fusion_configs",
-    "fusion_hyperparameters",
-    "fusion_inputs",
-    "fusions",
-    "input_dims",
-    "make_inputs",
-]
-
+# The strategies import hypothesis, a test dependency: they load only when asked for (__getattr__).
 _STRATEGIES = (
     "broadcastable_shapes",
     "fusion_configs",
@@ -32,9 +22,10 @@ _STRATEGIES = (
     "input_dims",
 )
 
+__all__ = ["assert_fusion_contract", "make_inputs", *_STRATEGIES]
+
 
 def __getattr__(name: str) -> Any:
-    # The strategies import hypothesis, a test dependency: load them only when asked for.
     if name in _STRATEGIES:
         try:
             from . import strategies
