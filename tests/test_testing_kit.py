@@ -21,7 +21,7 @@ from fusionlib.testing import (
     fusions,
     input_dims,
 )
-from fusionlib.testing.contract import check_compile, check_input_dtypes
+from fusionlib.testing.contract import CHECKS, check_compile, check_input_dtypes
 
 NO_COMPILE = ("compile",)
 
@@ -133,6 +133,17 @@ def test_the_compile_check_leaves_the_users_compiled_code_alone():
     check_compile(functools.partial(fl.MLB, (6, 5), 3, mm_dim=8))
     torch.testing.assert_close(users_model(x), torch.sin(x) * 2)
     assert len(compilations) == 1, "the user's function was compiled again: its cache was cleared"
+
+
+def test_the_compile_check_still_fails_a_fusion_with_a_graph_break():
+    class Breaking(Unregistered):
+        def fusion_forward(self, x, y):
+            print(end="")  # a graph break: fullgraph compilation must refuse it
+            return super().fusion_forward(x, y)
+
+    only_compile = [name for name in CHECKS if name != "compile"]
+    with pytest.raises(AssertionError, match=r"fusion contract check 'compile' failed: it raised"):
+        assert_fusion_contract(Breaking, skip=only_compile)
 
 
 # ------------------------------------------------------------------------------------------ strategies

@@ -7,6 +7,7 @@ import inspect
 import io
 import json
 import pickle
+import types
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -296,22 +297,36 @@ def check_autocast(factory: Factory) -> None:
     _close(out.float(), expected, "autocast output against float32", rtol=0.1, atol=0.1 * scale)
 
 
+def _calling(fusion: Any) -> Callable[..., Any]:
+    """A new function (with a code object of its own) that calls ``fusion``.
+
+    Compiling it rather than the module keeps this check's compiled code off ``Fusion.forward``, whose
+    cache the user's compiled fusions share (and whose recompile limit they would use up), and lets the
+    check's compiled code be freed with the function.
+    """
+
+    def call(*inputs: Tensor) -> Any:
+        return fusion(*inputs)
+
+    return types.FunctionType(call.__code__.replace(), call.__globals__, "call", None, call.__closure__)
+
+
 def check_compile(factory: Factory) -> None:
     """``torch.compile(fullgraph=True)`` (aot_eager) matches eager; compiled input errors stay ValueError.
 
-    The process's other compiled code is left as it is (no ``torch._dynamo.reset()``): the recompile
-    limit is raised for this check alone, and reaching it fails the check instead of running eagerly.
+    The process's other compiled code is left as it is (no ``torch._dynamo.reset()``): the check compiles
+    a function of its own, and reaching the recompile limit fails it instead of running eagerly.
     """
     import torch._dynamo
 
     fusion = _eval(factory())
-    with torch._dynamo.config.patch(recompile_limit=64, fail_on_recompile_limit_hit=True):
-        compiled = torch.compile(fusion, backend="aot_eager", fullgraph=True)
+    with torch._dynamo.config.patch(fail_on_recompile_limit_hit=True):
+        compiled = torch.compile(_calling(fusion), backend="aot_eager", fullgraph=True)
         with torch.no_grad():
             for leading in [(3,), (2, 5)]:
                 inputs = make_inputs(fusion, leading)
                 _close(compiled(*inputs), fusion(*inputs), f"compiled output for leading dims {leading}")
-        lenient = torch.compile(fusion, backend="aot_eager")
+        lenient = torch.compile(_calling(fusion), backend="aot_eager")
         wrong = make_inputs(fusion, (2,))
         wrong[0] = torch.randn(2, fusion.input_dims[0] + 1)
         _expect_value_error(lenient, wrong, "input 0 must have last dimension")
