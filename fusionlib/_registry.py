@@ -107,7 +107,7 @@ def create(name: str | type[Fusion] | Fusion, *args: Any, **kwargs: Any) -> Fusi
     """
     if isinstance(name, Fusion):
         if args or kwargs:
-            raise TypeError("create: an nn.Module instance passes through and takes no arguments")
+            raise TypeError("create: a fusion instance passes through and takes no arguments")
         return name
     return get_fusion_class(name)(*args, **kwargs)
 

@@ -28,8 +28,10 @@ def _describe(value: Any) -> str:
 
 
 def _is_bool(value: Any) -> bool:
-    # numpy.bool_ is no subclass of bool; its type name is the way to know it without importing numpy.
-    return isinstance(value, bool) or (type(value).__name__ in ("bool_", "bool") and hasattr(value, "item"))
+    # numpy.bool_ is no subclass of bool; its type (named "bool" in numpy 2, "bool_" before) is how to
+    # know it without importing numpy.
+    kind = type(value)
+    return kind is bool or (kind.__module__ == "numpy" and kind.__name__ in ("bool", "bool_"))
 
 
 def as_int(value: Any) -> int | None:
