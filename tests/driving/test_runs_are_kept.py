@@ -180,3 +180,22 @@ def test_a_wrong_typed_checkpoint_field_is_named(three_step_run, capsys):
     error = capsys.readouterr().err
     assert "config field preset.height must be int, got '36' (str)" in error
     assert "Traceback" not in error
+
+
+def test_caption_commands_refuse_another_runs_folder(tmp_path, capsys):
+    from examples.driving.cli import build_parser
+    from examples.driving.run_folder import run_identity
+
+    command = ["caption", "train", "--no-meteor", "--out", str(tmp_path)]
+    earlier = run_identity(build_parser().parse_args([*command, "--method", "decision"]))
+    (tmp_path / "caption-train.json").write_text(json.dumps({"run": earlier, "test": {}}))
+    assert main(command) == 2
+    assert (
+        "caption-train.json holds another run's results (method: 'decision' -> 'beef')"
+        in capsys.readouterr().err
+    )
+    other = tmp_path / "unrecorded"
+    other.mkdir()
+    (other / "caption.pt").write_bytes(b"a model of a run that left no record")
+    assert main(["caption", "train", "--no-meteor", "--out", str(other)]) == 2
+    assert "holds a caption model whose run left no caption-train.json" in capsys.readouterr().err
