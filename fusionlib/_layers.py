@@ -58,6 +58,7 @@ class Activation(nn.Module):
         self.name = name
 
     def forward(self, x: Tensor) -> Tensor:
+        # Looked up by name, not stored: the module then pickles as its name, whatever the function is.
         return ACTIVATIONS[self.name](x)
 
     def extra_repr(self) -> str:

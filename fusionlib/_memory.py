@@ -46,11 +46,13 @@ def _available_host_bytes() -> int | None:
 
 
 def _human(size: float) -> str:
-    for unit in ("bytes", "KiB", "MiB", "GiB", "TiB"):
-        if size < 1024 or unit == "TiB":
-            return f"{size:.1f} {unit}" if unit != "bytes" else f"{int(size)} bytes"
+    """``size`` bytes in the largest binary unit that keeps it at or above 1 (callers pass >= 256 MiB)."""
+    units = ("bytes", "KiB", "MiB", "GiB", "TiB")
+    power = 0
+    while size >= 1024 and power < len(units) - 1:
         size /= 1024
-    raise AssertionError("unreachable")
+        power += 1
+    return f"{size:.1f} {units[power]}"
 
 
 def _halved_variants(
@@ -103,8 +105,8 @@ def check_fits(
         count = cls.num_parameters(input_dims, output_dim, **hyperparameters)  # type: ignore[attr-defined]
     except NotImplementedError:
         return
-    element = (dtype or torch.get_default_dtype()).itemsize
-    size = count * element
+    dtype = dtype or torch.get_default_dtype()
+    size = count * dtype.itemsize
     if size < _SMALL_BYTES:
         return
     free = available_bytes(target)
@@ -118,6 +120,6 @@ def check_fits(
         blame = f"; the size comes mostly from {name}={value} (halving it divides the size by {factor:.1f})"
     raise ValueError(
         f"{owner}: {count:,} parameters need {size:,} bytes ({_human(size)}) in "
-        f"{dtype or torch.get_default_dtype()}, more than the {free:,} bytes ({_human(free)}) "
+        f"{dtype}, more than the {free:,} bytes ({_human(free)}) "
         f"available on {target}{blame}. Build it with device='meta' to inspect it without allocating."
     )

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -155,7 +156,7 @@ def train(
         )
         loss = driving if explaining is None else driving + explaining
         values = [driving.item(), 0.0 if explaining is None else explaining.item()]
-        if not np.isfinite(values).all():
+        if not all(map(math.isfinite, values)):
             raise TrainingError(
                 f"step {step + 1}: the loss became non-finite (driving {values[0]}, explanation {values[1]}); "
                 f"training stopped{_kept(path)}. Lower --lr (it is {preset.learning_rate:g})"
