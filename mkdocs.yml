@@ -29,18 +29,10 @@ nav:
   - Home: index.md
   - Getting started: getting-started.md
   - Choosing a fusion: choosing.md
+  # Each fusion's page is added after the overview by docs/hooks/fusion_pages.py, from the registry.
   - The fusions:
-      - Bilinear: fusions/bilinear.md
-      - BLOCK: fusions/block.md
-      - BlockTucker: fusions/block_tucker.md
-      - MUTAN: fusions/mutan.md
-      - Tucker: fusions/tucker.md
-      - MLB: fusions/mlb.md
-      - MFB: fusions/mfb.md
-      - MFH: fusions/mfh.md
-      - MCB: fusions/mcb.md
-      - LinearSum: fusions/linear_sum.md
-      - Cat+MLP: fusions/cat_mlp.md
+      - Overview: fusions/index.md
+  - Adding a fusion: adding-a-fusion.md
   - Testing kit: testing.md
   - Export and deployment: export.md
   - Migration from block.bootstrap / MMF / ConfigILM: migration.md
@@ -69,12 +61,13 @@ markdown_extensions:
   - pymdownx.inlinehilite
   - pymdownx.superfences
   - pymdownx.snippets:
-      base_path: [docs]
+      base_path: [docs, .]
       check_paths: true
 
 # The formulas become MathML when the site is built (docs/hooks/render_math.py): no script, no network.
 hooks:
   - docs/hooks/render_math.py
+  - docs/hooks/fusion_pages.py
 extra_css:
   - stylesheets/math.css
 

@@ -16,9 +16,8 @@ from typing import Any
 
 from scaling import sweep
 
-from fusionlib.bench import Report, run_benchmark
+from fusionlib.bench import PRESETS, Report, run_benchmark
 from fusionlib.bench.plots import plot_report
-from fusionlib.bench.presets import PRESETS
 
 FUSIONS = (
     "bilinear",

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from fusionlib.bench.presets import PRESETS
+from fusionlib.bench import PRESETS
 
 # fusionlib.bench's "beef" preset, with a 64-wide Tucker core (its 256-wide one has 16.8 M weights).
 SETTINGS: dict[str, dict[str, Any]] = {**PRESETS["beef"].settings, "tucker": {"mm_dim": 64}}

@@ -6,45 +6,43 @@
 torch.Size([7])
 """
 
-from . import functional
+from . import functional, layers, options
 from ._base import Fusion
-from ._registry import create, get_fusion_class, list_fusions, register, unregister
-from .analytics import count_parameters
-from .fusions import (
-    MCB,
-    MFB,
-    MFH,
-    MLB,
-    Bilinear,
-    Block,
-    BlockTucker,
-    ConcatMLP,
-    LinearSum,
-    Mutan,
-    Tucker,
+from ._registry import (
+    create,
+    get_fusion_class,
+    list_fusions,
+    register,
+    registered_classes,
+    registered_name,
+    unregister,
 )
+from .analytics import count_parameters
+from .fusions import *  # noqa: F403 (the registered built-in fusions, by class name)
+from .fusions import __all__ as _fusions
 
 __version__ = "0.1.0"
 
+
+def __getattr__(name: str) -> type[Fusion]:
+    # The fusions above are found by discovery, which type checkers cannot follow: this tells them
+    # that fusionlib.<Name> is a fusion class. At run time every built-in is already an attribute.
+    raise AttributeError(f"module 'fusionlib' has no attribute {name!r}")
+
+
 __all__ = [
-    "MCB",
-    "MFB",
-    "MFH",
-    "MLB",
-    "Bilinear",
-    "Block",
-    "BlockTucker",
-    "ConcatMLP",
+    *_fusions,
     "Fusion",
-    "LinearSum",
-    "Mutan",
-    "Tucker",
     "__version__",
     "count_parameters",
     "create",
     "functional",
     "get_fusion_class",
+    "layers",
     "list_fusions",
+    "options",
     "register",
+    "registered_classes",
+    "registered_name",
     "unregister",
 ]

@@ -1,9 +1,17 @@
-"""The base class every fusion derives from: sizes, input checks, config, repr and analytics."""
+"""The base class of every fusion, and the skeleton most of them fill in.
+
+A fusion computes ``inputs -> projections -> merge -> normalisation -> output layer``. `Fusion` owns
+everything but the merge: the sizes, the input checks, the hyperparameters (declared once with
+`fusionlib.options`), the shared stages and their dropout and activation slots, config, repr and the
+registry's view of the class. A fusion declares its options and writes `Fusion.merge`; see the
+"Adding a fusion" page of the documentation.
+"""
 
 from __future__ import annotations
 
 import difflib
 import inspect
+import warnings
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
@@ -12,28 +20,85 @@ from torch import Tensor, nn
 
 from ._memory import check_fits
 from ._validation import check_input_dims, check_positive_int
+from .functional import power_normalize
+from .layers import InputProjections, activation, dropout
+from .options import Option
 
-__all__ = ["Fusion"]
+__all__ = ["SLOTS", "Fusion"]
 
 _FACTORY_KWARGS = ("device", "dtype")
+
+SLOTS: dict[str, str] = {
+    "shared": "one input projection for every input (equal input_dims)",
+    "bias": "biases in the input projections (default on)",
+    "activ_input": "activation on each projected input",
+    "dropout_input": "dropout on each projected input (on the inputs themselves without projections)",
+    "normalize": "signed square root, then L2 normalisation, of the merged features",
+    "dropout_pre_lin": "dropout before the output layer",
+    "activ_output": "activation on the output",
+    "dropout_output": "dropout on the output",
+}
+"""The option names the skeleton acts on, whichever fusion declares them, and what each does."""
 
 
 class Fusion(nn.Module):
     r"""Base class of the fusions: ``Fusion(input_dims, output_dim, *, <hyperparameters>)``.
 
     A fusion maps ``n`` inputs ``x_i`` of shape ``(*, input_dims[i])`` to ``(*, output_dim)``,
-    broadcasting the leading dims by torch's rules. Subclasses declare their hyperparameters as
-    keyword-only constructor arguments, pass them to ``super().__init__`` (which validates them with
-    `check_hyperparameters` and stores each as an attribute of the same name), and implement
-    `fusion_forward` on inputs that have already been checked.
+    broadcasting the leading dims by torch's rules:
+
+    $$y = \mathrm{out}\Big(\mathrm{norm}\big(\mathrm{merge}(\mathrm{drop}(\sigma(W_1 x_1 + b_1)),
+    \dots, \mathrm{drop}(\sigma(W_n x_n + b_n)))\big)\Big)$$
+
+    A subclass fills the skeleton in:
+
+    - declares its hyperparameters as class attributes made by `fusionlib.options` (the constructor's
+      keyword-only arguments, validated and stored as attributes of the same name);
+    - ``projection_width()``: the width each input is projected to (``None``, the default: no
+      projection); ``merged_width()``: the width of the merge's output, which an output layer
+      ``linear_out`` maps to ``output_dim`` (``None``: the merge's output is the fusion's);
+    - ``build(device=, dtype=)``: the merge's own parameters; ``merge(projected)``: its math;
+    - the slot options of `SLOTS` it declares (``activ_input``, ``dropout_input``, ``normalize``,
+      ``dropout_pre_lin``, ``activ_output``, ``dropout_output``) are applied by the skeleton where they
+      belong; ``normalization(fused)`` may be overridden where the merge normalises itself.
+
+    A fusion that does not fit the skeleton overrides `fusion_forward` instead of `merge`.
 
     Attributes:
         input_dims: the last dimension of each input, a tuple of ints.
         output_dim: the last dimension of the output.
         max_inputs: class attribute, the most inputs the math allows (``None``: any number >= 2).
+        options: class attribute, the declared hyperparameters by name (`fusionlib.options.Option`).
+        small_config: class attribute, a small valid ``create`` configuration (sizes included) that the
+            test suite and the strategies build.
+        benchmark_settings: class attribute, the hyperparameters of each `fusionlib.bench` preset
+            (``"beef"``, ``"vqa"``), or the reason (a string) the fusion cannot run at that preset.
     """
 
     max_inputs: ClassVar[int | None] = None
+    options: ClassVar[dict[str, Option]] = {}
+    small_config: ClassVar[dict[str, Any]] = {"input_dims": (6, 9), "output_dim": 5}
+    benchmark_settings: ClassVar[dict[str, dict[str, Any] | str]] = {}
+
+    # The skeleton's stages; a fusion without one has None there (its subclasses narrow the types).
+    projections: InputProjections | None
+    linear_out: nn.Linear | None
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        declared: dict[str, Option] = {}
+        for base in cls.__bases__:
+            declared.update(getattr(base, "options", {}))
+        for name, value in list(vars(cls).items()):
+            if isinstance(value, Option):
+                declared[name] = value
+                # The value lives on each instance; a class attribute would shadow a submodule or
+                # parameter of the same name (Bilinear's ``bias``).
+                delattr(cls, name)
+        cls.options = declared
+        if declared and "__init__" not in vars(cls):
+            cls.__init__ = _declared_init(cls, declared)  # type: ignore[method-assign]
+            cls.__doc__ = _with_options_section(cls.__doc__, declared, cls.max_inputs)
 
     def __new__(cls, *args: Any, **kwargs: Any) -> Fusion:
         # Python would name the private base whose __init__ it called and no valid option; this names the
@@ -52,29 +117,109 @@ class Fusion(nn.Module):
         **hyperparameters: Any,
     ) -> None:
         super().__init__()
-        owner = type(self).__name__
+        cls = type(self)
+        owner = cls.__name__
         self.input_dims: tuple[int, ...] = check_input_dims(owner, input_dims, self.max_inputs)
         self.output_dim: int = check_positive_int(owner, "output_dim", output_dim)
-        checked = self.check_hyperparameters(self.input_dims, self.output_dim, dict(hyperparameters))
-        # device and dtype are where the subclass will allocate: refuse now what cannot fit there.
-        check_fits(type(self), self.input_dims, self.output_dim, checked, device, dtype)
-        self._hyperparameter_names = tuple(checked)
+        given = _declared_values(cls, hyperparameters) if cls.options else dict(hyperparameters)
+        checked = _checked(cls, self.input_dims, self.output_dim, given)
+        # device and dtype are where the fusion will allocate: refuse now what cannot fit there.
+        check_fits(cls, self.input_dims, self.output_dim, checked, device, dtype)
+        self._hyperparameters: dict[str, Any] = dict(checked)
         for name, value in checked.items():
             setattr(self, name, value)
+        if cls.fusion_forward is Fusion.fusion_forward:
+            self._build_stages(device, dtype)
+            self.build(device=device, dtype=dtype)
+
+    def _build_stages(self, device: torch.device | str | None, dtype: torch.dtype | None) -> None:
+        # In this order (projections, output layer, then the merge's own parameters), a seed gives the
+        # weights it gave before the skeleton existed.
+        hp = self._hyperparameters
+        width = self.projection_width()
+        shared, bias = bool(hp.get("shared", False)), bool(hp.get("bias", True))
+        self.projections = (
+            None
+            if width is None
+            else InputProjections(
+                self.input_dims, width, shared=shared, bias=bias, device=device, dtype=dtype
+            )
+        )
+        merged = self.merged_width()
+        self.linear_out = (
+            None if merged is None else nn.Linear(merged, self.output_dim, device=device, dtype=dtype)
+        )
+        self.input_activation = activation(hp.get("activ_input"))
+        self.input_dropout = dropout(hp.get("dropout_input", 0.0))
+        self.pre_lin_dropout = dropout(hp.get("dropout_pre_lin", 0.0))
+        self.output_activation = activation(hp.get("activ_output"))
+        self.output_dropout = dropout(hp.get("dropout_output", 0.0))
+
+    # ------------------------------------------------------------------------------------- skeleton
+    def projection_width(self) -> int | None:
+        """The width each input is projected to by its own ``nn.Linear``; ``None``: no projection."""
+        return None
+
+    def merged_width(self) -> int | None:
+        """The width of `merge`'s output, mapped to ``output_dim`` by ``linear_out``; ``None``: no output
+        layer, the merge's output is the fusion's."""
+        return None
+
+    def build(self, *, device: torch.device | str | None, dtype: torch.dtype | None) -> None:
+        """Create the merge's own parameters (the skeleton built the projections and output layer)."""
+
+    def merge(self, projected: list[Tensor]) -> Tensor:
+        """The fusion's math on the projected inputs: ``n x (*_i, width) -> (*, merged width)``."""
+        raise NotImplementedError(f"{type(self).__name__} must implement merge (or fusion_forward)")
+
+    def normalization(self, fused: Tensor) -> Tensor:
+        """Between merge and output layer: power normalisation where the option ``normalize`` is on."""
+        return power_normalize(fused) if self._hyperparameters.get("normalize") else fused
+
+    def input_stage(self, inputs: Sequence[Tensor]) -> list[Tensor]:
+        """``projections -> activ_input -> dropout_input``, each where the fusion has it."""
+        projected = list(inputs) if self.projections is None else self.projections(inputs)
+        if self.input_activation is not None:
+            projected = [self.input_activation(x) for x in projected]
+        if self.input_dropout is not None:
+            projected = [self.input_dropout(x) for x in projected]
+        return projected
+
+    def output_stage(self, fused: Tensor) -> Tensor:
+        """``normalization -> dropout_pre_lin -> linear_out -> activ_output -> dropout_output``."""
+        # The slots a fusion lacks are None, not identity modules: absent, they cost one attribute read.
+        fused = self.normalization(fused)
+        if self.pre_lin_dropout is not None:
+            fused = self.pre_lin_dropout(fused)
+        if self.linear_out is not None:
+            fused = self.linear_out(fused)
+        if self.output_activation is not None:
+            fused = self.output_activation(fused)
+        if self.output_dropout is not None:
+            fused = self.output_dropout(fused)
+        return fused
 
     # ----------------------------------------------------------------------------------- validation
     @classmethod
     def check_hyperparameters(
         cls, input_dims: tuple[int, ...], output_dim: int, hyperparameters: dict[str, Any]
     ) -> dict[str, Any]:
-        """Validate the hyperparameters and return them normalised. Subclasses override this."""
+        """Checks between options and sizes (each declared option has been validated already); return
+        the hyperparameters. Subclasses override this."""
         return hyperparameters
 
     @classmethod
     def hyperparameter_names(cls) -> tuple[str, ...]:
         """The keyword-only constructor arguments, ``device`` and ``dtype`` excepted."""
+        if cls.options:
+            return tuple(cls.options)
         parameters = inspect.signature(cls.__init__).parameters.values()
         return tuple(p.name for p in parameters if p.kind is p.KEYWORD_ONLY and p.name not in _FACTORY_KWARGS)
+
+    @classmethod
+    def required_output_dim(cls, input_dims: Sequence[int]) -> int | None:
+        """The ``output_dim`` the math dictates for these inputs (FiLM: the first input's), else ``None``."""
+        return None
 
     @classmethod
     def resolve_hyperparameters(
@@ -82,15 +227,19 @@ class Fusion(nn.Module):
     ) -> tuple[tuple[int, ...], int, dict[str, Any]]:
         """Fill in defaults and validate, exactly as the constructor would, without building anything."""
         owner = cls.__name__
-        names = cls.hyperparameter_names()
-        unknown = sorted(set(hyperparameters) - set(names))
-        if unknown:
-            raise TypeError(_unknown_options_message(owner, unknown, names))
-        signature = inspect.signature(cls.__init__).parameters
-        resolved = {name: hyperparameters.get(name, signature[name].default) for name in names}
+        if cls.options:
+            check_option_names(cls, hyperparameters)
+            resolved = _declared_values(cls, hyperparameters)
+        else:
+            names = cls.hyperparameter_names()
+            unknown = sorted(set(hyperparameters) - set(names))
+            if unknown:
+                raise TypeError(_unknown_options_message(owner, unknown, names))
+            signature = inspect.signature(cls.__init__).parameters
+            resolved = {name: hyperparameters.get(name, signature[name].default) for name in names}
         dims = check_input_dims(owner, input_dims, cls.max_inputs)
         out = check_positive_int(owner, "output_dim", output_dim)
-        return dims, out, cls.check_hyperparameters(dims, out, resolved)
+        return dims, out, _checked(cls, dims, out, resolved)
 
     # -------------------------------------------------------------------------------------- forward
     def check_inputs(self, inputs: Sequence[Any]) -> None:
@@ -140,8 +289,8 @@ class Fusion(nn.Module):
         return self.fusion_forward(*inputs)  # type: ignore[arg-type]
 
     def fusion_forward(self, *inputs: Tensor) -> Tensor:
-        """The fusion itself, on inputs that `check_inputs` accepted. Subclasses implement it."""
-        raise NotImplementedError(f"{type(self).__name__} must implement fusion_forward")
+        """The fusion on inputs that `check_inputs` accepted: the skeleton, unless a subclass overrides it."""
+        return self.output_stage(self.merge(self.input_stage(inputs)))
 
     # ---------------------------------------------------------------------------- torch conventions
     def reset_parameters(self) -> None:
@@ -153,12 +302,30 @@ class Fusion(nn.Module):
 
     def extra_repr(self) -> str:
         items = [f"input_dims={self.input_dims}", f"output_dim={self.output_dim}"]
-        items += [f"{name}={getattr(self, name)!r}" for name in self._hyperparameter_names]
+        items += [f"{name}={value!r}" for name, value in self._hyperparameters.items()]
         return ", ".join(items)
 
     def hyperparameters(self) -> dict[str, Any]:
         """The validated hyperparameters the fusion was built with, by name (sizes excepted)."""
-        return {name: getattr(self, name) for name in self._hyperparameter_names}
+        return dict(self._hyperparameters)
+
+    def migrate_state_dict(self, state_dict: dict[str, Any], prefix: str) -> None:
+        """Rewrite, in place, the keys under ``prefix`` that an earlier fusionlib saved in another layout.
+
+        Called by ``load_state_dict`` before loading; the default has nothing to migrate.
+        """
+
+    def _load_from_state_dict(
+        self, state_dict: dict[str, Any], prefix: str, *args: Any, **kwargs: Any
+    ) -> None:
+        self.migrate_state_dict(state_dict, prefix)
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    def plain_formulation(self) -> nn.Module | None:
+        """The same function written plainly (``nn.Linear`` modules, a Python loop over chunks), holding
+        copies of this fusion's weights; ``fusionlib.bench --compare-naive`` times it side by side.
+        ``None``: the fusion has none."""
+        return None
 
     def config(self) -> dict[str, Any]:
         """A JSON-safe dict that ``fusionlib.create(**config)`` turns back into this fusion."""
@@ -184,8 +351,92 @@ class Fusion(nn.Module):
         raise NotImplementedError(f"{cls.__name__} does not define flops")
 
 
+def _declared_init(cls: type, declared: Mapping[str, Option]) -> Any:
+    """``cls.__init__``: `Fusion.__init__` under the signature the options make, ``(self, input_dims,
+    output_dim, *, <options>, device=None, dtype=None)``, which help(), IDEs and the API reference show."""
+
+    def __init__(self: Fusion, input_dims: Sequence[int], output_dim: int, **kwargs: Any) -> None:
+        Fusion.__init__(self, input_dims, output_dim, **kwargs)
+
+    positional = inspect.Parameter.POSITIONAL_OR_KEYWORD
+    keyword = inspect.Parameter.KEYWORD_ONLY
+    parameters = [
+        inspect.Parameter("self", positional),
+        inspect.Parameter("input_dims", positional, annotation="Sequence[int]"),
+        inspect.Parameter("output_dim", positional, annotation="int"),
+        *(inspect.Parameter(name, keyword, default=option.default) for name, option in declared.items()),
+        inspect.Parameter("device", keyword, default=None, annotation="torch.device | str | None"),
+        inspect.Parameter("dtype", keyword, default=None, annotation="torch.dtype | None"),
+    ]
+    __init__.__signature__ = inspect.Signature(parameters, return_annotation=None)  # type: ignore[attr-defined]
+    __init__.__qualname__ = f"{cls.__qualname__}.__init__"
+    __init__.__module__ = cls.__module__
+    return __init__
+
+
+def _with_options_section(
+    doc: str | None, declared: Mapping[str, Option], max_inputs: int | None
+) -> str | None:
+    """The class docstring with an ``Args:`` section made from the options, before ``Shape:`` (if it has
+    no ``Args:`` of its own): each option's line and default, written once where it is declared."""
+    if doc is None or "\n    Args:\n" in doc:
+        return doc
+    lines = [
+        "    Args:",
+        f"        input_dims: last dimension of each input ({_input_count(max_inputs)}).",
+        "        output_dim: last dimension of the output.",
+    ]
+    lines += [
+        f"        {name}: {option.doc} (default ``{option.default!r}``)." for name, option in declared.items()
+    ]
+    lines += ["        device: where to allocate the parameters.", "        dtype: their dtype.", ""]
+    section = "\n".join(lines) + "\n"
+    for marker in ("\n    Shape:\n", "\n    Attributes:\n", "\n    Examples:\n"):
+        if marker in doc:
+            return doc.replace(marker, "\n" + section + marker.lstrip("\n"), 1)
+    return doc.rstrip() + "\n\n" + section
+
+
+def _input_count(max_inputs: int | None) -> str:
+    return "two or more" if max_inputs is None else f"two to {max_inputs}" if max_inputs > 2 else "two"
+
+
+def _declared_values(cls: type[Fusion], given: Mapping[str, Any]) -> dict[str, Any]:
+    """Every declared option of ``cls``: renamed ones moved (with a warning), defaults filled, each checked."""
+    owner = cls.__name__
+    values = dict(given)
+    for name, option in cls.options.items():
+        for old in option.renamed_from:
+            if old not in values:
+                continue
+            if name in values:
+                raise TypeError(f"{owner}: {old!r} is the former name of {name!r}; give only {name!r}")
+            warnings.warn(
+                f"{owner}: the option {old!r} is now called {name!r}; the old name will be removed",
+                DeprecationWarning,
+                stacklevel=4,
+            )
+            values[name] = values.pop(old)
+    return {
+        name: option.validate(owner, values.get(name, option.default)) for name, option in cls.options.items()
+    }
+
+
+def _checked(cls: type[Fusion], dims: tuple[int, ...], out: int, hp: dict[str, Any]) -> dict[str, Any]:
+    """The fusion's own checks between options and sizes, then the skeleton's (``shared``)."""
+    hp = cls.check_hyperparameters(dims, out, hp)
+    if hp.get("shared") and len(set(dims)) != 1:
+        raise ValueError(
+            f"{cls.__name__}: shared=True applies one projection to every input, so input_dims must be "
+            f"equal, got {list(dims)}"
+        )
+    return hp
+
+
 def _constructor_options(cls: type[Fusion]) -> tuple[tuple[str, ...], bool]:
     """The keyword names ``cls(...)`` accepts, and whether it takes any (``**kwargs``)."""
+    if cls.options and "__init__" not in vars(cls):
+        return ("input_dims", "output_dim", *cls.options, *_FACTORY_KWARGS), False
     parameters = list(inspect.signature(cls.__init__).parameters.values())[1:]
     names = tuple(p.name for p in parameters if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD))
     return names, any(p.kind is p.VAR_KEYWORD for p in parameters)
@@ -194,7 +445,8 @@ def _constructor_options(cls: type[Fusion]) -> tuple[tuple[str, ...], bool]:
 def check_option_names(cls: type[Fusion], kwargs: Mapping[str, Any]) -> None:
     """``TypeError`` naming ``cls``, the unknown keywords, the close matches and every valid option."""
     names, any_keyword = _constructor_options(cls)
-    unknown = [name for name in kwargs if name not in names]
+    renamed = {old for option in cls.options.values() for old in option.renamed_from}
+    unknown = [name for name in kwargs if name not in names and name not in renamed]
     if unknown and not any_keyword:
         raise TypeError(_unknown_options_message(cls.__name__, unknown, names))
 

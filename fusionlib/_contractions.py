@@ -12,6 +12,7 @@ Axis legend: ``b`` batch (flattened leading dims), ``g`` chunks, ``o`` outputs, 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import torch
@@ -35,6 +36,15 @@ def batch_tiles(
     rows = max(min_rows, TILE_BYTES // max(per_row_elements * element_size, 1))
     # An empty batch is one empty tile, so the results still have their shapes (and gradients).
     return [(start, min(start + rows, batch)) for start in range(0, max(batch, 1), rows)]
+
+
+def chunk_tiles(inputs: Sequence[Tensor], count: int, features_per_chunk: int) -> list[tuple[int, int]]:
+    """Ranges of ``count`` chunks whose expansions (``features_per_chunk`` per row and chunk, for the
+    largest input's rows) fit ``TILE_BYTES`` together; one range under compilation."""
+    if torch.compiler.is_compiling():
+        return [(0, count)]  # the batch may be symbolic: no arithmetic on it
+    rows = max(x.shape[:-1].numel() for x in inputs)
+    return batch_tiles(count, rows * features_per_chunk, inputs[0].element_size())
 
 
 def _project_right(y: Tensor, weight: Tensor) -> Tensor:

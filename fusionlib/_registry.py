@@ -8,7 +8,15 @@ from typing import Any, TypeVar
 
 from ._base import Fusion
 
-__all__ = ["create", "get_fusion_class", "list_fusions", "register", "registered_name", "unregister"]
+__all__ = [
+    "create",
+    "get_fusion_class",
+    "list_fusions",
+    "register",
+    "registered_classes",
+    "registered_name",
+    "unregister",
+]
 
 FusionType = TypeVar("FusionType", bound=type[Fusion])
 
@@ -76,6 +84,11 @@ def unregister(name: str) -> None:
 def list_fusions(*, include_aliases: bool = False) -> list[str]:
     """The registered names, sorted; with ``include_aliases`` every accepted name."""
     return sorted(_ALIASES if include_aliases else _CLASSES)
+
+
+def registered_classes() -> list[type[Fusion]]:
+    """Every registered fusion class, in the order of their registry names."""
+    return [_CLASSES[name] for name in sorted(_CLASSES)]
 
 
 def get_fusion_class(name: str | type[Fusion]) -> type[Fusion]:

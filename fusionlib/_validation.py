@@ -110,7 +110,12 @@ def check_input_dims(owner: str, input_dims: Any, max_inputs: int | None) -> tup
     if max_inputs is not None and len(dims) > max_inputs:
         raise ValueError(
             f"{owner}: fuses exactly {max_inputs} inputs, got input_dims={list(dims)} "
-            f"({len(dims)} inputs); use an n-ary fusion such as Block, Mutan, MLB, MFB, MFH, MCB, "
-            "LinearSum or ConcatMLP for more"
+            f"({len(dims)} inputs); use an n-ary fusion for more: {', '.join(_n_ary_fusions())}"
         )
     return dims
+
+
+def _n_ary_fusions() -> list[str]:
+    from ._registry import registered_classes  # the registry imports the base, which imports this
+
+    return [cls.__name__ for cls in registered_classes() if cls.max_inputs is None]

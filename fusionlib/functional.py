@@ -15,7 +15,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-from ._contractions import TILE_BYTES, grouped_bilinear_contraction
+from ._contractions import chunk_tiles, grouped_bilinear_contraction
 
 __all__ = [
     "bilinear",
@@ -190,7 +190,8 @@ def block_terms(
 
     One ``baddbmm`` per input and chunk size (the chunks are its batch), one product per input and one
     rank sum per chunk size: a fixed handful of kernels however many chunks there are. Rank is the slow
-    index of each expansion, as in the reference.
+    index of each expansion, as in the reference. At large batch the chunks of a size run a few at a
+    time (``_contractions.chunk_tiles``), so that their expansions stay in cache.
 
     Shape: ``inputs[i] (*_i, sum of sizes)`` with broadcastable leading dims; ``weights[i][g]
     (count_g, size_g, rank * size_g)`` (input-major), ``biases[i][g] (count_g, rank * size_g)`` -> per
@@ -200,39 +201,31 @@ def block_terms(
     offset = 0
     # The chunk axis leads inside, so each input's leading dims are padded to a common rank to broadcast.
     depth = max(x.dim() for x in inputs) - 1
-    compiling = torch.compiler.is_compiling()  # one tile there, so a symbolic batch stays symbolic
-    rows = 1 if compiling else max(x.shape[:-1].numel() for x in inputs)
     for index, (count, size) in enumerate(groups):
         pooled = []
-        # At large batch the expansions of all chunks leave the cache: take a few chunks at a time.
-        step = (
-            count
-            if compiling
-            else max(1, TILE_BYTES // max(rows * rank * size * inputs[0].element_size(), 1))
-        )
-        for first in range(0, count, step):
-            taken = min(step, count - first)
-            product: Tensor | None = None
-            for x, weight, bias in zip(inputs, weights, biases):
-                leading = (1,) * (depth - x.dim() + 1) + tuple(x.shape[:-1])
-                chunk = (
-                    x.narrow(-1, offset + first * size, taken * size).reshape(-1, taken, size).transpose(0, 1)
-                )
-                factor_weight, factor_bias = weight[index], bias[index]
-                if taken != count:
-                    factor_weight, factor_bias = (
-                        factor_weight[first : first + taken],
-                        factor_bias[first : first + taken],
-                    )
-                expanded = torch.baddbmm(factor_bias.unsqueeze(1), chunk, factor_weight)  # (g, b, r * s)
-                if len(leading) != 1:
-                    expanded = expanded.reshape(taken, *leading, rank * size)
-                product = expanded if product is None else product * expanded
-            assert product is not None
-            pooled.append(rank_pool(product, rank))
+        # At large batch the expansions of all chunks leave the cache: a few chunks at a time.
+        for first, stop in chunk_tiles(inputs, count, rank * size):
+            factors = [
+                _expanded_chunks(x, weight[index], bias[index], offset, size, first, stop, depth)
+                for x, weight, bias in zip(inputs, weights, biases)
+            ]
+            pooled.append(rank_pool(hadamard(factors), rank))  # (g, *, s)
         out.append((pooled[0] if len(pooled) == 1 else torch.cat(pooled)).movedim(0, -2))
         offset += count * size
     return out
+
+
+def _expanded_chunks(
+    x: Tensor, weight: Tensor, bias: Tensor, offset: int, size: int, first: int, stop: int, depth: int
+) -> Tensor:
+    """Chunks ``[first, stop)`` of one group, each through its own affine map: ``(g, *, r * s)``."""
+    taken = stop - first
+    if taken != weight.shape[0]:
+        weight, bias = weight[first:stop], bias[first:stop]
+    chunks = x.narrow(-1, offset + first * size, taken * size).reshape(-1, taken, size).transpose(0, 1)
+    expanded = torch.baddbmm(bias.unsqueeze(1), chunks, weight)  # (g, rows, r * s)
+    leading = (1,) * (depth - x.dim() + 1) + tuple(x.shape[:-1])
+    return expanded if len(leading) == 1 else expanded.reshape(taken, *leading, weight.shape[-1])
 
 
 def bilinear(x: Tensor, y: Tensor, weight: Tensor, bias: Tensor | None = None) -> Tensor:

@@ -14,10 +14,9 @@ import torch
 
 import fusionlib as fl
 import fusionlib.bench as bench_runner
-from fusionlib.bench import Case, reference_for, run_benchmark
+from fusionlib.bench import PRESETS, Case, reference_for, run_benchmark
 from fusionlib.bench.cli import main
 from fusionlib.bench.memory import peak_step_memory, saved_for_backward
-from fusionlib.bench.presets import PRESETS
 
 from .configs import SMALL
 

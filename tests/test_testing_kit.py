@@ -170,9 +170,7 @@ def test_fusion_hyperparameters_are_valid_for_the_given_dims(data):
     name = data.draw(st.sampled_from(fl.list_fusions()))
     hp = data.draw(fusion_hyperparameters(name, (5, 5)))
     fusion = fl.create(name, (5, 5), 2, **hp)
-    assert {k: getattr(fusion, k) for k in hp} == {
-        k: tuple(v) if isinstance(v, list) else v for k, v in hp.items()
-    }
+    assert fusion.hyperparameters() == {k: tuple(v) if isinstance(v, list) else v for k, v in hp.items()}
 
 
 def test_fusion_hyperparameters_refuses_too_many_inputs_for_a_binary_fusion():

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -39,6 +41,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m fusionlib.bench", description=__doc__)
     parser.add_argument(
         "fusions", nargs="*", help=f"registered names (default: all of {', '.join(list_fusions())})"
+    )
+    parser.add_argument(
+        "--import",
+        dest="imports",
+        action="append",
+        default=[],
+        metavar="MODULE",
+        help="import MODULE first (repeatable): the module that registers your own fusions",
     )
     parser.add_argument("--preset", default="beef", help=f"{', '.join(PRESETS)}, or 'none' to give the sizes")
     parser.add_argument(
@@ -93,6 +103,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        import_modules(args.imports)
         check_plotting(args)
         report = run_from_args(args)
     except ValueError as error:
@@ -112,6 +123,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         for path in plot_report(report, args.plot, sweep=args.sweep):
             print(f"plot: {path}")
     return 0
+
+
+def import_modules(names: Sequence[str]) -> None:
+    """Import each module (from the current folder too, as ``python -m`` would); ``ValueError`` naming a
+    module that cannot be imported and why."""
+    if names and os.getcwd() not in sys.path:
+        sys.path.insert(0, os.getcwd())
+    for name in names:
+        try:
+            importlib.import_module(name)
+        except Exception as error:  # any error of the user's module: name it, with the module
+            raise ValueError(f"--import {name}: {type(error).__name__}: {error}") from None
 
 
 def check_plotting(args: argparse.Namespace) -> None:

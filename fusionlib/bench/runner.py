@@ -16,7 +16,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from .._registry import create, get_fusion_class, list_fusions
+from .. import create, get_fusion_class, list_fusions
 from ..analytics import count_parameters
 from .memory import peak_step_memory, saved_for_backward
 from .presets import get_preset
@@ -154,8 +154,14 @@ def run_case(
     module = create(case.fusion, case.input_dims, case.output_dim, **case.hyperparameters).to(
         DTYPES[case.dtype]
     )
-    flops = cls.flops(case.input_dims, case.output_dim, batch=case.batch, **case.hyperparameters)
-    flops *= 3 if case.pass_name == "backward" else 1
+    try:
+        flops: int | None = cls.flops(
+            case.input_dims, case.output_dim, batch=case.batch, **case.hyperparameters
+        )
+    except NotImplementedError:
+        flops = None  # a fusion without a closed form: latency and memory only, no FLOP columns
+    if flops is not None and case.pass_name == "backward":
+        flops *= 3
     row: dict[str, Any] = {
         "fusion": case.fusion,
         "preset": case.preset,
@@ -168,7 +174,7 @@ def run_case(
         "mode": "training" if case.training else "inference",
         "threads": case.threads,
         "parameters": count_parameters(module),
-        "gflop": flops / 1e9,
+        "gflop": None if flops is None else flops / 1e9,
     }
     reference = reference_for(module) if compare_naive else None
     naive: dict[str, Any] | None = None
@@ -178,9 +184,9 @@ def run_case(
         error, agree = outputs_agree(module, reference, case)
         measured, naive = measure_side_by_side(module, reference, case, min_run_time)
         row.update(measured)
-    row["gflops_per_s"] = flops / (row["median_ms"] / 1e3) / 1e9
+    row["gflops_per_s"] = None if flops is None else flops / (row["median_ms"] / 1e3) / 1e9
     peak = peaks.get((case.dtype, case.threads))
-    row["peak_fraction"] = row["gflops_per_s"] / peak if peak else None
+    row["peak_fraction"] = row["gflops_per_s"] / peak if peak and row["gflops_per_s"] is not None else None
     if naive is not None:
         row.update({f"naive_{key}": value for key, value in naive.items()})
         row["speedup"] = naive["median_ms"] / row["median_ms"]

@@ -1,23 +1,18 @@
-"""The fusions; importing this package registers every one of them."""
+"""The fusions: every module of this package is imported, which registers its fusions.
 
-from .bilinear import Bilinear
-from .block import Block, BlockTucker
-from .cat_mlp import ConcatMLP
-from .mcb import MCB
-from .mfb import MFB, MFH
-from .mlb import MLB, LinearSum
-from .mutan import Mutan, Tucker
+A new fusion is one module here (and its documentation page): nothing else lists the fusions. The
+registered classes are the names this package exports, and ``fusionlib`` re-exports them.
+"""
 
-__all__ = [
-    "MCB",
-    "MFB",
-    "MFH",
-    "MLB",
-    "Bilinear",
-    "Block",
-    "BlockTucker",
-    "ConcatMLP",
-    "LinearSum",
-    "Mutan",
-    "Tucker",
-]
+import importlib
+import pkgutil
+
+from .._registry import registered_classes
+
+for _module in pkgutil.iter_modules(__path__):
+    if not _module.name.startswith("_"):
+        importlib.import_module(f"{__name__}.{_module.name}")
+
+_BUILT_IN = {cls.__name__: cls for cls in registered_classes() if cls.__module__.startswith(f"{__name__}.")}
+globals().update(_BUILT_IN)
+__all__ = sorted(_BUILT_IN)

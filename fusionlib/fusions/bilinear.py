@@ -12,12 +12,11 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from .. import functional as F
+from .. import options
 from .._base import Fusion
-from .._layers import activation, apply_layer, dropout
 from .._registry import register
-from .._validation import check_bool
-from ._common import check_activations, check_dropouts
+from ..functional import bilinear
+from ..plain import apply_activation, copy_bilinear
 
 __all__ = ["Bilinear"]
 
@@ -30,21 +29,14 @@ class Bilinear(Fusion):
     output_dim`` weights. Unlike ``torch.nn.Bilinear`` the leading dims broadcast, the computation never
     forms the outer product, and it runs under autocast and exports to ONNX. Binary only.
 
-    Args:
-        input_dims: last dimension of the two inputs.
-        output_dim: last dimension of the output.
-        bias: add a learnt bias (default True).
-        activ_output: activation on the output (default ``None``).
-        dropout_input: dropout on both inputs.
-        dropout_output: dropout on the output.
-
     Shape:
         inputs ``(*, input_dims[i])`` with broadcastable leading dims; output ``(*, output_dim)``.
 
     Attributes:
         weight: ``(output_dim, input_dims[0], input_dims[1])``, the layout of ``nn.Bilinear``, initialised
             like it: $\mathcal{U}(-1/\sqrt{d_0}, 1/\sqrt{d_0})$.
-        bias: ``(output_dim,)`` or ``None``.
+        bias: ``(output_dim,)``, or ``None`` with ``bias=False`` (``fusion.hyperparameters()["bias"]``
+            is the option).
 
     Examples:
         >>> import torch, fusionlib as fl
@@ -55,55 +47,45 @@ class Bilinear(Fusion):
         torch.Size([8, 7])
     """
 
-    bias: bool
-    activ_output: str | None
-    dropout_input: float
-    dropout_output: float
+    bias: Tensor | None = options.flag(True, "add a learnt bias (the tensor is then the attribute bias)")
+    activ_output: str | None = options.activation(None, "activation on the output")
+    dropout_input: float = options.probability(0.0, "dropout on both inputs")
+    dropout_output: float = options.probability(0.0, "dropout on the output")
 
     max_inputs = 2
+    small_config = {"input_dims": (6, 9), "output_dim": 5, "dropout_input": 0.1}
+    benchmark_settings = {
+        "beef": {},
+        "vqa": "a full 2400 x 2048 x 3000 core has 14.7 billion parameters",
+    }
 
-    def __init__(
-        self,
-        input_dims: Sequence[int],
-        output_dim: int,
-        *,
-        bias: bool = True,
-        activ_output: str | None = None,
-        dropout_input: float = 0.0,
-        dropout_output: float = 0.0,
-        device: torch.device | str | None = None,
-        dtype: torch.dtype | None = None,
-    ) -> None:
-        super().__init__(
-            input_dims, output_dim, device=device, dtype=dtype, bias=bias, activ_output=activ_output,
-            dropout_input=dropout_input, dropout_output=dropout_output,
-        )  # fmt: skip
-        factory: dict[str, Any] = {"device": device, "dtype": dtype}
-        self.weight = nn.Parameter(torch.empty(self.output_dim, *self.input_dims, **factory))
-        self.bias_vector = nn.Parameter(torch.empty(self.output_dim, **factory)) if self.bias else None
-        self.input_dropout = dropout(self.dropout_input)
-        self.output_activation = activation(self.activ_output)
-        self.output_dropout = dropout(self.dropout_output)
+    def build(self, *, device: torch.device | str | None, dtype: torch.dtype | None) -> None:
+        self.weight = nn.Parameter(torch.empty(self.output_dim, *self.input_dims, device=device, dtype=dtype))
+        # The option is a bool; the tensor takes its name, as in nn.Bilinear (None without a bias).
+        self.bias = (
+            nn.Parameter(torch.empty(self.output_dim, device=device, dtype=dtype))
+            if self._hyperparameters["bias"]
+            else None
+        )
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
         bound = 1.0 / math.sqrt(self.input_dims[0])
         nn.init.uniform_(self.weight, -bound, bound)
-        if self.bias_vector is not None:
-            nn.init.uniform_(self.bias_vector, -bound, bound)
+        if self.bias is not None:
+            nn.init.uniform_(self.bias, -bound, bound)
 
-    @classmethod
-    def check_hyperparameters(
-        cls, input_dims: tuple[int, ...], output_dim: int, hyperparameters: dict[str, Any]
-    ) -> dict[str, Any]:
-        hp = check_activations(cls.__name__, check_dropouts(cls.__name__, hyperparameters))
-        hp["bias"] = check_bool(cls.__name__, "bias", hp["bias"])
-        return hp
+    def merge(self, projected: list[Tensor]) -> Tensor:
+        x, y = projected
+        return bilinear(x, y, self.weight, self.bias)
 
-    def fusion_forward(self, *inputs: Tensor) -> Tensor:
-        x, y = (apply_layer(self.input_dropout, t) for t in inputs)
-        out = F.bilinear(x, y, self.weight, self.bias_vector)
-        return apply_layer(self.output_dropout, apply_layer(self.output_activation, out))
+    def migrate_state_dict(self, state_dict: dict[str, Any], prefix: str) -> None:
+        # fusionlib 0.1 called the bias tensor bias_vector.
+        if f"{prefix}bias_vector" in state_dict:
+            state_dict[f"{prefix}bias"] = state_dict.pop(f"{prefix}bias_vector")
+
+    def plain_formulation(self) -> nn.Module:
+        return PlainBilinear(self)
 
     @classmethod
     def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:
@@ -115,3 +97,15 @@ class Bilinear(Fusion):
         (d0, d1), out, _ = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
         # The larger input is contracted with the tensor first, then the smaller with the result.
         return 2 * batch * (out * d0 * d1 + out * min(d0, d1))
+
+
+class PlainBilinear(nn.Module):
+    """The full bilinear fusion through ``nn.Bilinear`` (BEEF's code)."""
+
+    def __init__(self, fusion: Bilinear) -> None:
+        super().__init__()
+        self.bilinear = copy_bilinear(fusion.weight, fusion.bias)
+        self.activ_output = fusion.hyperparameters()["activ_output"]
+
+    def forward(self, x: Tensor, y: Tensor) -> Tensor:
+        return apply_activation(self.activ_output, self.bilinear(x, y))

@@ -9,53 +9,75 @@ All chunks of one size run in one batched contraction: there is no Python loop o
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any, Literal
+from typing import Any
 
 import torch
 from torch import Tensor, nn
 
-from .. import functional as F
-from .._layers import ChunkedBilinear, ChunkedLinear, apply_layer
+from .. import options
+from .._base import Fusion
 from .._registry import register
-from .._validation import check_choice, check_positive_int
 from ..analytics import linear_flops, linear_parameters, projection_parameters
-from ._common import ProjectedFusion, check_projected_hyperparameters
+from ..functional import block_terms, chunk_sizes, merge_last, power_normalize
+from ..layers import ChunkedBilinear, ChunkedLinear, InputProjections
+from ..plain import chunk_parameters, copy_bilinear, copy_linear, copy_linears, reference_power_normalize
 
 __all__ = ["Block", "BlockTucker"]
 
-POSITIONS = ("before_cat", "after_cat")
 
+class _ChunkedFusion(Fusion):
+    """What Block and BlockTucker share: options, the chunk split, and where the normalisation runs."""
 
-def check_chunks(owner: str, hp: dict[str, Any]) -> dict[str, Any]:
-    hp["chunks"] = check_positive_int(owner, "chunks", hp["chunks"])
-    if hp["chunks"] > hp["mm_dim"]:
-        raise ValueError(
-            f"{owner}: chunks must be at most mm_dim={hp['mm_dim']} (each chunk needs a feature), "
-            f"got chunks={hp['chunks']}"
-        )
-    hp["pos_norm"] = check_choice(owner, "pos_norm", hp["pos_norm"], POSITIONS)
-    return hp
+    mm_dim: int = options.size(1600, "width of the projected space", examples=range(1, 25))
+    chunks: int = options.size(20, "number of diagonal blocks", examples=range(1, 7))
+    shared: bool = options.flag(False, "one projection (and merge) for every input; equal input_dims")
+    normalize: bool = options.flag(
+        True, "signed square root, then L2 normalisation (on by default, as in the reference)"
+    )
+    pos_norm: str = options.choice(
+        "before_cat", ("before_cat", "after_cat"), "normalise each chunk, or their concatenation"
+    )
+    dropout_input: float = options.probability(0.0, "dropout after the input projections")
+    dropout_pre_lin: float = options.probability(0.0, "dropout before the output layer")
+    dropout_output: float = options.probability(0.0, "dropout on the output")
 
-
-class _ChunkedFusion(ProjectedFusion):
-    """ProjectedFusion with the chunk split and per-chunk or after-concatenation normalisation."""
-
-    chunks: int
-    pos_norm: str
+    projections: InputProjections
+    linear_out: nn.Linear
 
     @property
     def chunk_sizes(self) -> tuple[int, ...]:
         """The size of each chunk, in order."""
-        return F.chunk_sizes(self.mm_dim, self.chunks)
+        return chunk_sizes(self.mm_dim, self.chunks)
 
-    def _finish(self, groups: list[Tensor]) -> Tensor:  # type: ignore[override]
-        """Normalise per chunk or after concatenation, then the output layer."""
+    @classmethod
+    def check_hyperparameters(
+        cls, input_dims: tuple[int, ...], output_dim: int, hyperparameters: dict[str, Any]
+    ) -> dict[str, Any]:
+        hp = hyperparameters
+        if hp["chunks"] > hp["mm_dim"]:
+            raise ValueError(
+                f"{cls.__name__}: chunks must be at most mm_dim={hp['mm_dim']} (each chunk needs a "
+                f"feature), got chunks={hp['chunks']}"
+            )
+        return hp
+
+    def projection_width(self) -> int:
+        return self.mm_dim
+
+    def merged_width(self) -> int:
+        return self.mm_dim
+
+    def _concatenate(self, groups: list[Tensor]) -> Tensor:
+        """The chunks' results, each normalised first where ``pos_norm="before_cat"``."""
         if self.normalize and self.pos_norm == "before_cat":
-            groups = [F.power_normalize(group) for group in groups]
-        fused = F.merge_last(groups)
-        if self.normalize and self.pos_norm == "after_cat":
-            fused = F.power_normalize(fused)
-        return apply_layer(self.output_dropout, self.linear_out(apply_layer(self.pre_lin_dropout, fused)))
+            groups = [power_normalize(group) for group in groups]
+        return merge_last(groups)
+
+    def normalization(self, fused: Tensor) -> Tensor:
+        return power_normalize(fused) if self.normalize and self.pos_norm == "after_cat" else fused
+
+    def plain_formulation(self) -> nn.Module:
+        return PlainChunked(self)
 
 
 @register("block")
@@ -71,19 +93,6 @@ class Block(_ChunkedFusion):
     \dots, \mathcal{D}_C)$ and $y = \mathcal{T} \times_1 x_1 \times_2 x_2$ (Eq. 1 of BEEF). With more
     inputs every rank term is the product of ``n`` projections. From "BLOCK: Bilinear Superdiagonal
     Fusion for Visual Question Answering and Visual Relationship Detection" (AAAI 2019).
-
-    Args:
-        input_dims: last dimension of each input (two or more).
-        output_dim: last dimension of the output.
-        mm_dim: width of the projected space (default 1600, as block.bootstrap.pytorch).
-        chunks: number of diagonal blocks (default 20); ``ceil`` sizes, the last chunk smaller.
-        rank: CP rank of each block (default 15).
-        shared: one projection and one set of block factors for every input (equal input_dims).
-        normalize: signed square root then L2 normalisation (default True, as the reference).
-        pos_norm: ``"before_cat"`` normalises each chunk, ``"after_cat"`` their concatenation.
-        dropout_input: dropout after the input projections.
-        dropout_pre_lin: dropout before the output layer.
-        dropout_output: dropout on the output.
 
     Shape:
         inputs ``(*, input_dims[i])`` with broadcastable leading dims; output ``(*, output_dim)``.
@@ -103,58 +112,38 @@ class Block(_ChunkedFusion):
         208263
     """
 
-    rank: int
+    rank: int = options.size(15, "CP rank of each block", examples=range(1, 5))
 
-    def __init__(
-        self,
-        input_dims: Sequence[int],
-        output_dim: int,
-        *,
-        mm_dim: int = 1600,
-        chunks: int = 20,
-        rank: int = 15,
-        shared: bool = False,
-        normalize: bool = True,
-        pos_norm: Literal["before_cat", "after_cat"] = "before_cat",
-        dropout_input: float = 0.0,
-        dropout_pre_lin: float = 0.0,
-        dropout_output: float = 0.0,
-        device: torch.device | str | None = None,
-        dtype: torch.dtype | None = None,
-    ) -> None:
-        super().__init__(
-            input_dims, output_dim, device=device, dtype=dtype, mm_dim=mm_dim, chunks=chunks, rank=rank, shared=shared,
-            normalize=normalize, pos_norm=pos_norm, dropout_input=dropout_input,
-            dropout_pre_lin=dropout_pre_lin, dropout_output=dropout_output,
-        )  # fmt: skip
-        factory: dict[str, Any] = {"device": device, "dtype": dtype}
-        self._build_common(factory)
+    small_config = {
+        "input_dims": (6, 9),
+        "output_dim": 5,
+        "mm_dim": 22,
+        "chunks": 4,
+        "rank": 3,
+        "dropout_pre_lin": 0.1,
+    }
+    benchmark_settings = {
+        "beef": {"mm_dim": 256, "chunks": 5, "rank": 5, "pos_norm": "after_cat"},
+        "vqa": {"mm_dim": 1600, "chunks": 18, "rank": 15},
+    }
+
+    def build(self, *, device: torch.device | str | None, dtype: torch.dtype | None) -> None:
         merge_count = 1 if self.shared else len(self.input_dims)
         self.merges = nn.ModuleList(
-            ChunkedLinear(self.chunk_sizes, self.rank, **factory) for _ in range(merge_count)
+            ChunkedLinear(self.chunk_sizes, self.rank, device=device, dtype=dtype) for _ in range(merge_count)
         )
 
-    @classmethod
-    def check_hyperparameters(
-        cls, input_dims: tuple[int, ...], output_dim: int, hyperparameters: dict[str, Any]
-    ) -> dict[str, Any]:
-        hp = check_projected_hyperparameters(cls.__name__, input_dims, hyperparameters)
-        hp["rank"] = check_positive_int(cls.__name__, "rank", hp["rank"])
-        return check_chunks(cls.__name__, hp)
-
-    def fusion_forward(self, *inputs: Tensor) -> Tensor:
-        projected = self._project(inputs)
-        merges = [self.merges[0]] * len(inputs) if self.shared else list(self.merges)
+    def merge(self, projected: list[Tensor]) -> Tensor:
+        merges: list[Any] = [self.merges[0]] * len(projected) if self.shared else list(self.merges)
         weights = [merge.weights for merge in merges]
         biases = [merge.biases for merge in merges]
-        groups = F.block_terms(projected, weights, biases, merges[0].groups, self.rank)  # type: ignore[arg-type]
-        return self._finish(groups)
+        return self._concatenate(block_terms(projected, weights, biases, merges[0].groups, self.rank))
 
     @classmethod
     def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:
         dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
         mm_dim, rank = hp["mm_dim"], hp["rank"]
-        merge = sum(rank * s * s + rank * s for s in F.chunk_sizes(mm_dim, hp["chunks"]))
+        merge = sum(rank * s * s + rank * s for s in chunk_sizes(mm_dim, hp["chunks"]))
         merge_count = 1 if hp["shared"] else len(dims)
         return (
             projection_parameters(dims, mm_dim, shared=hp["shared"])
@@ -166,7 +155,7 @@ class Block(_ChunkedFusion):
     def flops(cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any) -> int:
         dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
         mm_dim, rank = hp["mm_dim"], hp["rank"]
-        merge = sum(linear_flops(s, rank * s, batch) for s in F.chunk_sizes(mm_dim, hp["chunks"]))
+        merge = sum(linear_flops(s, rank * s, batch) for s in chunk_sizes(mm_dim, hp["chunks"]))
         projections = sum(linear_flops(d, mm_dim, batch) for d in dims)
         return projections + len(dims) * merge + linear_flops(mm_dim, out, batch)
 
@@ -182,18 +171,6 @@ class BlockTucker(_ChunkedFusion):
     Each chunk of size $s_c$ has a full $s_c \times s_c \times s_c$ core, so the fusion is binary.
     From "BLOCK" (Ben-Younes et al., AAAI 2019).
 
-    Args:
-        input_dims: last dimension of the two inputs.
-        output_dim: last dimension of the output.
-        mm_dim: width of the projected space (default 1600).
-        chunks: number of diagonal blocks (default 20).
-        shared: one projection for both inputs (equal input_dims).
-        normalize: signed square root then L2 normalisation (default True, as the reference).
-        pos_norm: ``"before_cat"`` (default) or ``"after_cat"``.
-        dropout_input: dropout after the input projections.
-        dropout_pre_lin: dropout before the output layer.
-        dropout_output: dropout on the output.
-
     Shape:
         inputs ``(*, input_dims[i])`` with broadcastable leading dims; output ``(*, output_dim)``.
 
@@ -208,48 +185,21 @@ class BlockTucker(_ChunkedFusion):
     """
 
     max_inputs = 2
+    small_config = {"input_dims": (6, 9), "output_dim": 5, "mm_dim": 14, "chunks": 3, "pos_norm": "after_cat"}
+    benchmark_settings = {"beef": {"mm_dim": 256, "chunks": 5}, "vqa": {"mm_dim": 1600, "chunks": 20}}
 
-    def __init__(
-        self,
-        input_dims: Sequence[int],
-        output_dim: int,
-        *,
-        mm_dim: int = 1600,
-        chunks: int = 20,
-        shared: bool = False,
-        normalize: bool = True,
-        pos_norm: Literal["before_cat", "after_cat"] = "before_cat",
-        dropout_input: float = 0.0,
-        dropout_pre_lin: float = 0.0,
-        dropout_output: float = 0.0,
-        device: torch.device | str | None = None,
-        dtype: torch.dtype | None = None,
-    ) -> None:
-        super().__init__(
-            input_dims, output_dim, device=device, dtype=dtype, mm_dim=mm_dim, chunks=chunks, shared=shared, normalize=normalize,
-            pos_norm=pos_norm, dropout_input=dropout_input, dropout_pre_lin=dropout_pre_lin,
-            dropout_output=dropout_output,
-        )  # fmt: skip
-        factory: dict[str, Any] = {"device": device, "dtype": dtype}
-        self._build_common(factory)
-        self.cores = ChunkedBilinear(self.chunk_sizes, **factory)
+    def build(self, *, device: torch.device | str | None, dtype: torch.dtype | None) -> None:
+        self.cores = ChunkedBilinear(self.chunk_sizes, device=device, dtype=dtype)
 
-    @classmethod
-    def check_hyperparameters(
-        cls, input_dims: tuple[int, ...], output_dim: int, hyperparameters: dict[str, Any]
-    ) -> dict[str, Any]:
-        hp = check_projected_hyperparameters(cls.__name__, input_dims, hyperparameters)
-        return check_chunks(cls.__name__, hp)
-
-    def fusion_forward(self, *inputs: Tensor) -> Tensor:
-        x, y = self._project(inputs)
-        return self._finish(self.cores(x, y))
+    def merge(self, projected: list[Tensor]) -> Tensor:
+        x, y = projected
+        return self._concatenate(self.cores(x, y))
 
     @classmethod
     def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:
         dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
         mm_dim = hp["mm_dim"]
-        cores = sum(s**3 + s for s in F.chunk_sizes(mm_dim, hp["chunks"]))
+        cores = sum(s**3 + s for s in chunk_sizes(mm_dim, hp["chunks"]))
         return (
             projection_parameters(dims, mm_dim, shared=hp["shared"]) + cores + linear_parameters(mm_dim, out)
         )
@@ -259,6 +209,53 @@ class BlockTucker(_ChunkedFusion):
         dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
         mm_dim = hp["mm_dim"]
         # Per chunk: contract one input with the core (s -> s * s), then the other (s -> 1 per output).
-        cores = sum(2 * batch * (s**3 + s**2) for s in F.chunk_sizes(mm_dim, hp["chunks"]))
+        cores = sum(2 * batch * (s**3 + s**2) for s in chunk_sizes(mm_dim, hp["chunks"]))
         projections = sum(linear_flops(d, mm_dim, batch) for d in dims)
         return projections + cores + linear_flops(mm_dim, out, batch)
+
+
+class PlainChunked(nn.Module):
+    """Block and BlockTucker as the reference computes them: one Python iteration per chunk, an
+    ``nn.Linear`` per chunk and input (Block) or an ``nn.Bilinear`` per chunk (BlockTucker)."""
+
+    def __init__(self, fusion: _ChunkedFusion) -> None:
+        super().__init__()
+        self.sizes = list(fusion.chunk_sizes)
+        self.normalize, self.pos_norm, self.shared = fusion.normalize, fusion.pos_norm, fusion.shared
+        self.projections = copy_linears(fusion.projections.linears)
+        self.linear_out = copy_linear(fusion.linear_out.weight, fusion.linear_out.bias)
+        if isinstance(fusion, Block):
+            self.rank = fusion.rank
+            merges: list[Any] = list(fusion.merges)
+            self.merges: Any = nn.ModuleList(
+                nn.ModuleList(copy_linear(w.T, b) for w, b in chunk_parameters(merge.weights, merge.biases))
+                for merge in merges
+            )
+        else:
+            self.rank = 0
+            core: Any = fusion.cores
+            cores = chunk_parameters(core.weights, core.biases)
+            self.cores = nn.ModuleList(copy_bilinear(w, b) for w, b in cores)
+
+    def forward(self, *inputs: Tensor) -> Tensor:
+        projections = [self.projections[0]] * len(inputs) if self.shared else list(self.projections)
+        projected = [projection(x) for projection, x in zip(projections, inputs)]
+        batch = projected[0].shape[0]
+        chunked = [torch.split(x, self.sizes, dim=1) for x in projected]
+        zs = []
+        for index in range(len(self.sizes)):
+            if self.rank:
+                merges = [self.merges[0]] * len(inputs) if self.shared else list(self.merges)
+                m = merges[0][index](chunked[0][index])
+                for merge, chunks in zip(merges[1:], chunked[1:]):
+                    m = m * merge[index](chunks[index])
+                z = torch.sum(m.view(batch, self.rank, -1), 1)
+            else:
+                z = self.cores[index](chunked[0][index], chunked[1][index])
+            if self.normalize and self.pos_norm == "before_cat":
+                z = reference_power_normalize(z)
+            zs.append(z)
+        z = torch.cat(zs, 1)
+        if self.normalize and self.pos_norm == "after_cat":
+            z = reference_power_normalize(z)
+        return self.linear_out(z)

@@ -10,15 +10,14 @@ from collections.abc import Sequence
 from typing import Any, cast
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
-from torch.nn import functional as torch_F
 
-from .. import _layers as layers
+from .. import layers, options
 from .._base import Fusion
-from .._layers import ACTIVATIONS
 from .._registry import register
-from .._validation import check_activation, check_dims, check_probability
 from ..analytics import linear_flops, linear_parameters
+from ..plain import apply_activation, copy_linears
 
 __all__ = ["ConcatMLP"]
 
@@ -31,14 +30,6 @@ class ConcatMLP(Fusion):
     activation and dropout after every hidden layer. Inputs with different leading dims are not
     expanded to concatenate them: the first layer is applied to each input with its slice of the
     weight, and the results broadcast when summed.
-
-    Args:
-        input_dims: last dimension of each input (two or more).
-        output_dim: last dimension of the output.
-        dimensions: hidden widths (default ``(500, 500)``, as block.bootstrap.pytorch: three linear
-            layers); ``()`` gives a single linear layer.
-        activation: activation after each hidden layer (default ``"relu"``; ``None`` for none).
-        dropout: dropout after each hidden activation.
 
     Shape:
         inputs ``(*, input_dims[i])`` with broadcastable leading dims; output ``(*, output_dim)``.
@@ -53,30 +44,16 @@ class ConcatMLP(Fusion):
         torch.Size([4, 5, 7])
     """
 
-    dimensions: tuple[int, ...]
-    activation: str | None
-    dropout: float
+    dimensions: tuple[int, ...] = options.sizes(
+        (500, 500), "hidden widths; () for a single linear layer", examples=((), (12,), (12, 7))
+    )
+    activation: str | None = options.activation("relu", "activation after each hidden layer")
+    dropout: float = options.probability(0.0, "dropout after each hidden activation")
 
-    def __init__(
-        self,
-        input_dims: Sequence[int],
-        output_dim: int,
-        *,
-        dimensions: Sequence[int] = (500, 500),
-        activation: str | None = "relu",
-        dropout: float = 0.0,
-        device: torch.device | str | None = None,
-        dtype: torch.dtype | None = None,
-    ) -> None:
-        super().__init__(
-            input_dims,
-            output_dim,
-            device=device,
-            dtype=dtype,
-            dimensions=dimensions,
-            activation=activation,
-            dropout=dropout,
-        )
+    small_config = {"input_dims": (6, 9), "output_dim": 5, "dimensions": (12, 7), "dropout": 0.1}
+    benchmark_settings = {"beef": {"dimensions": (256, 256)}, "vqa": {"dimensions": (500, 500)}}
+
+    def build(self, *, device: torch.device | str | None, dtype: torch.dtype | None) -> None:
         widths = (sum(self.input_dims), *self.dimensions, self.output_dim)
         self.linears = nn.ModuleList(
             nn.Linear(i, o, device=device, dtype=dtype) for i, o in itertools.pairwise(widths)
@@ -84,32 +61,23 @@ class ConcatMLP(Fusion):
         self.hidden_activation = layers.activation(self.activation)
         self.hidden_dropout = layers.dropout(self.dropout)
 
-    @classmethod
-    def check_hyperparameters(
-        cls, input_dims: tuple[int, ...], output_dim: int, hyperparameters: dict[str, Any]
-    ) -> dict[str, Any]:
-        hp = hyperparameters
-        hp["dimensions"] = check_dims(cls.__name__, "dimensions", hp["dimensions"])
-        hp["activation"] = check_activation(cls.__name__, "activation", hp["activation"], tuple(ACTIVATIONS))
-        hp["dropout"] = check_probability(cls.__name__, "dropout", hp["dropout"])
-        return hp
-
     def _first_layer(self, inputs: Sequence[Tensor]) -> Tensor:
         first = cast(nn.Linear, self.linears[0])
         if all(x.shape[:-1] == inputs[0].shape[:-1] for x in inputs[1:]):
             return first(torch.cat(list(inputs), dim=-1))
         # Leading dims differ: W [x_1; x_2] = W_1 x_1 + W_2 x_2, which broadcasts without expanding.
         slices = torch.split(first.weight, list(self.input_dims), dim=-1)
-        partial = [torch_F.linear(x, w) for x, w in zip(inputs, slices)]
+        partial = [F.linear(x, w) for x, w in zip(inputs, slices)]
         return sum(partial[1:], partial[0]) + first.bias
 
-    def fusion_forward(self, *inputs: Tensor) -> Tensor:
-        hidden = self._first_layer(inputs)
-        for layer in itertools.islice(self.linears, 1, None):
-            hidden = layer(
-                layers.apply_layer(self.hidden_dropout, layers.apply_layer(self.hidden_activation, hidden))
-            )
-        return hidden
+    def merge(self, projected: list[Tensor]) -> Tensor:
+        rest = list(itertools.islice(self.linears, 1, None))
+        return layers.hidden_layers(
+            self._first_layer(projected), rest, self.hidden_activation, self.hidden_dropout
+        )
+
+    def plain_formulation(self) -> nn.Module:
+        return PlainConcatMLP(self)
 
     @classmethod
     def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:
@@ -122,3 +90,18 @@ class ConcatMLP(Fusion):
         dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
         widths = (sum(dims), *hp["dimensions"], out)
         return sum(linear_flops(i, o, batch) for i, o in itertools.pairwise(widths))
+
+
+class PlainConcatMLP(nn.Module):
+    """``torch.cat`` and a stack of ``nn.Linear`` layers."""
+
+    def __init__(self, fusion: ConcatMLP) -> None:
+        super().__init__()
+        self.linears = copy_linears(fusion.linears)
+        self.activation = fusion.activation
+
+    def forward(self, *inputs: Tensor) -> Tensor:
+        z = torch.cat(inputs, 1)
+        for index, linear in enumerate(self.linears):
+            z = linear(z if index == 0 else apply_activation(self.activation, z))
+        return z

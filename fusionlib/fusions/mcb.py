@@ -12,12 +12,12 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from .. import functional as F
+from .. import options
 from .._base import Fusion
-from .._layers import activation, apply_layer, dropout
 from .._registry import register
 from ..analytics import linear_flops, linear_parameters
-from ._common import check_projected_hyperparameters
+from ..functional import circular_convolution, count_sketch
+from ..plain import apply_activation, copy_linear, reference_power_normalize
 
 __all__ = ["MCB"]
 
@@ -37,15 +37,6 @@ class MCB(Fusion):
     From "Multimodal Compact Bilinear Pooling for Visual Question Answering and Visual Grounding"
     (EMNLP 2016).
 
-    Args:
-        input_dims: last dimension of each input (two or more).
-        output_dim: last dimension of the output.
-        mm_dim: sketch length (default 16000, as block.bootstrap.pytorch).
-        activ_output: activation on the output (default ``None``; the reference applies ReLU).
-        normalize: signed square root then L2 normalisation of the pooled vector, as in the paper
-            (default False, as the reference).
-        dropout_output: dropout on the output.
-
     Shape:
         inputs ``(*, input_dims[i])`` with broadcastable leading dims; output ``(*, output_dim)``.
 
@@ -59,34 +50,24 @@ class MCB(Fusion):
         torch.Size([3, 7])
     """
 
-    mm_dim: int
-    activ_output: str | None
-    normalize: bool
-    dropout_output: float
+    mm_dim: int = options.size(16000, "sketch length", examples=range(2, 65))
+    activ_output: str | None = options.activation(None, "activation on the output")
+    normalize: bool = options.flag(False, "signed square root, then L2 normalisation, of the pooled vector")
+    dropout_output: float = options.probability(0.0, "dropout on the output")
 
-    def __init__(
-        self,
-        input_dims: Sequence[int],
-        output_dim: int,
-        *,
-        mm_dim: int = 16000,
-        activ_output: str | None = None,
-        normalize: bool = False,
-        dropout_output: float = 0.0,
-        device: torch.device | str | None = None,
-        dtype: torch.dtype | None = None,
-    ) -> None:
-        super().__init__(
-            input_dims, output_dim, device=device, dtype=dtype, mm_dim=mm_dim, activ_output=activ_output, normalize=normalize,
-            dropout_output=dropout_output,
-        )  # fmt: skip
+    small_config = {"input_dims": (6, 9), "output_dim": 5, "mm_dim": 32, "normalize": True}
+    benchmark_settings = {"beef": {"mm_dim": 1024}, "vqa": {"mm_dim": 16000}}
+
+    linear_out: nn.Linear
+
+    def merged_width(self) -> int:
+        return self.mm_dim
+
+    def build(self, *, device: torch.device | str | None, dtype: torch.dtype | None) -> None:
         for index, dim in enumerate(self.input_dims):
             hashes = torch.empty(dim, dtype=torch.long, device=device)
             self.register_buffer(f"sketch_hashes_{index}", hashes)
             self.register_buffer(f"sketch_signs_{index}", torch.empty(dim, device=device, dtype=dtype))
-        self.linear_out = nn.Linear(self.mm_dim, self.output_dim, device=device, dtype=dtype)
-        self.output_activation = activation(self.activ_output)
-        self.output_dropout = dropout(self.dropout_output)
         self._reset_sketches()
 
     @property
@@ -105,12 +86,6 @@ class MCB(Fusion):
     def reset_parameters(self) -> None:
         self.linear_out.reset_parameters()
         self._reset_sketches()
-
-    @classmethod
-    def check_hyperparameters(
-        cls, input_dims: tuple[int, ...], output_dim: int, hyperparameters: dict[str, Any]
-    ) -> dict[str, Any]:
-        return check_projected_hyperparameters(cls.__name__, input_dims, hyperparameters)
 
     def check_inputs(self, inputs: Sequence[Any]) -> None:
         """The shape checks of every fusion, and the dtypes: MCB has no matrix multiply on its inputs that
@@ -132,15 +107,21 @@ class MCB(Fusion):
                     f"convert the input, or the fusion with .to({x.dtype})"
                 )
 
-    def fusion_forward(self, *inputs: Tensor) -> Tensor:
+    def merge(self, projected: list[Tensor]) -> Tensor:
         sketched = [
-            F.count_sketch(x, hashes, signs, self.mm_dim) for x, (hashes, signs) in zip(inputs, self.sketches)
+            count_sketch(x, hashes, signs, self.mm_dim)
+            for x, (hashes, signs) in zip(projected, self.sketches)
         ]
-        pooled = F.circular_convolution(sketched)
-        if self.normalize:
-            pooled = F.power_normalize(pooled)
-        out = self.linear_out(pooled.to(self.linear_out.weight.dtype))
-        return apply_layer(self.output_dropout, apply_layer(self.output_activation, out))
+        return circular_convolution(sketched)
+
+    def normalization(self, fused: Tensor) -> Tensor:
+        # Under autocast the FFT ran in float32; the output layer takes the parameters' dtype.
+        fused = super().normalization(fused)
+        dtype = self.linear_out.weight.dtype
+        return fused if fused.dtype == dtype else fused.to(dtype)
+
+    def plain_formulation(self) -> nn.Module:
+        return PlainMCB(self)
 
     @classmethod
     def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:
@@ -154,3 +135,31 @@ class MCB(Fusion):
         # The usual estimate of a real FFT of length m, 2.5 m log2 m, for n forward and one inverse.
         ffts = round((len(dims) + 1) * 2.5 * mm_dim * math.log2(mm_dim)) * batch if mm_dim > 1 else 0
         return ffts + linear_flops(mm_dim, out, batch)
+
+
+class PlainMCB(nn.Module):
+    """MCB with dense count-sketch matrices (as compact bilinear pooling packages do) and real FFTs."""
+
+    def __init__(self, fusion: MCB) -> None:
+        super().__init__()
+        self.normalize, self.activ_output = fusion.normalize, fusion.activ_output
+        self.linear_out = copy_linear(fusion.linear_out.weight, fusion.linear_out.bias)
+        weight = fusion.linear_out.weight
+        for index, (hashes, signs) in enumerate(fusion.sketches):
+            matrix = torch.zeros(len(hashes), fusion.mm_dim, device=weight.device, dtype=weight.dtype)
+            matrix[torch.arange(len(hashes)), hashes] = signs.to(weight.dtype)
+            self.register_buffer(f"sketch_{index}", matrix)
+
+    def forward(self, *inputs: Tensor) -> Tensor:
+        # FFTs in float32 at least (CPU FFTs have no half-precision kernels).
+        dtype = torch.promote_types(inputs[0].dtype, torch.float32)
+        spectra = [
+            torch.fft.rfft(x.to(dtype) @ getattr(self, f"sketch_{i}").to(dtype)) for i, x in enumerate(inputs)
+        ]
+        product = spectra[0]
+        for spectrum in spectra[1:]:
+            product = product * spectrum
+        z = torch.fft.irfft(product, n=self.linear_out.in_features).to(inputs[0].dtype)
+        if self.normalize:
+            z = reference_power_normalize(z)
+        return apply_activation(self.activ_output, self.linear_out(z))

@@ -1,7 +1,8 @@
 r"""MFB and MFH: factorised bilinear pooling and its high-order cascade (Yu et al., 2017, 2018).
 
 Axis legend: ``*`` broadcast leading dims, ``m`` pooled features (``mm_dim``), ``k`` pooling ``factor``
-(the fast index of the expanded ``m * k`` features).
+(the fast index of the expanded ``m * k`` features), ``p`` stages (MFH's ``order``, the slowest index of
+the projections: one ``nn.Linear`` per input computes every stage's ``m * k`` features at once).
 """
 
 from __future__ import annotations
@@ -12,58 +13,81 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from .. import functional as F
+from .. import options
 from .._base import Fusion
-from .._layers import InputProjections, activation, apply_layer, dropout
 from .._registry import register
-from .._validation import check_positive_int
 from ..analytics import linear_flops, linear_parameters, projection_parameters
-from ._common import check_projected_hyperparameters
+from ..functional import factor_pool, hadamard, power_normalize
+from ..layers import InputProjections, dropout
+from ..plain import apply_activation, copy_linear, reference_power_normalize
 
 __all__ = ["MFB", "MFH"]
 
 
 class _FactorizedFusion(Fusion):
-    """Activations and dropouts of MFB and MFH, and the ``factor`` check."""
+    """What MFB and MFH share: options, the expanded projections of every stage, pooling and counts."""
 
-    mm_dim: int
-    factor: int
-    activ_input: str | None
-    activ_output: str | None
-    normalize: bool
-    dropout_input: float
-    dropout_output: float
+    mm_dim: int = options.size(1200, "number of pooled features (per stage)", examples=range(1, 13))
+    factor: int = options.size(2, "pooling factor: the rank of each pooled feature", examples=range(1, 5))
+    activ_input: str | None = options.activation("relu", "activation on each projection")
+    activ_output: str | None = options.activation(None, "activation on the output")
+    normalize: bool = options.flag(False, "signed square root, then L2 normalisation, after pooling")
+    dropout_input: float = options.probability(0.0, "dropout after the input activations")
+    dropout_pre_norm: float = options.probability(
+        0.0, "dropout on the expanded product, before pooling", renamed_from=("dropout_pre_lin",)
+    )
+    dropout_output: float = options.probability(0.0, "dropout on the output")
 
-    def _build_common(self, stages: int, factory: dict[str, Any]) -> None:
-        expanded = self.mm_dim * self.factor
-        self.stages = nn.ModuleList(
-            InputProjections(self.input_dims, expanded, shared=False, **factory) for _ in range(stages)
+    benchmark_settings = {"beef": {"mm_dim": 256, "factor": 5}, "vqa": {"mm_dim": 1200, "factor": 2}}
+
+    projections: InputProjections
+    linear_out: nn.Linear
+
+    def stage_count(self) -> int:
+        """The number of cascaded stages: 1 for MFB."""
+        return 1
+
+    def projection_width(self) -> int:
+        return self.stage_count() * self.mm_dim * self.factor
+
+    def merged_width(self) -> int:
+        return self.stage_count() * self.mm_dim
+
+    def build(self, *, device: torch.device | str | None, dtype: torch.dtype | None) -> None:
+        self.pre_norm_dropout = dropout(self.dropout_pre_norm)
+
+    def input_stage(self, inputs: Sequence[Tensor]) -> list[Tensor]:
+        # dropout_input is drawn in _stage, stage by stage, as the reference draws it: a seed gives its masks.
+        projected = self.projections(inputs)
+        return projected if self.input_activation is None else [self.input_activation(x) for x in projected]
+
+    def _stage(self, projected: list[Tensor], stage: int, previous: Tensor | None) -> Tensor:
+        """Stage ``stage``'s expanded product ``(*, m * k)``, times the previous one's (MFH)."""
+        width = self.mm_dim * self.factor
+        factors = (
+            [x.narrow(-1, stage * width, width) for x in projected] if self.stage_count() > 1 else projected
         )
-        self.linear_out = nn.Linear(stages * self.mm_dim, self.output_dim, **factory)
-        self.input_activation = activation(self.activ_input)
-        self.output_activation = activation(self.activ_output)
-        self.input_dropout = dropout(self.dropout_input)
-        self.output_dropout = dropout(self.dropout_output)
+        if self.input_dropout is not None:
+            factors = [self.input_dropout(x) for x in factors]
+        expanded = hadamard(factors if previous is None else [*factors, previous])
+        return expanded if self.pre_norm_dropout is None else self.pre_norm_dropout(expanded)
 
-    @classmethod
-    def check_hyperparameters(
-        cls, input_dims: tuple[int, ...], output_dim: int, hyperparameters: dict[str, Any]
-    ) -> dict[str, Any]:
-        hp = check_projected_hyperparameters(cls.__name__, input_dims, hyperparameters)
-        hp["factor"] = check_positive_int(cls.__name__, "factor", hp["factor"])
-        if "order" in hp:
-            hp["order"] = check_positive_int(cls.__name__, "order", hp["order"])
-        return hp
+    def migrate_state_dict(self, state_dict: dict[str, Any], prefix: str) -> None:
+        # fusionlib 0.1 kept one InputProjections per stage under ``stages.{p}``; the stages of an input
+        # are now the row blocks of one nn.Linear, stage-major.
+        if f"{prefix}stages.0.linears.0.weight" not in state_dict:
+            return
+        for index in range(len(self.input_dims)):
+            for kind in ("weight", "bias"):
+                parts = [
+                    state_dict.pop(f"{prefix}stages.{stage}.linears.{index}.{kind}")
+                    for stage in range(self.stage_count())
+                    if f"{prefix}stages.{stage}.linears.{index}.{kind}" in state_dict
+                ]
+                state_dict[f"{prefix}projections.linears.{index}.{kind}"] = torch.cat(parts)
 
-    def _expand(self, stage: nn.Module, inputs: Sequence[Tensor]) -> list[Tensor]:
-        return [apply_layer(self.input_dropout, apply_layer(self.input_activation, p)) for p in stage(inputs)]
-
-    def _pool(self, expanded: Tensor) -> Tensor:
-        pooled = F.factor_pool(expanded, self.factor)
-        return F.power_normalize(pooled) if self.normalize else pooled
-
-    def _output(self, fused: Tensor) -> Tensor:
-        return apply_layer(self.output_dropout, apply_layer(self.output_activation, self.linear_out(fused)))
+    def plain_formulation(self) -> nn.Module:
+        return PlainFactorized(self)
 
     @classmethod
     def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:
@@ -94,21 +118,11 @@ class MFB(_FactorizedFusion):
     Bilinear Pooling with Co-Attention Learning for Visual Question Answering" (ICCV 2017).
     No output activation unless ``activ_output`` asks (the reference applies ReLU by default).
 
-    Args:
-        input_dims: last dimension of each input (two or more).
-        output_dim: last dimension of the output.
-        mm_dim: number of pooled features (default 1200).
-        factor: pooling factor, the rank of each pooled feature (default 2).
-        activ_input: activation on each projection (default ``"relu"``, as the reference).
-        activ_output: activation on the output (default ``None``).
-        normalize: signed square root then L2 normalisation after pooling (default False; the
-            paper uses it).
-        dropout_input: dropout after the input activations.
-        dropout_pre_norm: dropout on the expanded product, before pooling (the reference's name).
-        dropout_output: dropout on the output.
-
     Shape:
         inputs ``(*, input_dims[i])`` with broadcastable leading dims; output ``(*, output_dim)``.
+
+    Attributes:
+        projections.linears[i]: ``nn.Linear(input_dims[i], mm_dim * factor)``.
 
     Examples:
         >>> import torch, fusionlib as fl
@@ -116,35 +130,10 @@ class MFB(_FactorizedFusion):
         torch.Size([3, 7])
     """
 
-    dropout_pre_norm: float
+    small_config = {"input_dims": (6, 9), "output_dim": 5, "mm_dim": 8, "factor": 3, "dropout_pre_norm": 0.1}
 
-    def __init__(
-        self,
-        input_dims: Sequence[int],
-        output_dim: int,
-        *,
-        mm_dim: int = 1200,
-        factor: int = 2,
-        activ_input: str | None = "relu",
-        activ_output: str | None = None,
-        normalize: bool = False,
-        dropout_input: float = 0.0,
-        dropout_pre_norm: float = 0.0,
-        dropout_output: float = 0.0,
-        device: torch.device | str | None = None,
-        dtype: torch.dtype | None = None,
-    ) -> None:
-        super().__init__(
-            input_dims, output_dim, device=device, dtype=dtype, mm_dim=mm_dim, factor=factor, activ_input=activ_input,
-            activ_output=activ_output, normalize=normalize, dropout_input=dropout_input,
-            dropout_pre_norm=dropout_pre_norm, dropout_output=dropout_output,
-        )  # fmt: skip
-        self._build_common(1, {"device": device, "dtype": dtype})
-        self.pre_norm_dropout = dropout(self.dropout_pre_norm)
-
-    def fusion_forward(self, *inputs: Tensor) -> Tensor:
-        expanded = F.hadamard(self._expand(self.stages[0], inputs))
-        return self._output(self._pool(apply_layer(self.pre_norm_dropout, expanded)))
+    def merge(self, projected: list[Tensor]) -> Tensor:
+        return factor_pool(self._stage(projected, 0, None), self.factor)
 
 
 @register("mfh")
@@ -156,23 +145,15 @@ class MFH(_FactorizedFusion):
     y = \sigma_o\big(W_o\,[\mathrm{norm}(\mathrm{pool}(e_1)); \dots; \mathrm{norm}(\mathrm{pool}(e_p))] + b_o\big)$$
 
     From "Beyond Bilinear: Generalized Multimodal Factorized High-order Pooling for Visual Question
-    Answering" (TNNLS 2018). ``order=2`` is block.bootstrap.pytorch's MFH.
-
-    Args:
-        input_dims: last dimension of each input (two or more).
-        output_dim: last dimension of the output.
-        mm_dim: pooled features per stage (default 1200).
-        factor: pooling factor (default 2).
-        order: number of cascaded stages (default 2).
-        activ_input: activation on each projection (default ``"relu"``).
-        activ_output: activation on the output (default ``None``).
-        normalize: signed square root then L2 normalisation of each stage after pooling (default False).
-        dropout_input: dropout after the input activations.
-        dropout_pre_lin: dropout on each stage's expanded product, before pooling (the reference's name).
-        dropout_output: dropout on the output.
+    Answering" (TNNLS 2018). ``order=2`` is block.bootstrap.pytorch's MFH. The stages' projections of
+    one input are one ``nn.Linear`` (one matrix multiply for all stages).
 
     Shape:
         inputs ``(*, input_dims[i])`` with broadcastable leading dims; output ``(*, output_dim)``.
+
+    Attributes:
+        projections.linears[i]: ``nn.Linear(input_dims[i], order * mm_dim * factor)``, stage ``p``'s
+            features in rows ``[p * mm_dim * factor, (p + 1) * mm_dim * factor)``.
 
     Examples:
         >>> import torch, fusionlib as fl
@@ -180,40 +161,67 @@ class MFH(_FactorizedFusion):
         torch.Size([3, 7])
     """
 
-    order: int
-    dropout_pre_lin: float
+    order: int = options.size(2, "number of cascaded stages", examples=range(1, 4))
 
-    def __init__(
-        self,
-        input_dims: Sequence[int],
-        output_dim: int,
-        *,
-        mm_dim: int = 1200,
-        factor: int = 2,
-        order: int = 2,
-        activ_input: str | None = "relu",
-        activ_output: str | None = None,
-        normalize: bool = False,
-        dropout_input: float = 0.0,
-        dropout_pre_lin: float = 0.0,
-        dropout_output: float = 0.0,
-        device: torch.device | str | None = None,
-        dtype: torch.dtype | None = None,
-    ) -> None:
-        super().__init__(
-            input_dims, output_dim, device=device, dtype=dtype, mm_dim=mm_dim, factor=factor, order=order,
-            activ_input=activ_input, activ_output=activ_output, normalize=normalize,
-            dropout_input=dropout_input, dropout_pre_lin=dropout_pre_lin, dropout_output=dropout_output,
-        )  # fmt: skip
-        self._build_common(self.order, {"device": device, "dtype": dtype})
-        self.pre_lin_dropout = dropout(self.dropout_pre_lin)
+    # tanh: three ReLU'd factors of 16 features leave the second stage with at most one live feature per
+    # row, whose normalised value is constant, so its weights' true gradient is exactly 0.
+    small_config = {
+        "input_dims": (6, 9),
+        "output_dim": 5,
+        "mm_dim": 8,
+        "factor": 2,
+        "normalize": True,
+        "activ_input": "tanh",
+    }
 
-    def fusion_forward(self, *inputs: Tensor) -> Tensor:
+    def stage_count(self) -> int:
+        return self.order
+
+    def merge(self, projected: list[Tensor]) -> Tensor:
         pooled = []
         previous: Tensor | None = None
-        for stage in self.stages:
-            factors = self._expand(stage, inputs)
-            expanded = F.hadamard(factors if previous is None else [*factors, previous])
-            previous = apply_layer(self.pre_lin_dropout, expanded)
-            pooled.append(self._pool(previous))
-        return self._output(torch.cat(pooled, dim=-1))
+        for stage in range(self.order):
+            previous = self._stage(projected, stage, previous)
+            stage_pooled = factor_pool(previous, self.factor)
+            pooled.append(power_normalize(stage_pooled) if self.normalize else stage_pooled)
+        return pooled[0] if len(pooled) == 1 else torch.cat(pooled, dim=-1)
+
+    def normalization(self, fused: Tensor) -> Tensor:
+        return fused  # each stage was normalised in merge
+
+
+class PlainFactorized(nn.Module):
+    """MFB and MFH written plainly: an ``nn.Linear`` per input and stage, products, a view-sum, ``nn.Linear``."""
+
+    def __init__(self, fusion: _FactorizedFusion) -> None:
+        super().__init__()
+        self.normalize, self.factor = fusion.normalize, fusion.factor
+        self.activ_input, self.activ_output = fusion.activ_input, fusion.activ_output
+        width = fusion.mm_dim * fusion.factor
+        linears: list[Any] = list(fusion.projections.linears)
+        self.stages = nn.ModuleList(
+            nn.ModuleList(
+                copy_linear(
+                    linear.weight[stage * width : (stage + 1) * width],
+                    linear.bias[stage * width : (stage + 1) * width],
+                )
+                for linear in linears
+            )
+            for stage in range(fusion.stage_count())
+        )
+        self.linear_out = copy_linear(fusion.linear_out.weight, fusion.linear_out.bias)
+
+    def forward(self, *inputs: Tensor) -> Tensor:
+        pooled, previous = [], None
+        stages: list[Any] = list(self.stages)
+        for stage in stages:
+            factors = [apply_activation(self.activ_input, linear(x)) for linear, x in zip(stage, inputs)]
+            m = factors[0]
+            for factor in factors[1:]:
+                m = m * factor
+            if previous is not None:
+                m = m * previous
+            previous = m
+            z = torch.sum(m.view(m.shape[0], -1, self.factor), 2)
+            pooled.append(reference_power_normalize(z) if self.normalize else z)
+        return apply_activation(self.activ_output, self.linear_out(torch.cat(pooled, 1)))

@@ -8,78 +8,43 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
-import torch
 from torch import Tensor, nn
 
-from .. import functional as F
+from .. import options
 from .._base import Fusion
-from .._layers import InputProjections, activation, apply_layer, dropout
 from .._registry import register
 from ..analytics import linear_flops, linear_parameters, projection_parameters
-from ._common import check_projected_hyperparameters
+from ..functional import hadamard
+from ..layers import InputProjections
+from ..plain import apply_activation, copy_linear, copy_linears, reference_power_normalize
 
 __all__ = ["MLB", "LinearSum"]
 
 
 class _ElementwiseFusion(Fusion):
-    """Project, activate, drop out, combine elementwise, normalise, output layer, activate, drop out."""
+    """The options, sizes and counts MLB and LinearSum share: they differ only in how they combine."""
 
-    mm_dim: int
-    activ_input: str | None
-    activ_output: str | None
-    normalize: bool
-    dropout_input: float
-    dropout_pre_lin: float
-    dropout_output: float
+    mm_dim: int = options.size(1200, "width of the projected space", examples=range(1, 25))
+    activ_input: str | None = options.activation("relu", "activation on each projection")
+    activ_output: str | None = options.activation(None, "activation on the output")
+    normalize: bool = options.flag(False, "signed square root, then L2 normalisation, of the combination")
+    dropout_input: float = options.probability(0.0, "dropout after the input activations")
+    dropout_pre_lin: float = options.probability(0.0, "dropout before the output layer")
+    dropout_output: float = options.probability(0.0, "dropout on the output")
 
-    def __init__(
-        self,
-        input_dims: Sequence[int],
-        output_dim: int,
-        *,
-        mm_dim: int = 1200,
-        activ_input: str | None = "relu",
-        activ_output: str | None = None,
-        normalize: bool = False,
-        dropout_input: float = 0.0,
-        dropout_pre_lin: float = 0.0,
-        dropout_output: float = 0.0,
-        device: torch.device | str | None = None,
-        dtype: torch.dtype | None = None,
-    ) -> None:
-        super().__init__(
-            input_dims, output_dim, device=device, dtype=dtype, mm_dim=mm_dim, activ_input=activ_input, activ_output=activ_output,
-            normalize=normalize, dropout_input=dropout_input, dropout_pre_lin=dropout_pre_lin,
-            dropout_output=dropout_output,
-        )  # fmt: skip
-        factory: dict[str, Any] = {"device": device, "dtype": dtype}
-        self.projections = InputProjections(self.input_dims, self.mm_dim, shared=False, **factory)
-        self.linear_out = nn.Linear(self.mm_dim, self.output_dim, **factory)
-        self.input_activation = activation(self.activ_input)
-        self.output_activation = activation(self.activ_output)
-        self.input_dropout = dropout(self.dropout_input)
-        self.pre_lin_dropout = dropout(self.dropout_pre_lin)
-        self.output_dropout = dropout(self.dropout_output)
+    benchmark_settings = {"beef": {"mm_dim": 256}, "vqa": {"mm_dim": 1200}}
 
-    @classmethod
-    def check_hyperparameters(
-        cls, input_dims: tuple[int, ...], output_dim: int, hyperparameters: dict[str, Any]
-    ) -> dict[str, Any]:
-        return check_projected_hyperparameters(cls.__name__, input_dims, hyperparameters)
+    projections: InputProjections
+    linear_out: nn.Linear
 
-    def combine(self, projected: list[Tensor]) -> Tensor:
-        raise NotImplementedError
+    def projection_width(self) -> int:
+        return self.mm_dim
 
-    def fusion_forward(self, *inputs: Tensor) -> Tensor:
-        projected = [
-            apply_layer(self.input_dropout, apply_layer(self.input_activation, p))
-            for p in self.projections(inputs)
-        ]
-        fused = self.combine(projected)
-        if self.normalize:
-            fused = F.power_normalize(fused)
-        out = self.linear_out(apply_layer(self.pre_lin_dropout, fused))
-        return apply_layer(self.output_dropout, apply_layer(self.output_activation, out))
+    def merged_width(self) -> int:
+        return self.mm_dim
+
+    def plain_formulation(self) -> nn.Module:
+        return PlainElementwise(self, summed=isinstance(self, LinearSum))
 
     @classmethod
     def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:
@@ -107,17 +72,6 @@ class MLB(_ElementwiseFusion):
     Unlike block.bootstrap.pytorch, there is no activation on the output unless ``activ_output`` asks
     (the reference applies ReLU to the output by default, which clips logits).
 
-    Args:
-        input_dims: last dimension of each input (two or more).
-        output_dim: last dimension of the output.
-        mm_dim: width of the projected space (default 1200).
-        activ_input: activation on each projection (default ``"relu"``, as the reference; ``None`` off).
-        activ_output: activation on the output (default ``None``).
-        normalize: signed square root then L2 normalisation of the product (default False).
-        dropout_input: dropout after the input activations.
-        dropout_pre_lin: dropout before the output layer.
-        dropout_output: dropout on the output.
-
     Shape:
         inputs ``(*, input_dims[i])`` with broadcastable leading dims; output ``(*, output_dim)``.
 
@@ -128,8 +82,10 @@ class MLB(_ElementwiseFusion):
         torch.Size([2, 5, 7])
     """
 
-    def combine(self, projected: list[Tensor]) -> Tensor:
-        return F.hadamard(projected)
+    small_config = {"input_dims": (6, 9), "output_dim": 5, "mm_dim": 16, "activ_input": "tanh"}
+
+    def merge(self, projected: list[Tensor]) -> Tensor:
+        return hadamard(projected)
 
 
 @register("linear_sum")
@@ -140,17 +96,6 @@ class LinearSum(_ElementwiseFusion):
 
     The options are MLB's (default ``mm_dim`` 1200, ReLU on the projections, no output activation).
 
-    Args:
-        input_dims: last dimension of each input (two or more).
-        output_dim: last dimension of the output.
-        mm_dim: width of the projected space (default 1200).
-        activ_input: activation on each projection (default ``"relu"``).
-        activ_output: activation on the output (default ``None``).
-        normalize: signed square root then L2 normalisation of the sum (default False).
-        dropout_input: dropout after the input activations.
-        dropout_pre_lin: dropout before the output layer.
-        dropout_output: dropout on the output.
-
     Shape:
         inputs ``(*, input_dims[i])`` with broadcastable leading dims; output ``(*, output_dim)``.
 
@@ -160,5 +105,29 @@ class LinearSum(_ElementwiseFusion):
         torch.Size([3, 7])
     """
 
-    def combine(self, projected: list[Tensor]) -> Tensor:
+    small_config = {"input_dims": (6, 9), "output_dim": 5, "mm_dim": 16, "normalize": True}
+
+    def merge(self, projected: list[Tensor]) -> Tensor:
         return sum(projected[1:], projected[0])
+
+
+class PlainElementwise(nn.Module):
+    """MLB and LinearSum written plainly: an ``nn.Linear`` per input, the product (or sum), ``nn.Linear``."""
+
+    def __init__(self, fusion: _ElementwiseFusion, *, summed: bool) -> None:
+        super().__init__()
+        self.summed, self.normalize = summed, fusion.normalize
+        self.activ_input, self.activ_output = fusion.activ_input, fusion.activ_output
+        self.projections = copy_linears(fusion.projections.linears)
+        self.linear_out = copy_linear(fusion.linear_out.weight, fusion.linear_out.bias)
+
+    def forward(self, *inputs: Tensor) -> Tensor:
+        factors = [
+            apply_activation(self.activ_input, linear(x)) for linear, x in zip(self.projections, inputs)
+        ]
+        z = factors[0]
+        for factor in factors[1:]:
+            z = z + factor if self.summed else z * factor
+        if self.normalize:
+            z = reference_power_normalize(z)
+        return apply_activation(self.activ_output, self.linear_out(z))

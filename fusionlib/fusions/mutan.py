@@ -12,17 +12,44 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from .. import functional as F
+from .. import options
+from .._base import Fusion
 from .._registry import register
-from .._validation import check_positive_int
 from ..analytics import linear_flops, linear_parameters, projection_parameters
-from ._common import ProjectedFusion, check_projected_hyperparameters
+from ..functional import bilinear, hadamard, rank_pool
+from ..layers import InputProjections
+from ..plain import copy_bilinear, copy_linear, copy_linears, reference_power_normalize
 
 __all__ = ["Mutan", "Tucker"]
 
 
+class _TuckerFusion(Fusion):
+    """What Mutan and Tucker share: projections to ``mm_dim``, a core, the output layer, the options."""
+
+    mm_dim: int = options.size(1600, "width of the projected space", examples=range(1, 25))
+    shared: bool = options.flag(False, "one projection (and merge) for every input; equal input_dims")
+    normalize: bool = options.flag(
+        False, "signed square root, then L2 normalisation, before the output layer"
+    )
+    dropout_input: float = options.probability(0.0, "dropout after the input projections")
+    dropout_pre_lin: float = options.probability(0.0, "dropout before the output layer")
+    dropout_output: float = options.probability(0.0, "dropout on the output")
+
+    projections: InputProjections
+    linear_out: nn.Linear
+
+    def projection_width(self) -> int:
+        return self.mm_dim
+
+    def merged_width(self) -> int:
+        return self.mm_dim
+
+    def plain_formulation(self) -> nn.Module:
+        return PlainTucker(self)
+
+
 @register("mutan")
-class Mutan(ProjectedFusion):
+class Mutan(_TuckerFusion):
     r"""MUTAN fusion: a Tucker core constrained to rank ``R`` slices.
 
     $$\tilde x_i = W_i x_i + b_i,\qquad
@@ -32,17 +59,6 @@ class Mutan(ProjectedFusion):
     Equal to `Block` with one chunk and no normalisation. With more than two inputs every rank
     term is the product of ``n`` projections. From "MUTAN: Multimodal Tucker Fusion for Visual Question
     Answering" (ICCV 2017).
-
-    Args:
-        input_dims: last dimension of each input (two or more).
-        output_dim: last dimension of the output.
-        mm_dim: width of the projected space (default 1600).
-        rank: rank of the core's slices (default 15).
-        shared: one projection and one merge layer for every input (equal input_dims).
-        normalize: signed square root then L2 normalisation before the output layer (default False).
-        dropout_input: dropout after the input projections.
-        dropout_pre_lin: dropout before the output layer.
-        dropout_output: dropout on the output.
 
     Shape:
         inputs ``(*, input_dims[i])`` with broadcastable leading dims; output ``(*, output_dim)``.
@@ -57,47 +73,22 @@ class Mutan(ProjectedFusion):
         torch.Size([7])
     """
 
-    rank: int
+    rank: int = options.size(15, "rank of the core's slices", examples=range(1, 5))
 
-    def __init__(
-        self,
-        input_dims: Sequence[int],
-        output_dim: int,
-        *,
-        mm_dim: int = 1600,
-        rank: int = 15,
-        shared: bool = False,
-        normalize: bool = False,
-        dropout_input: float = 0.0,
-        dropout_pre_lin: float = 0.0,
-        dropout_output: float = 0.0,
-        device: torch.device | str | None = None,
-        dtype: torch.dtype | None = None,
-    ) -> None:
-        super().__init__(
-            input_dims, output_dim, device=device, dtype=dtype, mm_dim=mm_dim, rank=rank, shared=shared, normalize=normalize,
-            dropout_input=dropout_input, dropout_pre_lin=dropout_pre_lin, dropout_output=dropout_output,
-        )  # fmt: skip
-        factory: dict[str, Any] = {"device": device, "dtype": dtype}
-        self._build_common(factory)
+    small_config = {"input_dims": (6, 9), "output_dim": 5, "mm_dim": 12, "rank": 3, "normalize": True}
+    benchmark_settings = {"beef": {"mm_dim": 256, "rank": 5}, "vqa": {"mm_dim": 1600, "rank": 15}}
+
+    def build(self, *, device: torch.device | str | None, dtype: torch.dtype | None) -> None:
         merge_count = 1 if self.shared else len(self.input_dims)
         self.merges = nn.ModuleList(
-            nn.Linear(self.mm_dim, self.rank * self.mm_dim, **factory) for _ in range(merge_count)
+            nn.Linear(self.mm_dim, self.rank * self.mm_dim, device=device, dtype=dtype)
+            for _ in range(merge_count)
         )
 
-    @classmethod
-    def check_hyperparameters(
-        cls, input_dims: tuple[int, ...], output_dim: int, hyperparameters: dict[str, Any]
-    ) -> dict[str, Any]:
-        hp = check_projected_hyperparameters(cls.__name__, input_dims, hyperparameters)
-        hp["rank"] = check_positive_int(cls.__name__, "rank", hp["rank"])
-        return hp
-
-    def fusion_forward(self, *inputs: Tensor) -> Tensor:
-        projected = self._project(inputs)
-        merges = [self.merges[0]] * len(inputs) if self.shared else list(self.merges)
+    def merge(self, projected: list[Tensor]) -> Tensor:
+        merges = [self.merges[0]] * len(projected) if self.shared else list(self.merges)
         expanded = [merge(x) for merge, x in zip(merges, projected)]  # (*, r * m) each
-        return self._finish(F.rank_pool(F.hadamard(expanded), self.rank))
+        return rank_pool(hadamard(expanded), self.rank)
 
     @classmethod
     def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:
@@ -120,7 +111,7 @@ class Mutan(ProjectedFusion):
 
 
 @register("tucker")
-class Tucker(ProjectedFusion):
+class Tucker(_TuckerFusion):
     r"""Tucker fusion: projections followed by a full ``mm_dim``³ bilinear core.
 
     $$\tilde x = W_1 x + b_1,\quad \tilde y = W_2 y + b_2,\quad
@@ -130,16 +121,6 @@ class Tucker(ProjectedFusion):
 
     Unlike block.bootstrap.pytorch, the default ``mm_dim`` is 256 (17 M core parameters): the
     reference's 1600 builds 4.1 billion. ``shared=True`` really shares the projection.
-
-    Args:
-        input_dims: last dimension of the two inputs.
-        output_dim: last dimension of the output.
-        mm_dim: width of the projected space (default 256).
-        shared: one projection for both inputs (equal input_dims).
-        normalize: signed square root then L2 normalisation before the output layer (default False).
-        dropout_input: dropout after the input projections.
-        dropout_pre_lin: dropout before the output layer.
-        dropout_output: dropout on the output.
 
     Shape:
         inputs ``(*, input_dims[i])`` with broadcastable leading dims; output ``(*, output_dim)``.
@@ -156,29 +137,18 @@ class Tucker(ProjectedFusion):
     """
 
     max_inputs = 2
+    mm_dim: int = options.size(
+        256, "width of the projected space (the core is mm_dim³)", examples=range(1, 13)
+    )
 
-    def __init__(
-        self,
-        input_dims: Sequence[int],
-        output_dim: int,
-        *,
-        mm_dim: int = 256,
-        shared: bool = False,
-        normalize: bool = False,
-        dropout_input: float = 0.0,
-        dropout_pre_lin: float = 0.0,
-        dropout_output: float = 0.0,
-        device: torch.device | str | None = None,
-        dtype: torch.dtype | None = None,
-    ) -> None:
-        super().__init__(
-            input_dims, output_dim, device=device, dtype=dtype, mm_dim=mm_dim, shared=shared, normalize=normalize,
-            dropout_input=dropout_input, dropout_pre_lin=dropout_pre_lin, dropout_output=dropout_output,
-        )  # fmt: skip
-        factory: dict[str, Any] = {"device": device, "dtype": dtype}
-        self._build_common(factory)
-        self.core = nn.Parameter(torch.empty(self.mm_dim, self.mm_dim, self.mm_dim, **factory))
-        self.core_bias = nn.Parameter(torch.empty(self.mm_dim, **factory))
+    small_config = {"input_dims": (6, 9), "output_dim": 5, "mm_dim": 7, "dropout_input": 0.1}
+    benchmark_settings = {"beef": {"mm_dim": 256}, "vqa": {"mm_dim": 256}}
+
+    def build(self, *, device: torch.device | str | None, dtype: torch.dtype | None) -> None:
+        self.core = nn.Parameter(
+            torch.empty(self.mm_dim, self.mm_dim, self.mm_dim, device=device, dtype=dtype)
+        )
+        self.core_bias = nn.Parameter(torch.empty(self.mm_dim, device=device, dtype=dtype))
         self._reset_core()
 
     def _reset_core(self) -> None:
@@ -190,15 +160,9 @@ class Tucker(ProjectedFusion):
         super().reset_parameters()
         self._reset_core()
 
-    @classmethod
-    def check_hyperparameters(
-        cls, input_dims: tuple[int, ...], output_dim: int, hyperparameters: dict[str, Any]
-    ) -> dict[str, Any]:
-        return check_projected_hyperparameters(cls.__name__, input_dims, hyperparameters)
-
-    def fusion_forward(self, *inputs: Tensor) -> Tensor:
-        x, y = self._project(inputs)
-        return self._finish(F.bilinear(x, y, self.core, self.core_bias))
+    def merge(self, projected: list[Tensor]) -> Tensor:
+        x, y = projected
+        return bilinear(x, y, self.core, self.core_bias)
 
     @classmethod
     def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:
@@ -218,3 +182,34 @@ class Tucker(ProjectedFusion):
         core = 2 * batch * (mm_dim**3 + mm_dim**2)
         projections = sum(linear_flops(d, mm_dim, batch) for d in dims)
         return projections + core + linear_flops(mm_dim, out, batch)
+
+
+class PlainTucker(nn.Module):
+    """Mutan (one merge ``nn.Linear`` per input, rank as a view) and Tucker (an ``nn.Bilinear`` core)."""
+
+    def __init__(self, fusion: _TuckerFusion) -> None:
+        super().__init__()
+        self.normalize, self.shared = fusion.normalize, fusion.shared
+        self.projections = copy_linears(fusion.projections.linears)
+        self.linear_out = copy_linear(fusion.linear_out.weight, fusion.linear_out.bias)
+        if isinstance(fusion, Mutan):
+            self.rank = fusion.rank
+            self.merges = copy_linears(fusion.merges)
+        else:
+            self.rank = 0
+            self.core = copy_bilinear(fusion.core, fusion.core_bias)  # type: ignore[arg-type]
+
+    def forward(self, *inputs: Tensor) -> Tensor:
+        projections = [self.projections[0]] * len(inputs) if self.shared else list(self.projections)
+        projected = [projection(x) for projection, x in zip(projections, inputs)]
+        if self.rank:
+            merges = [self.merges[0]] * len(inputs) if self.shared else list(self.merges)
+            m = merges[0](projected[0])
+            for merge, x in zip(merges[1:], projected[1:]):
+                m = m * merge(x)
+            z = torch.sum(m.view(m.shape[0], self.rank, -1), 1)
+        else:
+            z = self.core(projected[0], projected[1])
+        if self.normalize:
+            z = reference_power_normalize(z)
+        return self.linear_out(z)

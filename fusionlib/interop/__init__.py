@@ -36,8 +36,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from .._base import Fusion
-from .._registry import create
+from .. import Fusion, create
 from .convert import fusionlib_to_reference, reference_to_fusionlib, split_prefix
 from .dialects import SOURCES
 from .errors import InteropError

@@ -14,11 +14,10 @@ from typing import Any
 
 from torch import nn
 
-from .._base import Fusion
-from .._registry import registered_name
+from .. import Fusion, registered_name
 from ..functional import chunk_sizes
 from . import values
-from .dialects import Dialect, ReferenceType, dialect, reference_type
+from .dialects import DIALECTS, Dialect, ReferenceType, dialect, reference_type
 from .errors import InteropError
 
 __all__ = ["ReferenceSpec", "reference_chunk_sizes", "spec_from_fusion", "spec_from_options"]
@@ -172,7 +171,7 @@ def _fusion_kwargs(source: Dialect, ref: ReferenceType, opts: dict[str, Any]) ->
         kwargs["shared"] = False  # linear1 is re-created after the shared branch: never shared there
     if kind == "mfh":
         kwargs["order"] = 2
-        kwargs["dropout_pre_lin"] = kwargs.pop("dropout_pre_norm", kwargs.get("dropout_pre_lin", 0.0))
+        kwargs["dropout_pre_norm"] = kwargs.pop("dropout_pre_lin", kwargs.get("dropout_pre_norm", 0.0))
     if kind == "mcb":
         kwargs["normalize"] = False
     return kwargs
@@ -197,13 +196,22 @@ def _fusionlib_chunks(ref: ReferenceType, mm_dim: int, chunks: int) -> int:
 def spec_from_fusion(fusion: nn.Module, source: str = "block") -> ReferenceSpec:
     """The reference options that compute what ``fusion`` computes, or an error naming what cannot."""
     found = dialect(source)
-    if not isinstance(fusion, Fusion) or not type(fusion).__module__.startswith("fusionlib.fusions."):
+    if not isinstance(fusion, Fusion):
         raise InteropError(f"{type(fusion).__qualname__} is not one of fusionlib's fusions")
-    name = registered_name(type(fusion))
+    try:
+        name = registered_name(type(fusion))
+    except ValueError:
+        raise InteropError(
+            f"{type(fusion).__qualname__} is not one of fusionlib's fusions (not registered)"
+        ) from None
     if name == "bilinear":
         raise InteropError(f"fusionlib's Bilinear has no counterpart in {found.title}")
+    if not any(name in known.types for known in DIALECTS.values()):
+        raise InteropError(
+            f"fusionlib's {type(fusion).__name__} ({name!r}) has no counterpart in {found.title}"
+        )
     ref = reference_type(source, name)
-    hp = {n: getattr(fusion, n) for n in fusion._hyperparameter_names}
+    hp = fusion.hyperparameters()
     dims = tuple(fusion.input_dims)
     if len(dims) != 2:
         raise InteropError(
@@ -219,8 +227,8 @@ def spec_from_fusion(fusion: nn.Module, source: str = "block") -> ReferenceSpec:
 def _reference_values(source: Dialect, ref: ReferenceType, hp: dict[str, Any]) -> dict[str, Any]:
     """fusionlib's hyperparameters under the reference's names; the caller keeps the reference's options."""
     values = dict(hp)
-    if ref.kind == "mfh" and "dropout_pre_norm" in ref.defaults:
-        values["dropout_pre_norm"] = values.pop("dropout_pre_lin")
+    if ref.kind == "mfh" and "dropout_pre_lin" in ref.defaults:
+        values["dropout_pre_lin"] = values.pop("dropout_pre_norm")
     if ref.kind == "tucker" and not source.tucker_shares:
         values["shared"] = False  # written with both projections: the reference's flag would not share
     if ref.kind == "cat_mlp":

@@ -9,6 +9,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
+import einops
 import torch
 from torch import Tensor
 
@@ -18,6 +19,7 @@ __all__ = [
     "Maps",
     "Rule",
     "Shape",
+    "concatenated",
     "copied",
     "dropped",
     "identity",
@@ -71,22 +73,27 @@ _SHARED = (
 
 
 def tied(rule: Rule, alias: Callable[[str], str], why: str = _SHARED) -> Rule:
-    """The same rule with each reference key also present under ``alias(key)``, holding equal values."""
-    aliases = tuple(alias(key) for key in rule.reference)
+    """The same rule with each reference key ``k`` for which ``alias(k) != k`` also present under
+    ``alias(k)``, holding equal values."""
+    pairs = [(position, alias(key)) for position, key in enumerate(rule.reference) if alias(key) != key]
     width = len(rule.reference)
 
     def load(tensors: Sequence[Tensor]) -> list[Tensor]:
-        for original, key, first, copy in zip(rule.reference, aliases, tensors[:width], tensors[width:]):
-            if not torch.equal(first, copy):
-                raise InteropError(f"{key} differs from {original}: {why}")
+        for (position, key), copy in zip(pairs, tensors[width:]):
+            if not torch.equal(tensors[position], copy):
+                raise InteropError(f"{key} differs from {rule.reference[position]}: {why}")
         return rule.load(tensors[:width])
+
+    def save(tensors: Sequence[Tensor]) -> list[Tensor]:
+        saved = rule.save(tensors)
+        return saved + [saved[position] for position, _ in pairs]
 
     return replace(
         rule,
-        reference=rule.reference + aliases,
-        shapes=rule.shapes * 2,
+        reference=rule.reference + tuple(key for _, key in pairs),
+        shapes=rule.shapes + tuple(rule.shapes[position] for position, _ in pairs),
         load=load,
-        save=lambda tensors: rule.save(tensors) * 2,
+        save=save,
     )
 
 
@@ -105,6 +112,22 @@ def stacked(references: Sequence[str], shape: Shape, target: str, *, transpose: 
 
     def save(tensors: Sequence[Tensor]) -> list[Tensor]:
         return [(part.t() if transpose else part).contiguous() for part in tensors[0].unbind(0)]
+
+    return Rule(tuple(references), (shape,) * len(references), (target,), load, save)
+
+
+def concatenated(references: Sequence[str], shape: Shape, target: str) -> Rule:
+    """Tensors of one shape concatenated on their first axis (MFH's stages, one ``nn.Linear`` per input)."""
+
+    def load(tensors: Sequence[Tensor]) -> list[Tensor]:
+        return [torch.cat(list(tensors))]
+
+    def save(tensors: Sequence[Tensor]) -> list[Tensor]:
+        # "(p e) ... -> p e ...": one block of rows per reference key.
+        return [
+            part.contiguous()
+            for part in einops.rearrange(tensors[0], "(p e) ... -> p e ...", p=len(references))
+        ]
 
     return Rule(tuple(references), (shape,) * len(references), (target,), load, save)
 

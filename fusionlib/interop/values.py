@@ -6,7 +6,7 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-from .._layers import ACTIVATIONS
+from ..layers import ACTIVATIONS
 from .dialects import Dialect, ReferenceType
 from .errors import InteropError
 

@@ -14,8 +14,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from .._base import Fusion
-from .._registry import create, registered_name
+from .. import Fusion, create, registered_name
 from ..analytics import count_parameters
 from ._inputs import make_inputs
 

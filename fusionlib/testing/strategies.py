@@ -21,15 +21,14 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import torch
+from hypothesis import assume
 from hypothesis import strategies as st
 from torch import Tensor, nn
 
-from .._base import Fusion
-from .._registry import create, get_fusion_class, list_fusions, registered_name
+from .. import Fusion, create, get_fusion_class, list_fusions, registered_name
 from ._inputs import make_inputs
 
 __all__ = [
-    "HYPERPARAMETERS",
     "broadcastable_shapes",
     "fusion_configs",
     "fusion_hyperparameters",
@@ -40,97 +39,20 @@ __all__ = [
 
 Draw = Callable[[st.SearchStrategy[Any]], Any]
 
-_DROPOUTS = st.sampled_from([0.0, 0.1])
 
-
-def _block(draw: Draw, dims: tuple[int, ...]) -> dict[str, Any]:
-    mm_dim = draw(st.integers(1, 24))
-    return {
-        "mm_dim": mm_dim,
-        "chunks": draw(st.integers(1, min(mm_dim, 6))),
-        "rank": draw(st.integers(1, 4)),
-        "shared": len(set(dims)) == 1 and draw(st.booleans()),
-        "normalize": draw(st.booleans()),
-        "pos_norm": draw(st.sampled_from(["before_cat", "after_cat"])),
-        "dropout_input": draw(_DROPOUTS),
-    }
-
-
-def _block_tucker(draw: Draw, dims: tuple[int, ...]) -> dict[str, Any]:
-    hp = _block(draw, dims)
-    del hp["rank"]
+def _declared_hyperparameters(draw: Draw, cls: type[Fusion], dims: tuple[int, ...]) -> dict[str, Any]:
+    """One of each declared option's ``examples``; ``shared`` only for equal dims; valid together."""
+    hp = {}
+    for name, option in cls.options.items():
+        if name == "shared" and len(set(dims)) != 1:
+            hp[name] = False
+        else:
+            hp[name] = draw(st.sampled_from(option.examples)) if option.examples else option.default
+    try:
+        cls.resolve_hyperparameters(dims, cls.required_output_dim(dims) or 1, **hp)
+    except ValueError:
+        assume(False)  # a combination the fusion refuses (chunks > mm_dim, say): draw another
     return hp
-
-
-def _mutan(draw: Draw, dims: tuple[int, ...]) -> dict[str, Any]:
-    return {
-        "mm_dim": draw(st.integers(1, 24)),
-        "rank": draw(st.integers(1, 4)),
-        "shared": len(set(dims)) == 1 and draw(st.booleans()),
-        "normalize": draw(st.booleans()),
-    }
-
-
-def _tucker(draw: Draw, dims: tuple[int, ...]) -> dict[str, Any]:
-    return {
-        "mm_dim": draw(st.integers(1, 12)),
-        "shared": len(set(dims)) == 1 and draw(st.booleans()),
-        "normalize": draw(st.booleans()),
-    }
-
-
-def _elementwise(draw: Draw, dims: tuple[int, ...]) -> dict[str, Any]:
-    return {
-        "mm_dim": draw(st.integers(1, 24)),
-        "activ_input": draw(st.sampled_from(["relu", "tanh", None])),
-        "normalize": draw(st.booleans()),
-        "dropout_pre_lin": draw(_DROPOUTS),
-    }
-
-
-def _mfb(draw: Draw, dims: tuple[int, ...]) -> dict[str, Any]:
-    hp = _elementwise(draw, dims)
-    hp["factor"] = draw(st.integers(1, 4))
-    hp["dropout_pre_norm"] = hp.pop("dropout_pre_lin")
-    return hp
-
-
-def _mfh(draw: Draw, dims: tuple[int, ...]) -> dict[str, Any]:
-    hp = _elementwise(draw, dims)
-    hp.update(factor=draw(st.integers(1, 3)), order=draw(st.integers(1, 3)))
-    return hp
-
-
-def _mcb(draw: Draw, dims: tuple[int, ...]) -> dict[str, Any]:
-    return {"mm_dim": draw(st.integers(2, 64)), "normalize": draw(st.booleans())}
-
-
-def _cat_mlp(draw: Draw, dims: tuple[int, ...]) -> dict[str, Any]:
-    return {
-        "dimensions": draw(st.lists(st.integers(1, 16), max_size=2)),
-        "activation": draw(st.sampled_from(["relu", "tanh", "gelu"])),
-        "dropout": draw(_DROPOUTS),
-    }
-
-
-def _bilinear(draw: Draw, dims: tuple[int, ...]) -> dict[str, Any]:
-    return {"bias": draw(st.booleans()), "dropout_input": draw(_DROPOUTS)}
-
-
-#: Small hyperparameter draws for the built-in fusions, keyed by registry name: ``(draw, input_dims) -> dict``.
-HYPERPARAMETERS: dict[str, Callable[[Draw, tuple[int, ...]], dict[str, Any]]] = {
-    "bilinear": _bilinear,
-    "block": _block,
-    "block_tucker": _block_tucker,
-    "cat_mlp": _cat_mlp,
-    "linear_sum": _elementwise,
-    "mcb": _mcb,
-    "mfb": _mfb,
-    "mfh": _mfh,
-    "mlb": _elementwise,
-    "mutan": _mutan,
-    "tucker": _tucker,
-}
 
 
 def input_dims(
@@ -174,9 +96,11 @@ def fusion_hyperparameters(
 ) -> st.SearchStrategy[dict[str, Any]]:
     """Small hyperparameters of the fusion ``name`` that are valid for the given ``input_dims``.
 
-    For a model that fixes its sizes: ``shared=True`` is drawn only for equal dims, and so on.
-    ``hyperparameters`` adds or overrides draws by registry name (a user's fusion); a fusion with no
-    draw gets ``{}``, its defaults. ``ValueError`` if the fusion cannot take ``len(input_dims)`` inputs.
+    Drawn from the fusion's declared options (`fusionlib.options`: each option's ``examples``), so a
+    registered fusion of your own is covered with nothing else to write; ``shared=True`` is drawn only
+    for equal dims, and combinations the fusion refuses are drawn again. ``hyperparameters`` replaces
+    the draw by registry name: ``{name: (draw, input_dims) -> dict}``. A fusion without declared
+    options gets ``{}``, its defaults. ``ValueError`` if the fusion cannot take ``len(input_dims)`` inputs.
     """
     cls = get_fusion_class(name)
     dims = tuple(int(d) for d in input_dims)
@@ -185,12 +109,13 @@ def fusion_hyperparameters(
         raise ValueError(
             f"fusion_hyperparameters: {name!r} fuses at most {limit} inputs, got input_dims={list(dims)}"
         )
-    canonical = registered_name(cls)
-    table = {**HYPERPARAMETERS, **(hyperparameters or {})}
-    draws = table.get(canonical) or table.get(name)
-    if draws is None:
+    table = hyperparameters or {}
+    draws = table.get(registered_name(cls)) or table.get(name)
+    if draws is not None:
+        return _drawn_hyperparameters(draws, dims)
+    if not getattr(cls, "options", None):
         return st.just({})
-    return _drawn_hyperparameters(draws, dims)
+    return _drawn_hyperparameters(lambda draw, d: _declared_hyperparameters(draw, cls, d), dims)
 
 
 @st.composite
@@ -218,8 +143,7 @@ def fusion_configs(
         input_dims: fix the input sizes (a model's): only the fusions that take that many inputs are
             drawn, with hyperparameters valid for those sizes (see `fusion_hyperparameters`).
         output_dim: fix the output size.
-        hyperparameters: draws to add or override by registry name (a user's fusion); a name with no
-            draw keeps its defaults.
+        hyperparameters: draws to use instead of the declared options' by registry name.
     """
     fixed = None if input_dims is None else tuple(int(d) for d in input_dims)
     pool = sorted(names) if names is not None else list_fusions()
@@ -252,7 +176,10 @@ def _fusion_configs(
     else:
         dims = fixed
     hp = draw(fusion_hyperparameters(name, dims, hyperparameters=hyperparameters))
-    out = output_dim if output_dim is not None else draw(st.integers(1, max_dim))
+    required = getattr(get_fusion_class(name), "required_output_dim", lambda _: None)(dims)
+    if required is not None and output_dim is not None and required != output_dim:
+        assume(False)  # this fusion's output size is fixed by its inputs, and it is not output_dim
+    out = required or (output_dim if output_dim is not None else draw(st.integers(1, max_dim)))
     return {"name": name, "input_dims": list(dims), "output_dim": out, **hp}
 
 

@@ -176,7 +176,7 @@ def test_defaults_are_the_references() -> None:
     [
         ({"type": "mlb"}, {"name": "mlb", "mm_dim": 1200, "activ_output": "relu", "activ_input": "relu"}),
         ({"type": "mfb"}, {"mm_dim": 1200, "factor": 2, "activ_output": "relu", "dropout_pre_norm": 0.0}),
-        ({"type": "mfh"}, {"order": 2, "activ_output": "relu", "dropout_pre_lin": 0.0}),
+        ({"type": "mfh"}, {"order": 2, "activ_output": "relu", "dropout_pre_norm": 0.0}),
         ({"type": "mcb"}, {"mm_dim": 16000, "activ_output": "relu", "normalize": False}),
         ({"type": "block"}, {"mm_dim": 1600, "chunks": 20, "rank": 15, "normalize": True}),
         ({"type": "tucker", "input_dims": [4, 4], "shared": True}, {"mm_dim": 1600, "shared": False}),

@@ -9,7 +9,7 @@ from torch import nn
 
 import fusionlib as fl
 from fusionlib import interop
-from fusionlib._layers import ACTIVATIONS
+from fusionlib.layers import ACTIVATIONS
 
 from .reference_fusions import reference_forward, reference_state
 

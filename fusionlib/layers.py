@@ -1,4 +1,7 @@
-"""Building blocks that several fusions own: input projections, chunked merges, dropout, activations."""
+"""Building blocks of the fusions: input projections, chunked merges, dropouts and activations.
+
+Public: a fusion of your own may build on them, and `fusionlib.interop` reads `ACTIVATIONS`.
+"""
 
 from __future__ import annotations
 
@@ -8,9 +11,9 @@ from typing import Any
 
 import torch
 from torch import Tensor, nn
-from torch.nn import functional as torch_F
+from torch.nn import functional as F
 
-from . import functional as F
+from .functional import grouped_bilinear, grouped_linear, size_groups, split_last
 
 __all__ = [
     "ACTIVATIONS",
@@ -20,33 +23,34 @@ __all__ = [
     "InputProjections",
     "activation",
     "dropout",
+    "hidden_layers",
 ]
 
 # Every elementwise activation of torch.nn.functional, by its name there: block.bootstrap.pytorch, MMF and
 # ConfigILM call ``getattr(F, name)(x)``, so a checkpoint names one of these and runs it with its defaults
 # (``rrelu`` included: the functional form is deterministic). An explicit table, not a getattr.
 ACTIVATIONS: dict[str, Callable[[Tensor], Tensor]] = {
-    "celu": torch_F.celu,
-    "elu": torch_F.elu,
-    "gelu": torch_F.gelu,
-    "hardshrink": torch_F.hardshrink,
-    "hardsigmoid": torch_F.hardsigmoid,
-    "hardswish": torch_F.hardswish,
-    "hardtanh": torch_F.hardtanh,
-    "leaky_relu": torch_F.leaky_relu,
-    "logsigmoid": torch_F.logsigmoid,
-    "mish": torch_F.mish,
-    "relu": torch_F.relu,
-    "relu6": torch_F.relu6,
-    "rrelu": torch_F.rrelu,
-    "selu": torch_F.selu,
+    "celu": F.celu,
+    "elu": F.elu,
+    "gelu": F.gelu,
+    "hardshrink": F.hardshrink,
+    "hardsigmoid": F.hardsigmoid,
+    "hardswish": F.hardswish,
+    "hardtanh": F.hardtanh,
+    "leaky_relu": F.leaky_relu,
+    "logsigmoid": F.logsigmoid,
+    "mish": F.mish,
+    "relu": F.relu,
+    "relu6": F.relu6,
+    "rrelu": F.rrelu,
+    "selu": F.selu,
     "sigmoid": torch.sigmoid,
-    "silu": torch_F.silu,
-    "softplus": torch_F.softplus,
-    "softshrink": torch_F.softshrink,
-    "softsign": torch_F.softsign,
+    "silu": F.silu,
+    "softplus": F.softplus,
+    "softshrink": F.softshrink,
+    "softsign": F.softsign,
     "tanh": torch.tanh,
-    "tanhshrink": torch_F.tanhshrink,
+    "tanhshrink": F.tanhshrink,
 }
 
 
@@ -65,20 +69,28 @@ class Activation(nn.Module):
         return self.name
 
 
-def activation(name: str | None) -> nn.Module:
-    """The activation module for a validated name; ``None`` gives the identity."""
-    return nn.Identity() if name is None else Activation(name)
+def activation(name: str | None) -> Activation | None:
+    """The activation module for a validated name; ``None`` (no module, nothing runs) for ``None``."""
+    return None if name is None else Activation(name)
 
 
-def dropout(p: float) -> nn.Module:
-    """Dropout with probability ``p``; the identity when ``p == 0`` so no kernel runs."""
-    return nn.Dropout(p) if p > 0 else nn.Identity()
+def dropout(p: float) -> nn.Dropout | None:
+    """``nn.Dropout(p)``; ``None`` when ``p == 0``, so that no module call and no kernel run."""
+    return nn.Dropout(p) if p > 0 else None
 
 
-def apply_layer(layer: nn.Module, x: Tensor) -> Tensor:
-    """``layer(x)``, skipped when the layer is an identity: at small batch a module call costs as much as
-    a small kernel, and the dropouts and activations are identities by default."""
-    return x if type(layer) is nn.Identity else layer(x)
+def hidden_layers(
+    hidden: Tensor, linears: Sequence[nn.Module], activation: nn.Module | None, dropout: nn.Module | None
+) -> Tensor:
+    """The rest of an MLP after its first layer: ``activation -> dropout -> linear`` for each of
+    ``linears`` (an absent activation or dropout is skipped)."""
+    for linear in linears:
+        if activation is not None:
+            hidden = activation(hidden)
+        if dropout is not None:
+            hidden = dropout(hidden)
+        hidden = linear(hidden)
+    return hidden
 
 
 def _uniform_(tensor: Tensor, fan_in: int) -> None:
@@ -90,10 +102,12 @@ def _uniform_(tensor: Tensor, fan_in: int) -> None:
 class InputProjections(nn.Module):
     """One ``nn.Linear`` per input to a common width, or a single one applied to every input."""
 
-    def __init__(self, input_dims: Sequence[int], out_features: int, *, shared: bool, **factory: Any) -> None:
+    def __init__(
+        self, input_dims: Sequence[int], out_features: int, *, shared: bool, bias: bool = True, **factory: Any
+    ) -> None:
         super().__init__()
         dims = input_dims[:1] if shared else input_dims
-        self.linears = nn.ModuleList(nn.Linear(dim, out_features, **factory) for dim in dims)
+        self.linears = nn.ModuleList(nn.Linear(dim, out_features, bias=bias, **factory) for dim in dims)
         self.shared = shared
 
     def forward(self, inputs: Sequence[Tensor]) -> list[Tensor]:
@@ -113,7 +127,7 @@ class ChunkedLinear(nn.Module):
 
     def __init__(self, sizes: Sequence[int], expansion: int, **factory: Any) -> None:
         super().__init__()
-        self.groups = F.size_groups(sizes)
+        self.groups = size_groups(sizes)
         self.expansion = expansion
         self.weights = nn.ParameterList(
             torch.empty(count, size, expansion * size, **factory) for count, size in self.groups
@@ -130,21 +144,21 @@ class ChunkedLinear(nn.Module):
 
     def forward(self, x: Tensor) -> list[Tensor]:
         """``(*, sum of sizes) -> [(*, count_g, expansion * size_g) per group]``."""
-        parts = F.split_last(x, self.groups)
-        return [F.grouped_linear(p, w, b) for p, w, b in zip(parts, self.weights, self.biases)]
+        parts = split_last(x, self.groups)
+        return [grouped_linear(p, w, b) for p, w, b in zip(parts, self.weights, self.biases)]
 
 
 class ChunkedBilinear(nn.Module):
     r"""Per-chunk full bilinear cores $z_{c,j} = x_c^\top W_{c,j} y_c + b_{c,j}$, batched per chunk size.
 
     Attributes:
-        weight_{g}: ``(count_g, size_g, size_g, size_g)`` (output, first input, second input).
-        bias_{g}: ``(count_g, size_g)``. Both initialised like ``nn.Bilinear``.
+        weights[g]: ``(count_g, size_g, size_g, size_g)`` (output, first input, second input).
+        biases[g]: ``(count_g, size_g)``. Both initialised like ``nn.Bilinear``.
     """
 
     def __init__(self, sizes: Sequence[int], **factory: Any) -> None:
         super().__init__()
-        self.groups = F.size_groups(sizes)
+        self.groups = size_groups(sizes)
         self.weights = nn.ParameterList(
             torch.empty(count, size, size, size, **factory) for count, size in self.groups
         )
@@ -158,5 +172,5 @@ class ChunkedBilinear(nn.Module):
 
     def forward(self, x: Tensor, y: Tensor) -> list[Tensor]:
         """``(*, sum of sizes)`` twice -> ``[(*, count_g, size_g) per group]``."""
-        pairs = zip(F.split_last(x, self.groups), F.split_last(y, self.groups))
-        return [F.grouped_bilinear(xg, yg, w, b) for (xg, yg), w, b in zip(pairs, self.weights, self.biases)]
+        pairs = zip(split_last(x, self.groups), split_last(y, self.groups))
+        return [grouped_bilinear(xg, yg, w, b) for (xg, yg), w, b in zip(pairs, self.weights, self.biases)]

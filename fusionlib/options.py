@@ -1,0 +1,112 @@
+r"""Hyperparameters declared once, as class attributes of a fusion.
+
+A fusion lists its options in its class body; `fusionlib.Fusion` collects them, builds the constructor's
+signature from them, fills in the defaults, validates every value and stores it as an attribute::
+
+    class GatedSum(fusionlib.Fusion):
+        mm_dim: int = options.size(64, "width of the projections", examples=range(1, 9))
+        normalize: bool = options.flag(False, "power normalisation of the sum")
+
+Each constructor here returns an `Option` (typed ``Any`` so that ``mm_dim: int = options.size(...)``
+type-checks, as ``dataclasses.field`` does). ``examples`` are the small values the test suite and
+`fusionlib.testing.fusion_hyperparameters` draw from; ``renamed_from`` lists former names, still accepted
+with a ``DeprecationWarning``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from . import _validation as check
+from .layers import ACTIVATIONS
+
+__all__ = ["Option", "activation", "choice", "flag", "probability", "size", "sizes", "value"]
+
+Check = Callable[[str, str, Any], Any]
+"""``(owner, name, value) -> normalised value``, raising ``TypeError``/``ValueError`` naming all three."""
+
+
+@dataclass
+class Option:
+    """One keyword-only hyperparameter: its default, its check, its documentation and test values.
+
+    Attributes:
+        default: the value when the argument is not given.
+        doc: one line for the options table of the documentation.
+        check: validates and normalises a value.
+        examples: small valid values for tests and hypothesis strategies.
+        renamed_from: former names, accepted with a ``DeprecationWarning``.
+        name: the attribute name, set when the class is created.
+    """
+
+    default: Any
+    doc: str
+    check: Check
+    examples: tuple[Any, ...]
+    renamed_from: tuple[str, ...] = ()
+    name: str = field(default="", init=False)
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    def validate(self, owner: str, value: Any) -> Any:
+        """The checked, normalised ``value`` (the default is checked as any other value)."""
+        return self.check(owner, self.name, value)
+
+
+def size(
+    default: int, doc: str, *, examples: Iterable[int] = range(1, 9), renamed_from: Sequence[str] = ()
+) -> Any:
+    """A positive integer (``mm_dim``, ``rank``, ``chunks``...)."""
+    return Option(default, doc, check.check_positive_int, tuple(examples), tuple(renamed_from))
+
+
+def sizes(
+    default: Sequence[int],
+    doc: str,
+    *,
+    examples: Iterable[Sequence[int]] = ((), (4,), (6, 3)),
+    renamed_from: Sequence[str] = (),
+) -> Any:
+    """A sequence of positive integers, stored as a tuple (hidden widths)."""
+    return Option(
+        tuple(default), doc, check.check_dims, tuple(tuple(e) for e in examples), tuple(renamed_from)
+    )
+
+
+def flag(default: bool, doc: str, *, renamed_from: Sequence[str] = ()) -> Any:
+    """A bool (``numpy.bool_`` accepted)."""
+    return Option(default, doc, check.check_bool, (False, True), tuple(renamed_from))
+
+
+def probability(default: float, doc: str, *, renamed_from: Sequence[str] = ()) -> Any:
+    """A float in [0, 1): a dropout probability."""
+    return Option(default, doc, check.check_probability, (0.0, 0.1), tuple(renamed_from))
+
+
+def activation(default: str | None, doc: str, *, renamed_from: Sequence[str] = ()) -> Any:
+    """``None`` or the name of an elementwise activation of ``torch.nn.functional`` (`fusionlib.layers`)."""
+
+    def check_name(owner: str, name: str, value: Any) -> str | None:
+        return check.check_activation(owner, name, value, tuple(ACTIVATIONS))
+
+    return Option(default, doc, check_name, (None, "relu", "tanh"), tuple(renamed_from))
+
+
+def choice(default: str, choices: Sequence[str], doc: str, *, renamed_from: Sequence[str] = ()) -> Any:
+    """One of a fixed set of strings."""
+    allowed = tuple(choices)
+
+    def check_choice(owner: str, name: str, value: Any) -> str:
+        return check.check_choice(owner, name, value, allowed)
+
+    return Option(default, doc, check_choice, allowed, tuple(renamed_from))
+
+
+def value(
+    default: Any, doc: str, *, check: Check, examples: Iterable[Any], renamed_from: Sequence[str] = ()
+) -> Any:
+    """Any other kind of value, with its own ``check(owner, name, value)``."""
+    return Option(default, doc, check, tuple(examples), tuple(renamed_from))
