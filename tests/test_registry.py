@@ -13,7 +13,8 @@ from fusionlib.testing import assert_fusion_contract
 
 from .configs import SMALL
 
-BUILT_IN = [
+# The fusions of the first release; later ones come with their modules, found by discovery.
+FIRST_RELEASE = {
     "bilinear",
     "block",
     "block_tucker",
@@ -25,12 +26,23 @@ BUILT_IN = [
     "mlb",
     "mutan",
     "tucker",
-]
+}
 
 
-def test_list_fusions_is_sorted_and_complete():
-    assert fl.list_fusions() == BUILT_IN
+def test_list_fusions_is_sorted_and_holds_every_module_of_the_fusions_package():
+    import inspect
+    import pkgutil
+
+    names = fl.list_fusions()
+    assert names == sorted(names)
+    assert set(names) >= FIRST_RELEASE
     assert "concat_mlp" in fl.list_fusions(include_aliases=True)
+    for module in pkgutil.iter_modules(fl.fusions.__path__):
+        imported = __import__(f"fusionlib.fusions.{module.name}", fromlist=["_"])
+        public = [c for _, c in inspect.getmembers(imported, inspect.isclass) if issubclass(c, fl.Fusion)]
+        for cls in public:
+            if cls.__module__ == imported.__name__ and not cls.__name__.startswith("_"):
+                assert fl.get_fusion_class(fl.registered_name(cls)) is cls
 
 
 @pytest.mark.parametrize(
@@ -66,7 +78,7 @@ def test_create_passes_classes_and_instances_through():
         fl.create(fusion, (3, 4))
 
 
-@pytest.mark.parametrize("name", BUILT_IN)
+@pytest.mark.parametrize("name", sorted(SMALL))
 def test_config_is_json_and_rebuilds_the_fusion(name):
     fusion = fl.create(name, **SMALL[name])
     config = json.loads(json.dumps(fusion.config()))
