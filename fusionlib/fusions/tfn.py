@@ -1,0 +1,133 @@
+r"""TFN: the Tensor Fusion Network's outer product of the inputs, each extended by a 1 (Zadeh et al., 2017).
+
+Axis legend: ``*`` broadcast leading dims, ``z`` the ``prod(d_i + 1)`` fused features (the first input's
+index the slowest), ``h`` hidden features.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from .. import layers, options
+from .._base import Fusion
+from .._registry import register
+from ..analytics import linear_flops, linear_parameters
+from ..plain import apply_activation, copy_linears
+
+__all__ = ["TFN", "tensor_fusion"]
+
+
+def tensor_fusion(inputs: Sequence[Tensor]) -> Tensor:
+    r"""$z = \mathrm{vec}([1; x_1] \otimes [1; x_2] \otimes \dots \otimes [1; x_n])$, broadcasting the
+    leading dims; the 1 comes first and the first input's index is the slowest, as in the authors' code.
+
+    It holds every input, every product of two, ..., and the product of all: each interaction once.
+
+    Shape: ``inputs[i] (*_i, d_i)`` -> ``(*, prod(d_i + 1))``.
+    """
+    fused: Tensor | None = None
+    for x in inputs:
+        extended = torch.cat([x.new_ones((*x.shape[:-1], 1)), x], dim=-1)  # (*_i, d_i + 1)
+        # "... a, ... b -> ... (a b)": the running product's index stays the slower one.
+        fused = extended if fused is None else (fused.unsqueeze(-1) * extended.unsqueeze(-2)).flatten(-2)
+    if fused is None:
+        raise ValueError("tensor_fusion: no inputs")
+    return fused
+
+
+@register("tfn")
+class TFN(Fusion):
+    r"""TFN fusion: an MLP on the outer product of the inputs, each extended by a constant 1.
+
+    $$z = \mathrm{vec}\big([1; x_1] \otimes \dots \otimes [1; x_n]\big) \in \mathbb{R}^{\prod_i (d_i + 1)},
+    \qquad y = \mathrm{MLP}(z)$$
+
+    $z$ holds each input, every pairwise product and every higher-order one, so the MLP sees all the
+    interactions; it has no parameters, but its size is the product of the inputs' (``(4, 16, 64)``
+    gives 5,525 features), and so is the first layer's. A TFN that cannot fit in memory is refused at
+    construction, with its size. From "Tensor Fusion Network for Multimodal Sentiment Analysis" (EMNLP
+    2017). The layers and options are `ConcatMLP`'s: ``prod(d_i + 1) -> dimensions[0] -> ... ->
+    output_dim``, the activation and dropout after every hidden layer.
+
+    Shape:
+        inputs ``(*, input_dims[i])`` with broadcastable leading dims; output ``(*, output_dim)``.
+
+    Attributes:
+        linears: the ``nn.Linear`` layers; ``linears[0]`` has ``prod(d_i + 1)`` input features, ordered as
+            `tensor_fusion` orders $z$.
+
+    Examples:
+        >>> import torch, fusionlib as fl
+        >>> fusion = fl.create("tfn", input_dims=(4, 16, 64), output_dim=1, dimensions=[32, 32])
+        >>> fl.count_parameters(fusion)
+        177921
+        >>> fusion(torch.randn(8, 4), torch.randn(8, 16), torch.randn(8, 64)).shape
+        torch.Size([8, 1])
+    """
+
+    dimensions: tuple[int, ...] = options.sizes(
+        (128, 128), "hidden widths after the outer product; () for a single linear layer"
+    )
+    activation: str | None = options.activation("relu", "activation after each hidden layer")
+    dropout: float = options.probability(0.0, "dropout after each hidden activation")
+
+    small_config = {"input_dims": (3, 4), "output_dim": 5, "dimensions": (6,), "dropout": 0.1}
+    benchmark_settings = {
+        "beef": {"dimensions": (128, 128)},
+        "vqa": "the outer product of 2401 x 2049 features makes a first layer of 630 million weights",
+    }
+
+    def build(self, *, device: torch.device | str | None, dtype: torch.dtype | None) -> None:
+        widths = (math.prod(d + 1 for d in self.input_dims), *self.dimensions, self.output_dim)
+        self.linears = nn.ModuleList(
+            nn.Linear(i, o, device=device, dtype=dtype) for i, o in itertools.pairwise(widths)
+        )
+        self.hidden_activation = layers.activation(self.activation)
+        self.hidden_dropout = layers.dropout(self.dropout)
+
+    def merge(self, projected: list[Tensor]) -> Tensor:
+        first, *rest = self.linears
+        return layers.hidden_layers(
+            first(tensor_fusion(projected)), rest, self.hidden_activation, self.hidden_dropout
+        )
+
+    def plain_formulation(self) -> nn.Module:
+        return PlainTFN(self)
+
+    @classmethod
+    def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:
+        dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+        widths = (math.prod(d + 1 for d in dims), *hp["dimensions"], out)
+        return sum(linear_parameters(i, o) for i, o in itertools.pairwise(widths))
+
+    @classmethod
+    def flops(cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any) -> int:
+        dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+        widths = (math.prod(d + 1 for d in dims), *hp["dimensions"], out)
+        return sum(linear_flops(i, o, batch) for i, o in itertools.pairwise(widths))
+
+
+class PlainTFN(nn.Module):
+    """The authors' code: concatenate a column of ones, batched outer products (``bmm``), ``nn.Linear``."""
+
+    def __init__(self, fusion: TFN) -> None:
+        super().__init__()
+        self.linears = copy_linears(fusion.linears)
+        self.activation = fusion.activation
+
+    def forward(self, *inputs: Tensor) -> Tensor:
+        batch = inputs[0].shape[0]
+        ones = torch.ones(batch, 1, dtype=inputs[0].dtype, device=inputs[0].device)
+        z = torch.cat((ones, inputs[0]), dim=1)
+        for x in inputs[1:]:
+            extended = torch.cat((ones, x), dim=1)
+            z = torch.bmm(z.unsqueeze(2), extended.unsqueeze(1)).view(batch, -1)
+        for index, linear in enumerate(self.linears):
+            z = linear(z if index == 0 else apply_activation(self.activation, z))
+        return z
