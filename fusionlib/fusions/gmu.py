@@ -1,0 +1,141 @@
+r"""GMU: the Gated Multimodal Unit, tanh projections mixed by gates computed from them (Arevalo et al., 2017).
+
+Axis legend: ``*`` broadcast leading dims, ``n`` inputs, ``o`` output units (``output_dim``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from .. import options
+from .._base import Fusion
+from .._registry import register
+from ..analytics import linear_flops, linear_parameters
+from ..layers import InputProjections
+from ..plain import apply_activation, copy_linear, copy_linears
+
+__all__ = ["GMU", "gate_weights"]
+
+
+def gate_weights(hidden: Sequence[Tensor], gate: nn.Linear) -> Tensor:
+    r"""The weight of each input in each output unit, summing to 1 over the inputs.
+
+    Two inputs: $z = \sigma(W_z [h_1; h_2])$ and the weights are $(z, 1 - z)$, the authors' GatedBimodal.
+    More: $\mathrm{softmax}_i$ of the ``n`` logit vectors $W_z [h_1; \dots; h_n]$. ``gate`` maps the
+    ``n * o`` concatenated features to ``o`` logits (two inputs) or ``n * o``; it is applied to each
+    input with its slice of the weight, so inputs with different leading dims are not expanded.
+
+    Shape: ``hidden[i] (*_i, o)`` -> ``(*, n, o)``.
+    """
+    count, width = len(hidden), hidden[0].shape[-1]
+    slices = torch.split(gate.weight, width, dim=1)
+    logits = sum(
+        (torch.nn.functional.linear(h, w) for h, w in zip(hidden[1:], slices[1:])),
+        torch.nn.functional.linear(hidden[0], slices[0], gate.bias),
+    )
+    if count == 2:
+        z = torch.sigmoid(logits)
+        return torch.stack([z, 1 - z], dim=-2)
+    return torch.softmax(logits.unflatten(-1, (count, width)), dim=-2)
+
+
+@register("gmu")
+class GMU(Fusion):
+    r"""GMU fusion: $h_i = \tanh(W_i x_i)$ mixed by learnt gates, $y = \sum_i g_i \odot h_i$.
+
+    $$h_i = \sigma(W_i x_i),\qquad z = \mathrm{sigmoid}\big(W_z [h_1; h_2]\big),\qquad
+    y = z \odot h_1 + (1 - z) \odot h_2$$
+
+    For two inputs this is the authors' GatedBimodal exactly (no biases, the gate computed from the
+    projections); for more, the gates are a softmax over the inputs of ``n`` logit vectors
+    $W_z [h_1; \dots; h_n]$. `gates` returns them: which input drove each output unit. From "Gated
+    Multimodal Units for Information Fusion" (ICLR 2017 workshop).
+
+    Shape:
+        inputs ``(*, input_dims[i])`` with broadcastable leading dims; output ``(*, output_dim)``.
+
+    Attributes:
+        projections.linears[i]: ``nn.Linear(input_dims[i], output_dim)``.
+        gate: ``nn.Linear(n * output_dim, output_dim)`` for two inputs, ``(n * output_dim, n * output_dim)``
+            for more.
+
+    Examples:
+        >>> import torch, fusionlib as fl
+        >>> fusion = fl.create("gmu", input_dims=(4096, 300), output_dim=512)
+        >>> fl.count_parameters(fusion)
+        2775040
+        >>> image, text = torch.randn(8, 4096), torch.randn(8, 300)
+        >>> fusion(image, text).shape, fusion.gates(image, text).shape
+        (torch.Size([8, 512]), torch.Size([8, 2, 512]))
+    """
+
+    activ_input: str | None = options.activation("tanh", "activation on each projection (the authors' tanh)")
+    bias: bool = options.flag(False, "biases in the projections and the gate (the authors have none)")
+    dropout_input: float = options.probability(0.0, "dropout on each activated projection")
+    dropout_output: float = options.probability(0.0, "dropout on the output")
+
+    small_config = {"input_dims": (6, 9), "output_dim": 5, "dropout_input": 0.1}
+    benchmark_settings = {"beef": {}, "vqa": {}}
+
+    projections: InputProjections
+
+    def projection_width(self) -> int:
+        return self.output_dim
+
+    def build(self, *, device: torch.device | str | None, dtype: torch.dtype | None) -> None:
+        count = len(self.input_dims)
+        logits = self.output_dim if count == 2 else count * self.output_dim
+        self.gate = nn.Linear(count * self.output_dim, logits, bias=self.bias, device=device, dtype=dtype)
+
+    def merge(self, projected: list[Tensor]) -> Tensor:
+        weights = gate_weights(projected, self.gate)  # (*, n, o)
+        mixed = [weights.select(-2, index) * h for index, h in enumerate(projected)]
+        return sum(mixed[1:], mixed[0])
+
+    def gates(self, *inputs: Tensor | Sequence[Tensor]) -> Tensor:
+        """The gate of each input in each output unit, ``(*, n, output_dim)``, summing to 1 over the inputs
+        (eval mode gives the weights without dropout on the projections)."""
+        if len(inputs) == 1 and isinstance(inputs[0], (list, tuple)):
+            inputs = tuple(inputs[0])
+        self.check_inputs(inputs)
+        return gate_weights(self.input_stage(inputs), self.gate)  # type: ignore[arg-type]
+
+    def plain_formulation(self) -> nn.Module:
+        return PlainGMU(self)
+
+    @classmethod
+    def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:
+        dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+        bias = hp["bias"]
+        logits = out if len(dims) == 2 else len(dims) * out
+        projections = sum(linear_parameters(d, out, bias=bias) for d in dims)
+        return projections + linear_parameters(len(dims) * out, logits, bias=bias)
+
+    @classmethod
+    def flops(cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any) -> int:
+        dims, out, _ = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+        logits = out if len(dims) == 2 else len(dims) * out
+        return sum(linear_flops(d, out, batch) for d in dims) + linear_flops(len(dims) * out, logits, batch)
+
+
+class PlainGMU(nn.Module):
+    """The authors' GatedBimodal in PyTorch: ``nn.Linear`` projections, tanh, ``torch.cat``, the gate."""
+
+    def __init__(self, fusion: GMU) -> None:
+        super().__init__()
+        self.projections = copy_linears(fusion.projections.linears)
+        self.gate = copy_linear(fusion.gate.weight, fusion.gate.bias)
+        self.activ_input = fusion.activ_input
+
+    def forward(self, *inputs: Tensor) -> Tensor:
+        hidden = [apply_activation(self.activ_input, p(x)) for p, x in zip(self.projections, inputs)]
+        logits = self.gate(torch.cat(hidden, dim=1))
+        if len(hidden) == 2:
+            z = torch.sigmoid(logits)
+            return z * hidden[0] + (1 - z) * hidden[1]
+        weights = torch.softmax(logits.view(logits.shape[0], len(hidden), -1), dim=1)
+        return (weights * torch.stack(hidden, dim=1)).sum(1)
