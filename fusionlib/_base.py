@@ -62,7 +62,8 @@ class Fusion(nn.Module):
       ``dropout_pre_lin``, ``activ_output``, ``dropout_output``) are applied by the skeleton where they
       belong; ``normalization(fused)`` may be overridden where the merge normalises itself.
 
-    A fusion that does not fit the skeleton overrides `fusion_forward` instead of `merge`.
+    A fusion that does not fit the skeleton overrides `fusion_forward` instead of `merge` (and builds its
+    parameters in ``build`` all the same; the skeleton's stages are not built for it).
 
     Attributes:
         input_dims: the last dimension of each input, a tuple of ints.
@@ -128,9 +129,9 @@ class Fusion(nn.Module):
         self._hyperparameters: dict[str, Any] = dict(checked)
         for name, value in checked.items():
             setattr(self, name, value)
-        if cls.fusion_forward is Fusion.fusion_forward:
+        if cls.fusion_forward is Fusion.fusion_forward:  # the skeleton's stages, for the skeleton's forward
             self._build_stages(device, dtype)
-            self.build(device=device, dtype=dtype)
+        self.build(device=device, dtype=dtype)
 
     def _build_stages(self, device: torch.device | str | None, dtype: torch.dtype | None) -> None:
         # In this order (projections, output layer, then the merge's own parameters), a seed gives the
