@@ -169,7 +169,8 @@ def test_configs_for_fixed_unequal_dims_build_and_never_share(config):
 def test_fusion_hyperparameters_are_valid_for_the_given_dims(data):
     name = data.draw(st.sampled_from(fl.list_fusions()))
     hp = data.draw(fusion_hyperparameters(name, (5, 5)))
-    fusion = fl.create(name, (5, 5), 2, **hp)
+    output_dim = fl.get_fusion_class(name).required_output_dim((5, 5)) or 2  # FiLM's is its features'
+    fusion = fl.create(name, (5, 5), output_dim, **hp)
     assert fusion.hyperparameters() == {k: tuple(v) if isinstance(v, list) else v for k, v in hp.items()}
 
 
