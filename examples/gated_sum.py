@@ -29,12 +29,6 @@ class GatedSum(fl.Fusion):
     projections: InputProjections
     linear_out: nn.Linear
 
-    def projection_width(self) -> int:
-        return self.mm_dim
-
-    def merged_width(self) -> int:
-        return self.mm_dim
-
     def build(self, *, device: torch.device | str | None, dtype: torch.dtype | None) -> None:
         self.gate_logits = nn.Parameter(torch.empty(len(self.input_dims), device=device, dtype=dtype))
         self.reset_gates()

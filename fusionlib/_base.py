@@ -54,9 +54,10 @@ class Fusion(nn.Module):
 
     - declares its hyperparameters as class attributes made by `fusionlib.options` (the constructor's
       keyword-only arguments, validated and stored as attributes of the same name);
-    - ``projection_width()``: the width each input is projected to (``None``, the default: no
-      projection); ``merged_width()``: the width of the merge's output, which an output layer
-      ``linear_out`` maps to ``output_dim`` (``None``: the merge's output is the fusion's);
+    - ``projection_width()``: the width each input is projected to; ``merged_width()``: the width of the
+      merge's output, which an output layer ``linear_out`` maps to ``output_dim``. Both default to the
+      option ``mm_dim`` where the fusion declares one; ``None`` (the default without it): no
+      projection, no output layer;
     - ``build(device=, dtype=)``: the merge's own parameters; ``merge(projected)``: its math;
     - the slot options of `SLOTS` it declares (``activ_input``, ``dropout_input``, ``normalize``,
       ``dropout_pre_lin``, ``activ_output``, ``dropout_output``) are applied by the skeleton where they
@@ -158,13 +159,16 @@ class Fusion(nn.Module):
 
     # ------------------------------------------------------------------------------------- skeleton
     def projection_width(self) -> int | None:
-        """The width each input is projected to by its own ``nn.Linear``; ``None``: no projection."""
-        return None
+        """The width each input is projected to by its own ``nn.Linear``; ``None``: no projection.
+
+        By default the option ``mm_dim`` where the fusion declares one (the field's name for the
+        projected width), else ``None``."""
+        return self._hyperparameters.get("mm_dim")
 
     def merged_width(self) -> int | None:
         """The width of `merge`'s output, mapped to ``output_dim`` by ``linear_out``; ``None``: no output
-        layer, the merge's output is the fusion's."""
-        return None
+        layer, the merge's output is the fusion's. By default ``mm_dim``, as `projection_width`."""
+        return self._hyperparameters.get("mm_dim")
 
     def build(self, *, device: torch.device | str | None, dtype: torch.dtype | None) -> None:
         """Create the merge's own parameters (the skeleton built the projections and output layer)."""

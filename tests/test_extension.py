@@ -42,12 +42,6 @@ class ElementwiseMax(fl.Fusion):
     projections: InputProjections
     linear_out: nn.Linear
 
-    def projection_width(self) -> int:
-        return self.mm_dim
-
-    def merged_width(self) -> int:
-        return self.mm_dim
-
     def merge(self, projected: list[Tensor]) -> Tensor:
         return functools.reduce(torch.maximum, projected)
 

@@ -101,18 +101,27 @@ class Explainer(nn.Module):
 
 
 class FusionExplainer(Explainer):
-    """BEEF: ``fusion(m_t, v_t^L)`` with ``m_t`` the predicted trajectory flattened to 26 values."""
+    """BEEF: ``fusion(m_t, v_t^L)`` with ``m_t`` the predicted trajectory flattened to 26 values.
+
+    A fusion whose output size its inputs fix (FiLM's is its first input's) is followed by a linear
+    layer to the 7 causes.
+    """
 
     def __init__(self, fusion: str, layer: str, layer_dim: int, detach_trajectory: bool = False) -> None:
         super().__init__()
         self.layer, self.detach_trajectory = layer, detach_trajectory
-        self.fusion = fl.create(fusion, (2 * POINTS, layer_dim), len(CAUSES), **settings_for(fusion))
+        dims = (2 * POINTS, layer_dim)
+        fixed = fl.get_fusion_class(fusion).required_output_dim(dims)
+        width = len(CAUSES) if fixed is None else fixed
+        self.fusion = fl.create(fusion, dims, width, **settings_for(fusion))
+        self.head = None if width == len(CAUSES) else nn.Linear(width, len(CAUSES))
 
     def forward(self, outputs: dict[str, torch.Tensor]) -> torch.Tensor:
         trajectory = outputs["trajectory"]
         if self.detach_trajectory:
             trajectory = trajectory.detach()
-        return self.fusion(rearrange(trajectory, "b k xy -> b (k xy)"), outputs[self.layer])
+        fused = self.fusion(rearrange(trajectory, "b k xy -> b (k xy)"), outputs[self.layer])
+        return fused if self.head is None else self.head(fused)
 
 
 class MultiHeadExplainer(Explainer):

@@ -61,12 +61,6 @@ class _ChunkedFusion(Fusion):
             )
         return hp
 
-    def projection_width(self) -> int:
-        return self.mm_dim
-
-    def merged_width(self) -> int:
-        return self.mm_dim
-
     def _concatenate(self, groups: list[Tensor]) -> Tensor:
         """The chunks' results, each normalised first where ``pos_norm="before_cat"``."""
         if self.normalize and self.pos_norm == "before_cat":

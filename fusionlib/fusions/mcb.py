@@ -60,8 +60,8 @@ class MCB(Fusion):
 
     linear_out: nn.Linear
 
-    def merged_width(self) -> int:
-        return self.mm_dim
+    def projection_width(self) -> None:
+        return None  # the count sketches take the inputs as they are
 
     def build(self, *, device: torch.device | str | None, dtype: torch.dtype | None) -> None:
         for index, dim in enumerate(self.input_dims):

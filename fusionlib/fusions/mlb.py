@@ -37,12 +37,6 @@ class _ElementwiseFusion(Fusion):
     projections: InputProjections
     linear_out: nn.Linear
 
-    def projection_width(self) -> int:
-        return self.mm_dim
-
-    def merged_width(self) -> int:
-        return self.mm_dim
-
     def plain_formulation(self) -> nn.Module:
         return PlainElementwise(self, summed=isinstance(self, LinearSum))
 

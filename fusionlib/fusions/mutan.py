@@ -38,12 +38,6 @@ class _TuckerFusion(Fusion):
     projections: InputProjections
     linear_out: nn.Linear
 
-    def projection_width(self) -> int:
-        return self.mm_dim
-
-    def merged_width(self) -> int:
-        return self.mm_dim
-
     def plain_formulation(self) -> nn.Module:
         return PlainTucker(self)
 
