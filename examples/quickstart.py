@@ -9,21 +9,22 @@ import torch
 
 import fusionlib as fl
 
-from .fusion_settings import SETTINGS
+from .fusion_settings import SETTINGS, settings_for
 
 # The BEEF explanation module fuses a 26-d trajectory with a 256-d feature into 7 cause logits.
 INPUT_DIMS, OUTPUT_DIM = (26, 256), 7
 
 
 def print_table() -> None:
+    """Every registered fusion; one whose output size its inputs fix (FiLM: the first input's) has it."""
     print(f"{'fusion':<13}{'parameters':>12}{'MFLOP/row':>11}  n-ary  output of (12, 26) with (1, 256)")
     for name in fl.list_fusions():
         cls = fl.get_fusion_class(name)
-        fusion = fl.create(name, INPUT_DIMS, OUTPUT_DIM, **SETTINGS[name])
+        output_dim = cls.required_output_dim(INPUT_DIMS) or OUTPUT_DIM
+        settings = settings_for(name)
+        fusion = fl.create(name, INPUT_DIMS, output_dim, **settings)
         out = fusion(torch.randn(12, 26), torch.randn(1, 256))
-        flops = (
-            cls.flops(INPUT_DIMS, OUTPUT_DIM, **SETTINGS[name]) / 1e6 if issubclass(cls, fl.Fusion) else 0.0
-        )
+        flops = cls.flops(INPUT_DIMS, output_dim, **settings) / 1e6
         n_ary = "no" if getattr(cls, "max_inputs", None) == 2 else "yes"
         print(f"{name:<13}{fl.count_parameters(fusion):>12,}{flops:>11.2f}  {n_ary:<5}  {tuple(out.shape)}")
 
