@@ -68,9 +68,9 @@ def table(beef: Report, vqa: Report) -> str:
             f"{large['gflop'] * 1e3 / large['batch']:.4g}" if large else "n/a",
             _cell(rows, fusion, "beef", 1, "forward"),
             _cell(rows, fusion, "beef", 64, "forward"),
-            _cell(rows, fusion, "beef", 64, "backward"),
+            _cell(rows, fusion, "beef", 64, "forward+backward"),
             _cell(rows, fusion, "vqa", 64, "forward"),
-            _cell(rows, fusion, "vqa", 64, "backward"),
+            _cell(rows, fusion, "vqa", 64, "forward+backward"),
         ]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
@@ -84,7 +84,7 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     common = {
         "threads": [1],
-        "passes": ["forward", "backward"],
+        "passes": ["forward", "forward+backward"],
         "min_run_time": args.min_run_time,
         "progress": False,
     }

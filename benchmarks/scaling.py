@@ -58,7 +58,7 @@ def sweep(
     min_run_time: float,
     *,
     compare_naive: bool = True,
-    passes: tuple[str, ...] = ("forward", "backward"),
+    passes: tuple[str, ...] = ("forward", "forward+backward"),
 ) -> Report:
     """One run per value of hyperparameter ``name`` at the BEEF sizes, rows tagged with the value."""
     report = None

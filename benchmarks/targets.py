@@ -100,14 +100,14 @@ def main() -> None:
 
     print("1. Block and BlockTucker against the per-chunk formulation, batch <= 16 (target >= 2x)")
     sections["chunked"] = measure(
-        [case(f, p, b, s) for f in ("block", "block_tucker") for p in ("beef", "vqa") for b in small for s in ("forward", "backward")],
+        [case(f, p, b, s) for f in ("block", "block_tucker") for p in ("beef", "vqa") for b in small for s in ("forward", "forward+backward")],
         peaks, min_run_time,
     )  # fmt: skip
 
     print("2. Full cores, forward + backward, inputs requiring grad (target >= 10x Tucker, >= 5x Bilinear)")
     sections["full_core"] = measure(
-        [case("tucker", "vqa", b, "backward") for b in ((256,) if args.quick else (256, 512))]
-        + [custom("bilinear", (64, 256), 64, 256, "backward")],
+        [case("tucker", "vqa", b, "forward+backward") for b in ((256,) if args.quick else (256, 512))]
+        + [custom("bilinear", (64, 256), 64, 256, "forward+backward")],
         peaks, min(min_run_time, 0.1),
     )  # fmt: skip
 
@@ -118,13 +118,13 @@ def main() -> None:
         for p in ("beef", "vqa")
         for f in get_preset(p).settings
         for b in batches
-        for s in ("forward", "backward")
+        for s in ("forward", "forward+backward")
     ]
     sections["all"] = measure(
         [
             c
             for c in everything
-            if not (c.fusion == "tucker" and c.preset == "vqa" and c.pass_name == "backward")
+            if not (c.fusion == "tucker" and c.preset == "vqa" and c.pass_name == "forward+backward")
         ],
         peaks,
         min_run_time,

@@ -40,7 +40,7 @@ def test_each_reference_formulation_computes_the_same_function(name):
 
 def test_rows_count_what_the_closed_forms_say():
     report = run_benchmark(
-        ["block", "mlb"], preset="beef", batches=[1, 3], passes=["forward", "backward"],
+        ["block", "mlb"], preset="beef", batches=[1, 3], passes=["forward", "forward+backward"],
         compare_naive=True, min_run_time=0.01, measure_peak=False, progress=False,
     )  # fmt: skip
     assert len(report.rows) == 2 * 2 * 2
@@ -48,15 +48,15 @@ def test_rows_count_what_the_closed_forms_say():
         settings = PRESETS["beef"].hyperparameters(row["fusion"])
         cls = fl.get_fusion_class(row["fusion"])
         flops = cls.flops((26, 256), 7, batch=row["batch"], **settings) * (
-            3 if row["pass"] == "backward" else 1
+            3 if row["pass"] == "forward+backward" else 1
         )
         assert row["gflop"] == pytest.approx(flops / 1e9)
         assert row["parameters"] == fl.count_parameters(fl.create(row["fusion"], (26, 256), 7, **settings))
         assert row["median_ms"] > 0
         assert row["outputs_match"] is True
         assert row["speedup"] == pytest.approx(row["naive_median_ms"] / row["median_ms"])
-        assert row["mode"] == ("training" if row["pass"] == "backward" else "inference")
-        if row["pass"] == "backward":
+        assert row["mode"] == ("training" if row["pass"] == "forward+backward" else "inference")
+        if row["pass"] == "forward+backward":
             assert row["peak_mb"] >= row["saved_mb"] >= 0
     assert report.machine["torch"] == torch.__version__
 
@@ -72,7 +72,7 @@ def test_training_mode_forward_and_unsupported_sizes_are_reported():
 
 
 def test_case_modes():
-    case = Case("mlb", (2, 3), 4, {}, 1, "float32", "backward", "auto", 1)
+    case = Case("mlb", (2, 3), 4, {}, 1, "float32", "forward+backward", "auto", 1)
     assert case.training
     assert not Case("mlb", (2, 3), 4, {}, 1, "float32", "forward", "auto", 1).training
 

@@ -1,4 +1,4 @@
-"""``python -m fusionlib.bench``: measure fusions side by side and write the results."""
+"""``python -m fusionlib.bench`` and ``fusionlib-bench``: measure fusions side by side and write the results."""
 
 from __future__ import annotations
 
@@ -11,10 +11,33 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from .. import list_fusions
+import torch
+
+from .. import __version__, list_fusions
 from . import run_benchmark
+from .machine import gemm_peak
 from .presets import PRESETS
-from .runner import DTYPES, MODES, PASSES, build_cases
+from .runner import DTYPES, MODES, PASS_ALIASES, PASSES, build_cases
+
+DESCRIPTION = """Measure fusions side by side on this CPU: parameters, FLOPs, latency, memory, and with
+--compare-naive the ratio against each fusion's plain formulation (nn.Linear modules, a loop over
+chunks) with the same weights. Every fusion registered by fusionlib, or by a module given with
+--import, can be measured."""
+
+
+class _DefaultsHelp(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows a default where there is one to show (not None, False or an empty list)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        if action.default in (None, False, [], argparse.SUPPRESS):
+            return action.help or ""
+        return super()._get_help_string(action) or ""
+
+
+def program_name() -> str:
+    """How the program was started: ``fusionlib-bench`` for the script, ``python -m fusionlib.bench``."""
+    called = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else ""
+    return "python -m fusionlib.bench" if called in ("", "__main__.py", "-c") else called
 
 
 def parse_hyperparameter(text: str) -> tuple[str, Any]:
@@ -38,7 +61,14 @@ def parse_sweep(text: str) -> tuple[str, list[Any]]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m fusionlib.bench", description=__doc__)
+    parser = argparse.ArgumentParser(
+        prog=program_name(), description=DESCRIPTION, formatter_class=_DefaultsHelp
+    )
+    parser.add_argument(
+        "--version",
+        action="version",
+        version=f"%(prog)s {__version__} (fusionlib, torch {torch.__version__})",
+    )
     parser.add_argument(
         "fusions", nargs="*", help=f"registered names (default: all of {', '.join(list_fusions())})"
     )
@@ -62,10 +92,13 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="NAME=VALUE",
-        help="a hyperparameter for every fusion (repeatable), e.g. --set mm_dim=512",
+        help="a hyperparameter (repeatable): --set mm_dim=512 for every fusion, --set block.chunks=10 for one",
     )
     parser.add_argument(
-        "--sweep", type=parse_sweep, metavar="NAME=V1,V2", help="one run per value of a hyperparameter"
+        "--sweep",
+        type=parse_sweep,
+        metavar="NAME=V1,V2",
+        help="one run per value of a hyperparameter (block.rank=1,2,4 for one fusion's)",
     )
     parser.add_argument("--batch", type=int, nargs="+", default=[1, 16, 256], help="batch sizes")
     parser.add_argument("--threads", type=int, nargs="+", default=[1], help="thread counts")
@@ -75,19 +108,19 @@ def build_parser() -> argparse.ArgumentParser:
         dest="passes",
         nargs="+",
         default=list(PASSES),
-        choices=PASSES,
-        help="forward, or backward (forward + backward)",
+        choices=[*PASSES, *PASS_ALIASES],
+        help="forward, and forward+backward (a training step's passes; 'backward' is its former name)",
     )
     parser.add_argument(
         "--mode",
         default="auto",
         choices=MODES,
-        help="module mode (auto: inference for forward, training for backward)",
+        help="module mode (auto: inference for forward, training for forward+backward)",
     )
     parser.add_argument(
         "--compare-naive",
         action="store_true",
-        help="also time the reference formulation, check outputs, print the ratio",
+        help="also time each fusion's plain formulation, check the outputs agree, print the ratio",
     )
     parser.add_argument("--min-run-time", type=float, default=0.3, help="seconds of timing per case")
     parser.add_argument("--no-peak", action="store_true", help="skip the GEMM-peak measurement")
@@ -177,6 +210,9 @@ def run_from_args(args: argparse.Namespace) -> Any:
             common["fusions"], preset, args.batch, args.dtype, args.passes, args.threads, args.mode,
             args.input_dims, args.output_dim, {**settings, name: value},
         )  # fmt: skip
+    # The GEMM peak depends on the dtype and thread count only: measured once for all the values.
+    if common["measure_peak"]:
+        common["peaks"] = {(d, t): gemm_peak(DTYPES[d], t) for d in args.dtype for t in args.threads}
     report = None
     for value in values:
         part = run_benchmark(hyperparameters={**settings, name: value}, **common)
@@ -184,6 +220,8 @@ def run_from_args(args: argparse.Namespace) -> Any:
             row["sweep"], row["sweep_value"] = name, value
         if report is None:
             report = part
+            report.run["sweep"] = {"name": name, "values": list(values)}
+            report.run["hyperparameters"] = settings
         else:
             report.rows += part.rows
     return report

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 from typing import Any
 
@@ -41,26 +42,45 @@ def plot_report(
     return written
 
 
+def _series_label(row: dict[str, Any], varying: set[str]) -> str:
+    """The fusion, with the dtype, thread count and swept value where the report has several."""
+    parts = [row["fusion"]]
+    if "sweep_value" in row and row.get("sweep"):
+        parts.append(f"{row['sweep']}={row['sweep_value']}")
+    if "dtype" in varying:
+        parts.append(row["dtype"])
+    if "threads" in varying:
+        parts.append(f"{row['threads']}t")
+    return " ".join(parts)
+
+
+def _varying(report: Report) -> set[str]:
+    return {key for key in ("dtype", "threads") if len({row[key] for row in report.rows}) > 1}
+
+
+def _ordered_passes(report: Report) -> list[str]:
+    from .runner import PASSES
+
+    present = {row["pass"] for row in report.rows}
+    return [p for p in PASSES if p in present] + sorted(present - set(PASSES))
+
+
 def _plot_against_batch(report: Report, folder: Path, plt: Any, colors: Any) -> Path:
-    passes = sorted({row["pass"] for row in report.rows})
+    passes = _ordered_passes(report)  # forward first, then forward+backward
+    varying = _varying(report)
     figure, axes = plt.subplots(1, len(passes), figsize=(5.5 * len(passes), 4), squeeze=False)
     for axis, pass_name in zip(axes[0], passes):
-        axis.set_prop_cycle(color=colors)
-        series = dict.fromkeys((row["fusion"], row.get("sweep_value")) for row in report.rows)
-        for fusion, value in series:
-            rows = [
-                r
-                for r in report.rows
-                if (r["fusion"], r.get("sweep_value")) == (fusion, value) and r["pass"] == pass_name
-            ]
-            rows = (
-                [r for r in rows if r["dtype"] == rows[0]["dtype"] and r["threads"] == rows[0]["threads"]]
-                if rows
-                else []
-            )
-            label = fusion if value is None else f"{fusion} {rows[0]['sweep'] if rows else ''}={value}"
-            if rows:
-                axis.plot([r["batch"] for r in rows], [r["median_ms"] for r in rows], marker="o", label=label)
+        rows = [r for r in report.rows if r["pass"] == pass_name]
+        series = dict.fromkeys(_series_label(r, varying) for r in rows)
+        for color, label in zip(itertools.cycle(colors), series):
+            points = sorted((r for r in rows if _series_label(r, varying) == label), key=lambda r: r["batch"])
+            batches = [r["batch"] for r in points]
+            axis.plot(batches, [r["median_ms"] for r in points], marker="o", color=color, label=label)
+            if any(r.get("naive_median_ms") is not None for r in points):
+                naive = [
+                    (r["batch"], r["naive_median_ms"]) for r in points if r.get("naive_median_ms") is not None
+                ]
+                axis.plot(*zip(*naive), linestyle="--", marker="x", color=color, label=f"{label} (plain)")
         axis.set_xscale("log", base=2)
         axis.set_yscale("log")
         axis.set_xlabel("batch size")
@@ -76,15 +96,38 @@ def _plot_against_batch(report: Report, folder: Path, plt: Any, colors: Any) -> 
 
 def _plot_against_sweep(report: Report, folder: Path, name: str, plt: Any, colors: Any) -> Path:
     figure, (latency, size) = plt.subplots(1, 2, figsize=(11, 4))
-    latency.set_prop_cycle(color=colors)
-    size.set_prop_cycle(color=colors)
-    for fusion, pass_name, batch in dict.fromkeys((r["fusion"], r["pass"], r["batch"]) for r in report.rows):
-        rows = [r for r in report.rows if (r["fusion"], r["pass"], r["batch"]) == (fusion, pass_name, batch)]
+    varying = _varying(report)
+    keys = dict.fromkeys((r["fusion"], r["pass"], r["batch"], r["dtype"], r["threads"]) for r in report.rows)
+    for color, key in zip(itertools.cycle(colors), keys):
+        rows = [
+            r for r in report.rows if (r["fusion"], r["pass"], r["batch"], r["dtype"], r["threads"]) == key
+        ]
         values = [r["sweep_value"] for r in rows]
-        latency.plot(
-            values, [r["median_ms"] for r in rows], marker="o", label=f"{fusion} {pass_name} b={batch}"
+        fusion, pass_name, batch = key[:3]
+        extra = "".join(
+            f" {r}"
+            for r in (
+                rows[0]["dtype"] if "dtype" in varying else "",
+                f"{rows[0]['threads']}t" if "threads" in varying else "",
+            )
+            if r
         )
-        size.plot(values, [r["parameters"] for r in rows], marker="o", label=fusion)
+        label = f"{fusion} {pass_name} b={batch}{extra}"
+        latency.plot(values, [r["median_ms"] for r in rows], marker="o", color=color, label=label)
+        if any(r.get("naive_median_ms") is not None for r in rows):
+            latency.plot(
+                values,
+                [r.get("naive_median_ms") for r in rows],
+                linestyle="--",
+                marker="x",
+                color=color,
+                label=f"{label} (plain)",
+            )
+    for color, fusion in zip(itertools.cycle(colors), dict.fromkeys(r["fusion"] for r in report.rows)):
+        first = dict.fromkeys(
+            (r["sweep_value"], r["parameters"]) for r in report.rows if r["fusion"] == fusion
+        )
+        size.plot([v for v, _ in first], [p for _, p in first], marker="o", color=color, label=fusion)
     _spread_scale(latency, [r["median_ms"] for r in report.rows])
     _spread_scale(size, [r["parameters"] for r in report.rows])
     latency.set_xlabel(name)
@@ -92,6 +135,7 @@ def _plot_against_sweep(report: Report, folder: Path, name: str, plt: Any, color
     latency.legend(fontsize=7)
     size.set_xlabel(name)
     size.set_ylabel("parameters")
+    size.legend(fontsize=7)
     figure.tight_layout()
     path = folder / f"cost_vs_{name}.png"
     figure.savefig(path, dpi=120)

@@ -10,6 +10,7 @@ from typing import Any
 
 COLUMNS = (
     ("fusion", "fusion", "{}"),
+    ("sweep_value", "", "{}"),  # titled by the swept hyperparameter's name
     ("batch", "batch", "{}"),
     ("dtype", "dtype", "{}"),
     ("pass", "pass", "{}"),
@@ -37,10 +38,13 @@ class Report:
     peaks: dict[str, float]
     rows: list[dict[str, Any]] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
+    run: dict[str, Any] = field(default_factory=dict)
+    """The run's own parameters (fusions, preset, batches, ...), so that a JSON file says how it was made."""
 
     def table(self) -> str:
         columns = [column for column in COLUMNS if any(row.get(column[0]) is not None for row in self.rows)]
-        cells = [[title for _, title, _ in columns]]
+        sweep = next((row["sweep"] for row in self.rows if row.get("sweep")), "value")
+        cells = [[title if key != "sweep_value" else sweep for key, title, _ in columns]]
         for row in self.rows:
             cells.append(
                 [fmt.format(row[key]) if row.get(key) is not None else "" for key, _, fmt in columns]
@@ -62,7 +66,11 @@ class Report:
         )
 
     def to_dict(self) -> dict[str, Any]:
+        from .. import __version__
+
         return {
+            "fusionlib": __version__,
+            "run": self.run,
             "machine": self.machine,
             "gemm_peak_gflops": self.peaks,
             "results": self.rows,
@@ -85,11 +93,16 @@ class Report:
             writer = csv.DictWriter(handle, fieldnames=[*keys, *machine])
             writer.writeheader()
             for row in self.rows:
-                writer.writerow({**row, **machine})
+                cells = {k: json.dumps(v) if isinstance(v, (dict, list)) else v for k, v in row.items()}
+                writer.writerow({**cells, **machine})
 
     @classmethod
     def read_json(cls, path: Path) -> Report:
         values = json.loads(Path(path).read_text())
         return cls(
-            values["machine"], values["gemm_peak_gflops"], values["results"], values.get("skipped", [])
+            values["machine"],
+            values["gemm_peak_gflops"],
+            values["results"],
+            values.get("skipped", []),
+            values.get("run", {}),
         )

@@ -16,14 +16,17 @@ from typing import Any
 import torch
 from torch import nn
 
-from .. import create, get_fusion_class, list_fusions
+from .. import create, get_fusion_class, list_fusions, registered_name
 from ..analytics import count_parameters
 from .memory import peak_step_memory, saved_for_backward
 from .presets import get_preset
 from .reference import reference_for
 
 DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float64": torch.float64}
-PASSES = ("forward", "backward")
+FORWARD_BACKWARD = "forward+backward"
+PASSES = ("forward", FORWARD_BACKWARD)
+PASS_ALIASES = {"backward": FORWARD_BACKWARD}
+"""Former pass names, still accepted: ``backward`` always meant a forward and a backward pass."""
 MODES = ("auto", "inference", "training")
 # Outputs of the two formulations must agree to this relative error (bfloat16 rounds at 2^-8).
 TOLERANCE = {torch.float32: 1e-4, torch.float64: 1e-10, torch.bfloat16: 3e-2}
@@ -46,7 +49,7 @@ class Case:
 
     @property
     def training(self) -> bool:
-        return self.mode == "training" or (self.mode == "auto" and self.pass_name == "backward")
+        return self.mode == "training" or (self.mode == "auto" and self.pass_name == FORWARD_BACKWARD)
 
 
 def timed(fn: Callable[[], Any], threads: int, min_run_time: float) -> tuple[float, float]:
@@ -92,7 +95,7 @@ def step_function(module: nn.Module, inputs: list[torch.Tensor], case: Case) -> 
 
 def prepare(module: nn.Module, case: Case) -> tuple[Callable[[], Any], list[torch.Tensor]]:
     module.train(case.training)
-    inputs = make_inputs(case, requires_grad=case.pass_name == "backward")
+    inputs = make_inputs(case, requires_grad=case.pass_name == FORWARD_BACKWARD)
     step = step_function(module, inputs, case)
     step()  # warm-up: lazy initialisation, oneDNN primitive caches
     return step, inputs
@@ -110,7 +113,7 @@ def measure_module(module: nn.Module, case: Case, min_run_time: float) -> dict[s
     step, inputs = prepare(module, case)
     median, iqr = timed(step, case.threads, min_run_time)
     result: dict[str, Any] = {"median_ms": median * 1e3, "iqr_ms": iqr * 1e3}
-    if case.pass_name == "backward":
+    if case.pass_name == FORWARD_BACKWARD:
         result.update(memory(module, step, inputs))
     return result
 
@@ -129,7 +132,7 @@ def measure_side_by_side(
     for slot, (built, (step, inputs)) in enumerate(((module, ours), (reference, theirs))):
         median, iqr = sorted(results[slot])[rounds // 2]
         row: dict[str, Any] = {"median_ms": median * 1e3, "iqr_ms": iqr * 1e3}
-        if case.pass_name == "backward":
+        if case.pass_name == FORWARD_BACKWARD:
             row.update(memory(built, step, inputs))
         rows.append(row)
     return rows[0], rows[1]
@@ -160,14 +163,14 @@ def run_case(
         )
     except NotImplementedError:
         flops = None  # a fusion without a closed form: latency and memory only, no FLOP columns
-    if flops is not None and case.pass_name == "backward":
+    if flops is not None and case.pass_name == FORWARD_BACKWARD:
         flops *= 3
     row: dict[str, Any] = {
         "fusion": case.fusion,
         "preset": case.preset,
         "input_dims": "x".join(map(str, case.input_dims)),
         "output_dim": case.output_dim,
-        "hyperparameters": json.dumps(case.hyperparameters, sort_keys=True),
+        "hyperparameters": json.loads(json.dumps(case.hyperparameters, sort_keys=True)),  # lists, not tuples
         "batch": case.batch,
         "dtype": case.dtype,
         "pass": case.pass_name,
@@ -206,7 +209,12 @@ def build_cases(
     output_dim: int | None = None,
     hyperparameters: dict[str, Any] | None = None,
 ) -> tuple[list[Case], list[str]]:
-    """Every combination of the arguments, and the fusions left out (with why)."""
+    """Every combination of the arguments, and the fusions left out (with why).
+
+    A hyperparameter ``"name.option"`` applies to the fusion ``name`` only (``"block.chunks": 10``); a
+    plain ``"option"`` to every fusion.
+    """
+    passes = [PASS_ALIASES.get(p, p) for p in passes]
     for name, values, choices in (
         ("dtype", dtypes, DTYPES),
         ("pass", passes, PASSES),
@@ -220,6 +228,7 @@ def build_cases(
             raise ValueError(f"{name} sizes must be positive integers, got {list(sizes)}")
     settings = get_preset(preset) if preset else None
     names = list(fusions) if fusions else list_fusions()
+    common, per_fusion = split_hyperparameters(hyperparameters or {}, names)
     skipped = []
     cases = []
     for name in names:
@@ -229,7 +238,8 @@ def build_cases(
             continue
         dims = tuple(input_dims) if input_dims else (settings.input_dims if settings else (26, 256))
         out = output_dim or (settings.output_dim if settings else 7)
-        hp = {**(settings.hyperparameters(name) if settings else {}), **(hyperparameters or {})}
+        own = per_fusion.get(registered_name(get_fusion_class(name)), {})
+        hp = {**(settings.hyperparameters(name) if settings else {}), **common, **own}
         try:  # every fusion's options are checked before the first case runs
             get_fusion_class(name).resolve_hyperparameters(dims, out, **hp)
         except (TypeError, ValueError) as error:
@@ -252,6 +262,28 @@ def build_cases(
                         )
                         cases.append(case)
     return cases, skipped
+
+
+def split_hyperparameters(
+    hyperparameters: dict[str, Any], names: Sequence[str]
+) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
+    """The options for every fusion, and those for one (``"block.chunks"``), by canonical registry name;
+    ``ValueError`` for a prefix that is not one of the fusions measured."""
+    measured = {registered_name(get_fusion_class(name)) for name in names}
+    common: dict[str, Any] = {}
+    per_fusion: dict[str, dict[str, Any]] = {}
+    for key, value in hyperparameters.items():
+        if "." not in key:
+            common[key] = value
+            continue
+        prefix, option = key.split(".", 1)
+        fusion = registered_name(get_fusion_class(prefix))
+        if fusion not in measured:
+            raise ValueError(
+                f"{key}: {prefix!r} is not among the fusions measured ({', '.join(sorted(measured))})"
+            )
+        per_fusion.setdefault(fusion, {})[option] = value
+    return common, per_fusion
 
 
 def iterate(cases: list[Case], progress: bool) -> Iterator[Case]:

@@ -1,0 +1,148 @@
+"""The benchmark tool as a user meets it: options per fusion, sweeps, plots, --help and its JSON."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+import torch
+
+import fusionlib as fl
+import fusionlib.bench.cli as cli
+from fusionlib.bench import Report, run_benchmark
+from fusionlib.bench.cli import main
+
+QUICK = ["--batch", "1", "--min-run-time", "0.01", "--no-progress"]
+
+
+def test_an_option_for_one_fusion_reaches_that_fusion_only():
+    report = run_benchmark(
+        ["block", "mutan"], preset="beef", batches=[1], passes=["forward"], hyperparameters={"block.chunks": 4},
+        min_run_time=0.01, measure_peak=False, progress=False,
+    )  # fmt: skip
+    by_fusion = {row["fusion"]: row["hyperparameters"] for row in report.rows}
+    assert by_fusion["block"] == {"mm_dim": 256, "chunks": 4, "rank": 5, "pos_norm": "after_cat"}
+    assert by_fusion["mutan"] == {"mm_dim": 256, "rank": 5}
+    assert by_fusion["block"]["chunks"] == 4
+
+
+def test_an_option_for_a_fusion_not_measured_is_refused(capsys):
+    assert main(["mutan", "--set", "block.chunks=4", "--no-peak", *QUICK]) == 2
+    assert "block.chunks: 'block' is not among the fusions measured (mutan)" in capsys.readouterr().err
+
+
+def test_the_sweep_table_names_the_swept_value_and_the_peak_is_measured_once(monkeypatch, capsys):
+    calls = []
+    monkeypatch.setattr(cli, "gemm_peak", lambda dtype, threads: calls.append((dtype, threads)) or 100.0)
+    import fusionlib.bench as bench
+
+    monkeypatch.setattr(bench, "gemm_peak", lambda dtype, threads: calls.append((dtype, threads)) or 100.0)
+    assert main(["mlb", "--sweep", "mm_dim=8,16,32", "--pass", "forward", *QUICK]) == 0
+    assert calls == [(torch.float32, 1)]  # three values, one measurement
+    header, _, *rows = capsys.readouterr().out.splitlines()[2:]
+    assert header.split()[:2] == ["fusion", "mm_dim"]
+    assert [row.split()[1] for row in rows] == ["8", "16", "32"]
+
+
+def test_the_json_carries_the_version_the_run_and_hyperparameters_as_objects(tmp_path):
+    path = tmp_path / "run.json"
+    assert (
+        main(["block", "--set", "block.rank=3", "--pass", "forward", "--no-peak", f"--json={path}", *QUICK])
+        == 0
+    )
+    saved = json.loads(path.read_text())
+    assert saved["fusionlib"] == fl.__version__
+    assert saved["run"]["fusions"] == ["block"]
+    assert saved["run"]["hyperparameters"] == {"block.rank": 3}
+    assert saved["run"]["passes"] == ["forward"]
+    assert saved["results"][0]["hyperparameters"] == {
+        "mm_dim": 256,
+        "chunks": 5,
+        "rank": 3,
+        "pos_norm": "after_cat",
+    }
+    assert Report.read_json(path).run == saved["run"]
+
+
+def test_backward_is_the_former_name_of_forward_and_backward():
+    report = run_benchmark(
+        ["mlb"], preset="beef", batches=[1], passes=["backward"], min_run_time=0.01, measure_peak=False,
+        progress=False,
+    )  # fmt: skip
+    assert report.rows[0]["pass"] == "forward+backward"
+    assert report.rows[0]["mode"] == "training"
+
+
+def test_help_names_the_program_as_it_was_started_and_shows_defaults():
+    module = subprocess.run(
+        [sys.executable, "-m", "fusionlib.bench", "--help"], capture_output=True, text=True, check=True
+    ).stdout
+    assert module.startswith("usage: python -m fusionlib.bench")
+    assert "``" not in module  # no raw reStructuredText
+    assert "(default: [1, 16, 256])" in module
+    assert "forward+backward" in module
+    version = subprocess.run(
+        [sys.executable, "-m", "fusionlib.bench", "--version"], capture_output=True, text=True, check=True
+    ).stdout
+    assert version.startswith(f"python -m fusionlib.bench {fl.__version__}")
+
+
+def test_the_program_name_of_the_installed_script(monkeypatch):
+    monkeypatch.setattr(sys, "argv", ["/usr/local/bin/fusionlib-bench", "--help"])
+    assert cli.build_parser().prog == "fusionlib-bench"
+
+
+def test_plots_show_every_dtype_thread_count_and_the_plain_curves(tmp_path, monkeypatch):
+    pytest.importorskip("matplotlib")
+    import matplotlib.pyplot as plt
+
+    from fusionlib.bench import plots
+
+    kept = []
+    monkeypatch.setattr(plt, "close", kept.append)
+    report = run_benchmark(
+        ["mlb"], preset="beef", batches=[1, 2], dtypes=["float32", "float64"], threads=[1, 2],
+        passes=["forward+backward", "forward"], compare_naive=True, min_run_time=0.01, measure_peak=False,
+        progress=False,
+    )  # fmt: skip
+    plots.plot_report(report, tmp_path)
+    (figure,) = kept
+    forward, both = figure.axes
+    assert (forward.get_title(), both.get_title()) == ("forward", "forward+backward")
+    labels = {line.get_label() for line in forward.get_lines()}
+    assert labels == {
+        f"mlb {dtype} {threads}t{plain}"
+        for dtype in ("float32", "float64")
+        for threads in (1, 2)
+        for plain in ("", " (plain)")
+    }
+
+
+def test_the_sweep_plot_has_a_legend_for_the_parameters(tmp_path, monkeypatch):
+    pytest.importorskip("matplotlib")
+    import matplotlib.pyplot as plt
+
+    kept = []
+    monkeypatch.setattr(plt, "close", kept.append)
+    assert (
+        main(
+            [
+                "mlb",
+                "mutan",
+                "--sweep",
+                "mm_dim=8,16",
+                "--pass",
+                "forward",
+                "--no-peak",
+                f"--plot={tmp_path}",
+                *QUICK,
+            ]
+        )
+        == 0
+    )
+    sweep_figure = kept[-1]
+    _, size = sweep_figure.axes
+    assert [text.get_text() for text in size.get_legend().get_texts()] == ["mlb", "mutan"]
+    assert [list(line.get_xdata()) for line in size.get_lines()] == [[8, 16], [8, 16]]
