@@ -181,27 +181,47 @@ class Fusion(nn.Module):
         """Between merge and output layer: power normalisation where the option ``normalize`` is on."""
         return power_normalize(fused) if self._hyperparameters.get("normalize") else fused
 
+    # The fast path of every fusion is here, in the two stages. At batch 1 a call takes tens of
+    # microseconds and each module call costs about 1.5 us, each nn.Module attribute read 0.3 us: so the
+    # slots a fusion lacks are None rather than identity modules, submodules are read from _modules (fresh,
+    # so a swapped or quantised layer is the one that runs), the projections' container is not called
+    # (its linears are, hooks and all), and an activation runs as the torch function its module names.
     def input_stage(self, inputs: Sequence[Tensor]) -> list[Tensor]:
         """``projections -> activ_input -> dropout_input``, each where the fusion has it."""
-        projected = list(inputs) if self.projections is None else self.projections(inputs)
-        if self.input_activation is not None:
-            projected = [self.input_activation(x) for x in projected]
-        if self.input_dropout is not None:
-            projected = [self.input_dropout(x) for x in projected]
+        projected = self.project(inputs)
+        dropout = self._modules.get("input_dropout")
+        return projected if dropout is None else [dropout(x) for x in projected]
+
+    def project(self, inputs: Sequence[Tensor]) -> list[Tensor]:
+        """``projections -> activ_input``, each where the fusion has it (no dropout)."""
+        modules: dict[str, Any] = self._modules
+        projections = modules.get("projections")
+        if projections is None:
+            projected = list(inputs)
+        else:
+            linears = list(projections._modules["linears"]._modules.values())
+            if len(linears) == 1:  # shared
+                projected = [linears[0](x) for x in inputs]
+            else:
+                projected = [linear(x) for linear, x in zip(linears, inputs)]
+        activation = modules.get("input_activation")
+        if activation is not None:
+            function = activation.function
+            projected = [function(x) for x in projected]
         return projected
 
     def output_stage(self, fused: Tensor) -> Tensor:
         """``normalization -> dropout_pre_lin -> linear_out -> activ_output -> dropout_output``."""
-        # The slots a fusion lacks are None, not identity modules: absent, they cost one attribute read.
+        modules: dict[str, Any] = self._modules
         fused = self.normalization(fused)
-        if self.pre_lin_dropout is not None:
-            fused = self.pre_lin_dropout(fused)
-        if self.linear_out is not None:
-            fused = self.linear_out(fused)
-        if self.output_activation is not None:
-            fused = self.output_activation(fused)
-        if self.output_dropout is not None:
-            fused = self.output_dropout(fused)
+        if (dropout := modules.get("pre_lin_dropout")) is not None:
+            fused = dropout(fused)
+        if (linear := modules.get("linear_out")) is not None:
+            fused = linear(fused)
+        if (activation := modules.get("output_activation")) is not None:
+            fused = activation.function(fused)
+        if (dropout := modules.get("output_dropout")) is not None:
+            fused = dropout(fused)
         return fused
 
     # ----------------------------------------------------------------------------------- validation
@@ -249,30 +269,27 @@ class Fusion(nn.Module):
     # -------------------------------------------------------------------------------------- forward
     def check_inputs(self, inputs: Sequence[Any]) -> None:
         """Raise ``ValueError``/``TypeError`` unless ``inputs`` match ``input_dims``."""
-        owner = type(self).__name__
-        if len(inputs) != len(self.input_dims):
+        dims = self.input_dims
+        if len(inputs) != len(dims):
             raise ValueError(
-                f"{owner}: expected {len(self.input_dims)} inputs (input_dims={list(self.input_dims)}), "
-                f"got {len(inputs)}"
+                f"{type(self).__name__}: expected {len(dims)} inputs (input_dims={list(dims)}), got {len(inputs)}"
             )
-        # This runs on every call: one pass, and broadcast_shapes only when the leading dims differ.
-        first: tuple[int, ...] | None = None
+        # This runs on every call: one cheap pass; the messages and broadcast_shapes only when it fails.
+        first = None
         same = True
-        for index, (x, dim) in enumerate(zip(inputs, self.input_dims)):
+        for x, dim in zip(inputs, dims):
             if not isinstance(x, Tensor):
-                raise TypeError(f"{owner}: input {index} must be a Tensor, got {type(x).__name__}")
+                self._raise_input_error(inputs)
             shape = x.shape
             if not shape or shape[-1] != dim:
-                raise ValueError(
-                    f"{owner}: input {index} must have last dimension {dim} (input_dims[{index}]), "
-                    f"got shape {tuple(shape)}"
-                )
+                self._raise_input_error(inputs)
             if first is None:
                 first = shape[:-1]
             elif same and shape[:-1] != first:
                 same = False
         if same:
             return
+        owner = type(self).__name__
         leading = [x.shape[:-1] for x in inputs]
         try:
             torch.broadcast_shapes(*leading)
@@ -281,6 +298,18 @@ class Fusion(nn.Module):
                 f"{owner}: the leading dims of the inputs must broadcast, got shapes "
                 f"{[tuple(x.shape) for x in inputs]}"
             ) from None
+
+    def _raise_input_error(self, inputs: Sequence[Any]) -> None:
+        """The error of the first input that is not a tensor of the right last dimension."""
+        owner = type(self).__name__
+        for index, (x, dim) in enumerate(zip(inputs, self.input_dims)):
+            if not isinstance(x, Tensor):
+                raise TypeError(f"{owner}: input {index} must be a Tensor, got {type(x).__name__}")
+            if x.dim() == 0 or x.shape[-1] != dim:
+                raise ValueError(
+                    f"{owner}: input {index} must have last dimension {dim} (input_dims[{index}]), "
+                    f"got shape {tuple(x.shape)}"
+                )
 
     def forward(self, *inputs: Tensor | Sequence[Tensor]) -> Tensor:
         """Check the inputs, then fuse them: ``(*, input_dims[i])`` for each i -> ``(*, output_dim)``.

@@ -61,6 +61,11 @@ class Activation(nn.Module):
         super().__init__()
         self.name = name
 
+    @property
+    def function(self) -> Callable[[Tensor], Tensor]:
+        """The torch function itself (the fusions' hot path calls it without the module call)."""
+        return ACTIVATIONS[self.name]
+
     def forward(self, x: Tensor) -> Tensor:
         # Looked up by name, not stored: the module then pickles as its name, whatever the function is.
         return ACTIVATIONS[self.name](x)
@@ -80,13 +85,15 @@ def dropout(p: float) -> nn.Dropout | None:
 
 
 def hidden_layers(
-    hidden: Tensor, linears: Sequence[nn.Module], activation: nn.Module | None, dropout: nn.Module | None
+    hidden: Tensor, linears: Sequence[nn.Module], activation: Activation | None, dropout: nn.Module | None
 ) -> Tensor:
     """The rest of an MLP after its first layer: ``activation -> dropout -> linear`` for each of
-    ``linears`` (an absent activation or dropout is skipped)."""
+    ``linears`` (an absent activation or dropout is skipped; the activation runs as its function, a
+    module call being as costly as the op at small batch)."""
+    function = None if activation is None else activation.function
     for linear in linears:
-        if activation is not None:
-            hidden = activation(hidden)
+        if function is not None:
+            hidden = function(hidden)
         if dropout is not None:
             hidden = dropout(hidden)
         hidden = linear(hidden)

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Sequence
-from typing import Any, cast
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -61,9 +61,9 @@ class ConcatMLP(Fusion):
         self.hidden_activation = layers.activation(self.activation)
         self.hidden_dropout = layers.dropout(self.dropout)
 
-    def _first_layer(self, inputs: Sequence[Tensor]) -> Tensor:
-        first = cast(nn.Linear, self.linears[0])
-        if all(x.shape[:-1] == inputs[0].shape[:-1] for x in inputs[1:]):
+    def _first_layer(self, first: nn.Linear, inputs: Sequence[Tensor]) -> Tensor:
+        leading = inputs[0].shape[:-1]
+        if all(x.shape[:-1] == leading for x in inputs[1:]):
             return first(torch.cat(list(inputs), dim=-1))
         # Leading dims differ: W [x_1; x_2] = W_1 x_1 + W_2 x_2, which broadcasts without expanding.
         slices = torch.split(first.weight, list(self.input_dims), dim=-1)
@@ -71,9 +71,12 @@ class ConcatMLP(Fusion):
         return sum(partial[1:], partial[0]) + first.bias
 
     def merge(self, projected: list[Tensor]) -> Tensor:
-        rest = list(itertools.islice(self.linears, 1, None))
+        # _modules, not attributes: nn.Module's attribute lookup costs as much as a small op at batch 1.
+        modules: dict[str, Any] = self._modules
+        first, *rest = modules["linears"]._modules.values()
+        hidden = self._first_layer(first, projected)
         return layers.hidden_layers(
-            self._first_layer(projected), rest, self.hidden_activation, self.hidden_dropout
+            hidden, rest, modules.get("hidden_activation"), modules.get("hidden_dropout")
         )
 
     def plain_formulation(self) -> nn.Module:

@@ -18,29 +18,51 @@ from ..analytics import linear_flops, linear_parameters
 from ..layers import InputProjections
 from ..plain import apply_activation, copy_linear, copy_linears
 
-__all__ = ["GMU", "gate_weights"]
+__all__ = ["GMU", "gate_logits", "gate_weights", "gated_mix"]
+
+
+def gate_logits(hidden: Sequence[Tensor], gate: nn.Linear) -> Tensor:
+    r"""$W_z [h_1; \dots; h_n] (+ b_z)$: ``o`` logits for two inputs, ``n * o`` for more.
+
+    Inputs of one leading shape are concatenated for one matrix multiply; with different leading shapes
+    each is multiplied by its slice of the weight and the results broadcast when summed, so that none is
+    expanded. Shape: ``hidden[i] (*_i, o)`` -> ``(*, o)`` or ``(*, n * o)``.
+    """
+    leading = hidden[0].shape[:-1]
+    if all(h.shape[:-1] == leading for h in hidden[1:]):
+        return gate(torch.cat(list(hidden), dim=-1))
+    slices = torch.split(gate.weight, hidden[0].shape[-1], dim=1)
+    partial = [torch.nn.functional.linear(h, w) for h, w in zip(hidden, slices)]
+    logits = sum(partial[1:], partial[0])
+    return logits if gate.bias is None else logits + gate.bias
 
 
 def gate_weights(hidden: Sequence[Tensor], gate: nn.Linear) -> Tensor:
     r"""The weight of each input in each output unit, summing to 1 over the inputs.
 
     Two inputs: $z = \sigma(W_z [h_1; h_2])$ and the weights are $(z, 1 - z)$, the authors' GatedBimodal.
-    More: $\mathrm{softmax}_i$ of the ``n`` logit vectors $W_z [h_1; \dots; h_n]$. ``gate`` maps the
-    ``n * o`` concatenated features to ``o`` logits (two inputs) or ``n * o``; it is applied to each
-    input with its slice of the weight, so inputs with different leading dims are not expanded.
+    More: $\mathrm{softmax}_i$ of the ``n`` logit vectors $W_z [h_1; \dots; h_n]$.
 
     Shape: ``hidden[i] (*_i, o)`` -> ``(*, n, o)``.
     """
-    count, width = len(hidden), hidden[0].shape[-1]
-    slices = torch.split(gate.weight, width, dim=1)
-    logits = sum(
-        (torch.nn.functional.linear(h, w) for h, w in zip(hidden[1:], slices[1:])),
-        torch.nn.functional.linear(hidden[0], slices[0], gate.bias),
-    )
-    if count == 2:
+    logits = gate_logits(hidden, gate)
+    if len(hidden) == 2:
         z = torch.sigmoid(logits)
         return torch.stack([z, 1 - z], dim=-2)
-    return torch.softmax(logits.unflatten(-1, (count, width)), dim=-2)
+    return torch.softmax(logits.unflatten(-1, (len(hidden), hidden[0].shape[-1])), dim=-2)
+
+
+def gated_mix(hidden: Sequence[Tensor], gate: nn.Linear) -> Tensor:
+    r"""$y = \sum_i g_i \odot h_i$ with the gates of `gate_weights`; for two inputs
+    $z \odot h_1 + (1 - z) \odot h_2$, computed as one ``lerp`` $h_2 + z \odot (h_1 - h_2)$.
+
+    Shape: ``hidden[i] (*_i, o)`` -> ``(*, o)``.
+    """
+    if len(hidden) == 2:
+        return torch.lerp(hidden[1], hidden[0], torch.sigmoid(gate_logits(hidden, gate)))
+    weights = gate_weights(hidden, gate)  # (*, n, o)
+    mixed = [weights.select(-2, index) * h for index, h in enumerate(hidden)]
+    return sum(mixed[1:], mixed[0])
 
 
 @register("gmu")
@@ -92,9 +114,7 @@ class GMU(Fusion):
         self.gate = nn.Linear(count * self.output_dim, logits, bias=self.bias, device=device, dtype=dtype)
 
     def merge(self, projected: list[Tensor]) -> Tensor:
-        weights = gate_weights(projected, self.gate)  # (*, n, o)
-        mixed = [weights.select(-2, index) * h for index, h in enumerate(projected)]
-        return sum(mixed[1:], mixed[0])
+        return gated_mix(projected, self._modules["gate"])  # type: ignore[arg-type]
 
     def gates(self, *inputs: Tensor | Sequence[Tensor]) -> Tensor:
         """The gate of each input in each output unit, ``(*, n, output_dim)``, summing to 1 over the inputs

@@ -92,7 +92,9 @@ class LMF(Fusion):
         nn.init.zeros_(self.bias)
 
     def merge(self, projected: list[Tensor]) -> Tensor:
-        return low_rank_fusion(projected, list(self.factors), self.rank_weights, self.bias)
+        # The parameters from their dicts: nn.Module's attribute lookup costs as much as an op at batch 1.
+        own, factors = self._parameters, self._modules["factors"]._parameters  # type: ignore[union-attr]
+        return low_rank_fusion(projected, list(factors.values()), own["rank_weights"], own["bias"])  # type: ignore[arg-type]
 
     def plain_formulation(self) -> nn.Module:
         return PlainLMF(self)

@@ -58,19 +58,16 @@ class _FactorizedFusion(Fusion):
 
     def input_stage(self, inputs: Sequence[Tensor]) -> list[Tensor]:
         # dropout_input is drawn in _stage, stage by stage, as the reference draws it: a seed gives its masks.
-        projected = self.projections(inputs)
-        return projected if self.input_activation is None else [self.input_activation(x) for x in projected]
+        return self.project(inputs)
 
-    def _stage(self, projected: list[Tensor], stage: int, previous: Tensor | None) -> Tensor:
-        """Stage ``stage``'s expanded product ``(*, m * k)``, times the previous one's (MFH)."""
-        width = self.mm_dim * self.factor
-        factors = (
-            [x.narrow(-1, stage * width, width) for x in projected] if self.stage_count() > 1 else projected
-        )
-        if self.input_dropout is not None:
-            factors = [self.input_dropout(x) for x in factors]
+    def _stage(self, factors: list[Tensor], previous: Tensor | None) -> Tensor:
+        """One stage's expanded product ``(*, m * k)`` of its factors, times the previous one's (MFH)."""
+        modules: dict[str, Any] = self._modules
+        if (dropout := modules.get("input_dropout")) is not None:
+            factors = [dropout(x) for x in factors]
         expanded = hadamard(factors if previous is None else [*factors, previous])
-        return expanded if self.pre_norm_dropout is None else self.pre_norm_dropout(expanded)
+        dropout = modules.get("pre_norm_dropout")
+        return expanded if dropout is None else dropout(expanded)
 
     def migrate_state_dict(self, state_dict: dict[str, Any], prefix: str) -> None:
         # fusionlib 0.1 kept one InputProjections per stage under ``stages.{p}``; the stages of an input
@@ -133,7 +130,7 @@ class MFB(_FactorizedFusion):
     small_config = {"input_dims": (6, 9), "output_dim": 5, "mm_dim": 8, "factor": 3, "dropout_pre_norm": 0.1}
 
     def merge(self, projected: list[Tensor]) -> Tensor:
-        return factor_pool(self._stage(projected, 0, None), self.factor)
+        return factor_pool(self._stage(projected, None), self.factor)
 
 
 @register("mfh")
@@ -178,13 +175,34 @@ class MFH(_FactorizedFusion):
         return self.order
 
     def merge(self, projected: list[Tensor]) -> Tensor:
+        modules = self._modules
+        dropouts = modules.get("input_dropout") is not None or modules.get("pre_norm_dropout") is not None
+        if not (dropouts and self.training):
+            return self._all_stages_at_once(projected)
+        # With dropout, stage by stage: the masks are drawn in the reference's order. Each input's
+        # projection holds every stage, stage-major: split (whose backward is one concatenation; a
+        # narrow's fills a zero tensor per stage) into the stages' factors.
+        width = self.mm_dim * self.factor
+        per_stage = zip(*(x.split(width, dim=-1) for x in projected))
         pooled = []
         previous: Tensor | None = None
-        for stage in range(self.order):
-            previous = self._stage(projected, stage, previous)
+        for factors in per_stage:
+            previous = self._stage(list(factors), previous)
             stage_pooled = factor_pool(previous, self.factor)
             pooled.append(power_normalize(stage_pooled) if self.normalize else stage_pooled)
         return pooled[0] if len(pooled) == 1 else torch.cat(pooled, dim=-1)
+
+    def _all_stages_at_once(self, projected: list[Tensor]) -> Tensor:
+        r"""Without dropout, $e_p = e_{p-1} \odot (\odot_i f_{p,i})$ needs the inputs' product once for all
+        stages, and one pooling and one normalisation of the stacked stages. (``unbind`` and ``stack``:
+        their backwards are one op each; a ``cumprod``'s is slow on CPU.)"""
+        inputs_product = hadamard(projected).unflatten(-1, (self.order, -1)).unbind(-2)  # p x (*, m * k)
+        cascade = [inputs_product[0]]
+        for stage in inputs_product[1:]:
+            cascade.append(cascade[-1] * stage)
+        stacked = cascade[0].unsqueeze(-2) if len(cascade) == 1 else torch.stack(cascade, dim=-2)
+        pooled = factor_pool(stacked, self.factor)  # (*, p, m)
+        return (power_normalize(pooled) if self.normalize else pooled).flatten(-2)
 
     def normalization(self, fused: Tensor) -> Tensor:
         return fused  # each stage was normalised in merge

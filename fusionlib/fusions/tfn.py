@@ -33,12 +33,24 @@ def tensor_fusion(inputs: Sequence[Tensor]) -> Tensor:
     """
     fused: Tensor | None = None
     for x in inputs:
-        extended = torch.cat([x.new_ones((*x.shape[:-1], 1)), x], dim=-1)  # (*_i, d_i + 1)
-        # "... a, ... b -> ... (a b)": the running product's index stays the slower one.
-        fused = extended if fused is None else (fused.unsqueeze(-1) * extended.unsqueeze(-2)).flatten(-2)
+        extended = torch.nn.functional.pad(x, (1, 0), value=1.0)  # (*_i, d_i + 1), the 1 first
+        fused = extended if fused is None else _outer(fused, extended)
     if fused is None:
         raise ValueError("tensor_fusion: no inputs")
     return fused
+
+
+def _outer(a: Tensor, b: Tensor) -> Tensor:
+    """``"... a, ... b -> ... (a b)"``, the first index the slower. Both ways below give the same values
+    (each entry is one product); a broadcast product is faster for a few rows, a batched matrix product
+    (whose backward is two more, not a reduction over the expanded tensor) for many, and is the one
+    compiled code takes, where the number of rows may be symbolic."""
+    if not torch.compiler.is_compiling() and a.shape[:-1].numel() <= _FEW_ROWS:
+        return (a.unsqueeze(-1) * b.unsqueeze(-2)).flatten(-2)
+    return torch.matmul(a.unsqueeze(-1), b.unsqueeze(-2)).flatten(-2)
+
+
+_FEW_ROWS = 32
 
 
 @register("tfn")
@@ -92,9 +104,11 @@ class TFN(Fusion):
         self.hidden_dropout = layers.dropout(self.dropout)
 
     def merge(self, projected: list[Tensor]) -> Tensor:
-        first, *rest = self.linears
+        modules: dict[str, Any] = self._modules  # as ConcatMLP: no nn.Module attribute lookups per call
+        first, *rest = modules["linears"]._modules.values()
+        hidden = first(tensor_fusion(projected))
         return layers.hidden_layers(
-            first(tensor_fusion(projected)), rest, self.hidden_activation, self.hidden_dropout
+            hidden, rest, modules.get("hidden_activation"), modules.get("hidden_dropout")
         )
 
     def plain_formulation(self) -> nn.Module:
