@@ -206,8 +206,8 @@ def test_the_generated_tables_list_every_fusion_and_option():
 # ------------------------------------------------------------------------------------ old checkpoints
 @pytest.mark.parametrize("name", sorted(torch.load(OLD_STATE_DICTS, weights_only=True)))
 def test_state_dicts_saved_by_fusionlib_0_1_load_and_compute_the_same(name):
-    # Saved by tests/data's generator with the code of commit 157feaa (Bilinear's bias_vector, MFB and
-    # MFH's per-stage projections): loaded into today's fusion, the same outputs.
+    # Saved with the code of commit 157feaa (fusionlib 0.1: Bilinear's bias_vector, the options in their
+    # old order): loaded into today's fusion, the same outputs.
     saved = torch.load(OLD_STATE_DICTS, weights_only=True)[name]
     fusion = fl.create(name, **saved["config"], dtype=torch.float64).eval()
     fusion.load_state_dict(saved["state_dict"])

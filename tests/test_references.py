@@ -206,7 +206,7 @@ def test_mfb_without_activation_is_a_sum_pooled_tensor(leading):
     factor, mm_dim = 3, 5
     fusion = fl.MFB((4, 6), 3, mm_dim=mm_dim, factor=factor, activ_input=None, dtype=torch.float64)
     inputs = inputs_for((4, 6), leading)
-    rows = [linear_rows(lin.weight, lin.bias) for lin in fusion.projections.linears]
+    rows = [linear_rows(lin.weight, lin.bias) for lin in fusion.stages[0].linears]
     expanded = rank_core(rows, 1)  # (mm_dim * factor, d0 + 1, d1 + 1), factor the fast index
     core = expanded.reshape(mm_dim, factor, *expanded.shape[1:]).sum(1)
     torch.testing.assert_close(
@@ -225,12 +225,8 @@ def test_mfh_against_a_per_sample_loop():
     expected = []
     for row in range(6):
         pooled, previous = [], 1.0
-        for stage in range(3):
-            # Stage p's rows of each input's projection: [p * mm_dim * factor, (p + 1) * mm_dim * factor).
-            rows = slice(stage * 10, (stage + 1) * 10)
-            (w0, b0), (w1, b1) = (
-                (w[rows], b[rows]) for w, b in map(numpy_params, fusion.projections.linears)
-            )
+        for stage in fusion.stages:
+            (w0, b0), (w1, b1) = (numpy_params(lin) for lin in stage.linears)
             previous = previous * relu(w0 @ x[row].numpy() + b0) * relu(w1 @ y[row].numpy() + b1)
             z = np.array([previous[2 * m] + previous[2 * m + 1] for m in range(5)])
             z = np.sign(z) * np.sqrt(np.abs(z))

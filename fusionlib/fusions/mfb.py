@@ -1,8 +1,7 @@
 r"""MFB and MFH: factorised bilinear pooling and its high-order cascade (Yu et al., 2017, 2018).
 
 Axis legend: ``*`` broadcast leading dims, ``m`` pooled features (``mm_dim``), ``k`` pooling ``factor``
-(the fast index of the expanded ``m * k`` features), ``p`` stages (MFH's ``order``, the slowest index of
-the projections: one ``nn.Linear`` per input computes every stage's ``m * k`` features at once).
+(the fast index of the expanded ``m * k`` features).
 """
 
 from __future__ import annotations
@@ -19,7 +18,7 @@ from .._registry import register
 from ..analytics import linear_flops, linear_parameters, projection_parameters
 from ..functional import factor_pool, hadamard, power_normalize
 from ..layers import InputProjections, dropout
-from ..plain import apply_activation, copy_linear, reference_power_normalize
+from ..plain import apply_activation, copy_linear, copy_linears, reference_power_normalize
 
 __all__ = ["MFB", "MFH"]
 
@@ -40,48 +39,50 @@ class _FactorizedFusion(Fusion):
 
     benchmark_settings = {"beef": {"mm_dim": 256, "factor": 5}, "vqa": {"mm_dim": 1200, "factor": 2}}
 
-    projections: InputProjections
+    stages: nn.ModuleList
     linear_out: nn.Linear
 
     def stage_count(self) -> int:
         """The number of cascaded stages: 1 for MFB."""
         return 1
 
-    def projection_width(self) -> int:
-        return self.stage_count() * self.mm_dim * self.factor
+    def projection_width(self) -> None:
+        return None  # each stage has its own projections (built in build, with the output layer)
 
-    def merged_width(self) -> int:
-        return self.stage_count() * self.mm_dim
+    def merged_width(self) -> None:
+        return None
 
     def build(self, *, device: torch.device | str | None, dtype: torch.dtype | None) -> None:
+        # One nn.Linear per input and stage, as the reference: one per input for all stages would be one
+        # matrix multiply in the forward, but its weight gradient is a pathological shape for oneDNN
+        # (a (2400 -> 4800) training step at batch 16 took 48 ms against 26 ms for two (2400 -> 2400)).
+        # Built before the output layer, in the order (and so with the weights) of fusionlib 0.1.
+        expanded = self.mm_dim * self.factor
+        self.stages = nn.ModuleList(
+            InputProjections(self.input_dims, expanded, shared=False, device=device, dtype=dtype)
+            for _ in range(self.stage_count())
+        )
+        self.linear_out = nn.Linear(
+            self.stage_count() * self.mm_dim, self.output_dim, device=device, dtype=dtype
+        )
         self.pre_norm_dropout = dropout(self.dropout_pre_norm)
 
     def input_stage(self, inputs: Sequence[Tensor]) -> list[Tensor]:
-        # dropout_input is drawn in _stage, stage by stage, as the reference draws it: a seed gives its masks.
-        return self.project(inputs)
+        return list(inputs)  # projected, activated and dropped out per stage in _stage
 
-    def _stage(self, factors: list[Tensor], previous: Tensor | None) -> Tensor:
-        """One stage's expanded product ``(*, m * k)`` of its factors, times the previous one's (MFH)."""
+    def _stage(self, stage: InputProjections, inputs: list[Tensor], previous: Tensor | None) -> Tensor:
+        """One stage's expanded product ``(*, m * k)``, times the previous stage's (MFH). The dropout on
+        the inputs is drawn stage by stage, as the reference draws it: a seed gives its masks."""
         modules: dict[str, Any] = self._modules
+        linears = stage._modules["linears"]._modules.values()  # type: ignore[union-attr]
+        factors = [linear(x) for linear, x in zip(linears, inputs)]
+        if (activation := modules.get("input_activation")) is not None:
+            factors = [activation.function(x) for x in factors]
         if (dropout := modules.get("input_dropout")) is not None:
             factors = [dropout(x) for x in factors]
         expanded = hadamard(factors if previous is None else [*factors, previous])
         dropout = modules.get("pre_norm_dropout")
         return expanded if dropout is None else dropout(expanded)
-
-    def migrate_state_dict(self, state_dict: dict[str, Any], prefix: str) -> None:
-        # fusionlib 0.1 kept one InputProjections per stage under ``stages.{p}``; the stages of an input
-        # are now the row blocks of one nn.Linear, stage-major.
-        if f"{prefix}stages.0.linears.0.weight" not in state_dict:
-            return
-        for index in range(len(self.input_dims)):
-            for kind in ("weight", "bias"):
-                parts = [
-                    state_dict.pop(f"{prefix}stages.{stage}.linears.{index}.{kind}")
-                    for stage in range(self.stage_count())
-                    if f"{prefix}stages.{stage}.linears.{index}.{kind}" in state_dict
-                ]
-                state_dict[f"{prefix}projections.linears.{index}.{kind}"] = torch.cat(parts)
 
     def plain_formulation(self) -> nn.Module:
         return PlainFactorized(self)
@@ -119,7 +120,7 @@ class MFB(_FactorizedFusion):
         inputs ``(*, input_dims[i])`` with broadcastable leading dims; output ``(*, output_dim)``.
 
     Attributes:
-        projections.linears[i]: ``nn.Linear(input_dims[i], mm_dim * factor)``.
+        stages[0].linears[i]: ``nn.Linear(input_dims[i], mm_dim * factor)``.
 
     Examples:
         >>> import torch, fusionlib as fl
@@ -130,7 +131,7 @@ class MFB(_FactorizedFusion):
     small_config = {"input_dims": (6, 9), "output_dim": 5, "mm_dim": 8, "factor": 3, "dropout_pre_norm": 0.1}
 
     def merge(self, projected: list[Tensor]) -> Tensor:
-        return factor_pool(self._stage(projected, None), self.factor)
+        return factor_pool(self._stage(self.stages[0], projected, None), self.factor)  # type: ignore[arg-type]
 
 
 @register("mfh")
@@ -142,15 +143,14 @@ class MFH(_FactorizedFusion):
     y = \sigma_o\big(W_o\,[\mathrm{norm}(\mathrm{pool}(e_1)); \dots; \mathrm{norm}(\mathrm{pool}(e_p))] + b_o\big)$$
 
     From "Beyond Bilinear: Generalized Multimodal Factorized High-order Pooling for Visual Question
-    Answering" (TNNLS 2018). ``order=2`` is block.bootstrap.pytorch's MFH. The stages' projections of
-    one input are one ``nn.Linear`` (one matrix multiply for all stages).
+    Answering" (TNNLS 2018). ``order=2`` is block.bootstrap.pytorch's MFH.
 
     Shape:
         inputs ``(*, input_dims[i])`` with broadcastable leading dims; output ``(*, output_dim)``.
 
     Attributes:
-        projections.linears[i]: ``nn.Linear(input_dims[i], order * mm_dim * factor)``, stage ``p``'s
-            features in rows ``[p * mm_dim * factor, (p + 1) * mm_dim * factor)``.
+        stages[p].linears[i]: ``nn.Linear(input_dims[i], mm_dim * factor)``, input ``i``'s projection in
+            stage ``p``.
 
     Examples:
         >>> import torch, fusionlib as fl
@@ -175,34 +175,13 @@ class MFH(_FactorizedFusion):
         return self.order
 
     def merge(self, projected: list[Tensor]) -> Tensor:
-        modules = self._modules
-        dropouts = modules.get("input_dropout") is not None or modules.get("pre_norm_dropout") is not None
-        if not (dropouts and self.training):
-            return self._all_stages_at_once(projected)
-        # With dropout, stage by stage: the masks are drawn in the reference's order. Each input's
-        # projection holds every stage, stage-major: split (whose backward is one concatenation; a
-        # narrow's fills a zero tensor per stage) into the stages' factors.
-        width = self.mm_dim * self.factor
-        per_stage = zip(*(x.split(width, dim=-1) for x in projected))
         pooled = []
         previous: Tensor | None = None
-        for factors in per_stage:
-            previous = self._stage(list(factors), previous)
+        for stage in self.stages._modules.values():
+            previous = self._stage(stage, projected, previous)  # type: ignore[arg-type]
             stage_pooled = factor_pool(previous, self.factor)
             pooled.append(power_normalize(stage_pooled) if self.normalize else stage_pooled)
         return pooled[0] if len(pooled) == 1 else torch.cat(pooled, dim=-1)
-
-    def _all_stages_at_once(self, projected: list[Tensor]) -> Tensor:
-        r"""Without dropout, $e_p = e_{p-1} \odot (\odot_i f_{p,i})$ needs the inputs' product once for all
-        stages, and one pooling and one normalisation of the stacked stages. (``unbind`` and ``stack``:
-        their backwards are one op each; a ``cumprod``'s is slow on CPU.)"""
-        inputs_product = hadamard(projected).unflatten(-1, (self.order, -1)).unbind(-2)  # p x (*, m * k)
-        cascade = [inputs_product[0]]
-        for stage in inputs_product[1:]:
-            cascade.append(cascade[-1] * stage)
-        stacked = cascade[0].unsqueeze(-2) if len(cascade) == 1 else torch.stack(cascade, dim=-2)
-        pooled = factor_pool(stacked, self.factor)  # (*, p, m)
-        return (power_normalize(pooled) if self.normalize else pooled).flatten(-2)
 
     def normalization(self, fused: Tensor) -> Tensor:
         return fused  # each stage was normalised in merge
@@ -215,18 +194,8 @@ class PlainFactorized(nn.Module):
         super().__init__()
         self.normalize, self.factor = fusion.normalize, fusion.factor
         self.activ_input, self.activ_output = fusion.activ_input, fusion.activ_output
-        width = fusion.mm_dim * fusion.factor
-        linears: list[Any] = list(fusion.projections.linears)
-        self.stages = nn.ModuleList(
-            nn.ModuleList(
-                copy_linear(
-                    linear.weight[stage * width : (stage + 1) * width],
-                    linear.bias[stage * width : (stage + 1) * width],
-                )
-                for linear in linears
-            )
-            for stage in range(fusion.stage_count())
-        )
+        stages: list[Any] = list(fusion.stages)
+        self.stages = nn.ModuleList(copy_linears(stage.linears) for stage in stages)
         self.linear_out = copy_linear(fusion.linear_out.weight, fusion.linear_out.bias)
 
     def forward(self, *inputs: Tensor) -> Tensor:

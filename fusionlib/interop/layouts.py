@@ -19,7 +19,7 @@ import itertools
 
 from ..functional import size_groups
 from .options import ReferenceSpec
-from .rules import Rule, concatenated, copied, dropped, linear_pair, second_input, stacked, tied
+from .rules import Rule, copied, dropped, linear_pair, second_input, stacked, tied
 from .sketches import dense_sketches, scaled, sketch_buffers
 
 __all__ = ["Rule", "layout"]
@@ -87,20 +87,17 @@ def _mutan_merges(spec: ReferenceSpec) -> list[Rule]:
 
 
 def _factor_stages(spec: ReferenceSpec, stages: int) -> list[Rule]:
-    """The reference's ``linear{i}_{p}`` per input and stage are the row blocks of fusionlib's one
-    ``projections.linears.{i}`` per input, stage-major."""
     expanded = spec.options["mm_dim"] * spec.options["factor"]
     rules = []
-    for index, dim in enumerate(spec.input_dims):
-        names = [f"linear{index}_{stage}" for stage in range(stages)] if stages > 1 else [f"linear{index}"]
-        for kind, shape in (("weight", (expanded, dim)), ("bias", (expanded,))):
-            keys = [f"{name}.{kind}" for name in names]
-            rule = concatenated(keys, shape, f"projections.linears.{index}.{kind}")
-            if stages > 1 and spec.dialect.mfh_alias_keys:
+    for stage in range(stages):
+        for index, dim in enumerate(spec.input_dims):
+            reference = f"linear{index}_{stage}" if stages > 1 else f"linear{index}"
+            linear = linear_pair(reference, f"stages.{stage}.linears.{index}", expanded, dim)
+            if stages > 1 and stage == 0 and spec.dialect.mfh_alias_keys:
                 # ConfigILM also registers the first stage as linear0/linear1.
                 why = "ConfigILM's MFH registers its first stage under both names"
-                rule = tied(rule, lambda key: key.replace("_0.", ".", 1), why)
-            rules.append(rule)
+                linear = [tied(rule, lambda key: key.replace("_0.", ".", 1), why) for rule in linear]
+            rules += linear
     return rules
 
 

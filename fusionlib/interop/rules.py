@@ -19,7 +19,6 @@ __all__ = [
     "Maps",
     "Rule",
     "Shape",
-    "concatenated",
     "copied",
     "dropped",
     "identity",
@@ -104,30 +103,16 @@ def second_input(key: str) -> str:
 
 
 def stacked(references: Sequence[str], shape: Shape, target: str, *, transpose: bool = False) -> Rule:
-    """Per-chunk tensors of one shape stacked on a new first axis (``transpose``: each one transposed)."""
+    """Per-chunk tensors of one shape stacked on a new first axis (``transpose``: each one transposed,
+    Block's input-major factors from ``nn.Linear``'s output-major weights)."""
+    pattern = "g o i -> g i o" if transpose else "g ... -> g ..."
+    inverse = "g i o -> g o i" if transpose else "g ... -> g ..."
 
     def load(tensors: Sequence[Tensor]) -> list[Tensor]:
-        parts = [t.t() if transpose else t for t in tensors]
-        return [torch.stack(parts)]
+        return [einops.rearrange(torch.stack(list(tensors)), pattern).contiguous()]
 
     def save(tensors: Sequence[Tensor]) -> list[Tensor]:
-        return [(part.t() if transpose else part).contiguous() for part in tensors[0].unbind(0)]
-
-    return Rule(tuple(references), (shape,) * len(references), (target,), load, save)
-
-
-def concatenated(references: Sequence[str], shape: Shape, target: str) -> Rule:
-    """Tensors of one shape concatenated on their first axis (MFH's stages, one ``nn.Linear`` per input)."""
-
-    def load(tensors: Sequence[Tensor]) -> list[Tensor]:
-        return [torch.cat(list(tensors))]
-
-    def save(tensors: Sequence[Tensor]) -> list[Tensor]:
-        # "(p e) ... -> p e ...": one block of rows per reference key.
-        return [
-            part.contiguous()
-            for part in einops.rearrange(tensors[0], "(p e) ... -> p e ...", p=len(references))
-        ]
+        return [part.contiguous() for part in einops.rearrange(tensors[0], inverse).unbind(0)]
 
     return Rule(tuple(references), (shape,) * len(references), (target,), load, save)
 
