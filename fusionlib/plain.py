@@ -18,6 +18,7 @@ from .layers import ACTIVATIONS
 
 __all__ = [
     "apply_activation",
+    "apply_mlp",
     "chunk_parameters",
     "copy_bilinear",
     "copy_linear",
@@ -63,6 +64,13 @@ def copy_bilinear(weight: Tensor, bias: Tensor | None) -> nn.Bilinear:
         if bias is not None:
             bilinear.bias.copy_(bias)
     return bilinear
+
+
+def apply_mlp(z: Tensor, linears: Iterable[nn.Module], activation: str | None) -> Tensor:
+    """``linears`` in turn, the activation between them, as block.bootstrap's MLP."""
+    for index, linear in enumerate(linears):
+        z = linear(z if index == 0 else apply_activation(activation, z))
+    return z
 
 
 def chunk_parameters(weights: Sequence[Tensor], biases: Sequence[Tensor]) -> list[tuple[Tensor, Tensor]]:

@@ -16,8 +16,8 @@ from torch import Tensor, nn
 from .. import layers, options
 from .._base import Fusion
 from .._registry import register
-from ..analytics import linear_flops, linear_parameters
-from ..plain import apply_activation, copy_linears
+from ..analytics import mlp_flops, mlp_parameters
+from ..plain import apply_mlp, copy_linears
 
 __all__ = ["ConcatMLP"]
 
@@ -86,13 +86,13 @@ class ConcatMLP(Fusion):
     def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:
         dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
         widths = (sum(dims), *hp["dimensions"], out)
-        return sum(linear_parameters(i, o) for i, o in itertools.pairwise(widths))
+        return mlp_parameters(widths)
 
     @classmethod
     def flops(cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any) -> int:
         dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
         widths = (sum(dims), *hp["dimensions"], out)
-        return sum(linear_flops(i, o, batch) for i, o in itertools.pairwise(widths))
+        return mlp_flops(widths, batch)
 
 
 class PlainConcatMLP(nn.Module):
@@ -105,6 +105,4 @@ class PlainConcatMLP(nn.Module):
 
     def forward(self, *inputs: Tensor) -> Tensor:
         z = torch.cat(inputs, 1)
-        for index, linear in enumerate(self.linears):
-            z = linear(z if index == 0 else apply_activation(self.activation, z))
-        return z
+        return apply_mlp(z, self.linears, self.activation)

@@ -17,8 +17,8 @@ from torch import Tensor, nn
 from .. import layers, options
 from .._base import Fusion
 from .._registry import register
-from ..analytics import linear_flops, linear_parameters
-from ..plain import apply_activation, copy_linears
+from ..analytics import mlp_flops, mlp_parameters
+from ..plain import apply_mlp, copy_linears
 
 __all__ = ["TFN", "tensor_fusion"]
 
@@ -118,13 +118,13 @@ class TFN(Fusion):
     def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:
         dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
         widths = (math.prod(d + 1 for d in dims), *hp["dimensions"], out)
-        return sum(linear_parameters(i, o) for i, o in itertools.pairwise(widths))
+        return mlp_parameters(widths)
 
     @classmethod
     def flops(cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any) -> int:
         dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
         widths = (math.prod(d + 1 for d in dims), *hp["dimensions"], out)
-        return sum(linear_flops(i, o, batch) for i, o in itertools.pairwise(widths))
+        return mlp_flops(widths, batch)
 
 
 class PlainTFN(nn.Module):
@@ -142,6 +142,4 @@ class PlainTFN(nn.Module):
         for x in inputs[1:]:
             extended = torch.cat((ones, x), dim=1)
             z = torch.bmm(z.unsqueeze(2), extended.unsqueeze(1)).view(batch, -1)
-        for index, linear in enumerate(self.linears):
-            z = linear(z if index == 0 else apply_activation(self.activation, z))
-        return z
+        return apply_mlp(z, self.linears, self.activation)
