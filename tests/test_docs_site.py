@@ -131,3 +131,15 @@ def test_the_hook_names_a_formula_it_cannot_render():
         ValueError, match=r"page\.md: cannot render the formula '\\\\nocommand\{a\}': unknown TeX"
     ):
         render_math.render_page('<div class="arithmatex">\\[\\nocommand{a}\\]</div>', "page.md")
+
+
+def test_every_snippet_is_included(site):
+    # A snippet line left as text (or reformatted by a code formatter into "--8 < --") shows as code.
+    folder, _ = site
+    for page in folder.rglob("*.html"):
+        text = page.read_text()
+        assert "--8&lt;--" not in text, f"{page}: a snippet was not included"
+        assert "--8 &lt; --" not in text, f"{page}: a snippet was reformatted as Python"
+    adding = (folder / "adding-a-fusion" / "index.html").read_text()
+    assert "gate_logits" in adding, "the gated sum's module is not on its page"
+    assert "PlainGatedSum" in adding
