@@ -24,21 +24,9 @@ from .functional import power_normalize
 from .layers import InputProjections, activation, dropout
 from .options import Option
 
-__all__ = ["SLOTS", "Fusion"]
+__all__ = ["Fusion"]
 
 _FACTORY_KWARGS = ("device", "dtype")
-
-SLOTS: dict[str, str] = {
-    "shared": "one input projection for every input (equal input_dims)",
-    "bias": "biases in the input projections (default on)",
-    "activ_input": "activation on each projected input",
-    "dropout_input": "dropout on each projected input (on the inputs themselves without projections)",
-    "normalize": "signed square root, then L2 normalisation, of the merged features",
-    "dropout_pre_lin": "dropout before the output layer",
-    "activ_output": "activation on the output",
-    "dropout_output": "dropout on the output",
-}
-"""The option names the skeleton acts on, whichever fusion declares them, and what each does."""
 
 
 class Fusion(nn.Module):
@@ -59,7 +47,7 @@ class Fusion(nn.Module):
       option ``mm_dim`` where the fusion declares one; ``None`` (the default without it): no
       projection, no output layer;
     - ``build(device=, dtype=)``: the merge's own parameters; ``merge(projected)``: its math;
-    - the slot options of `SLOTS` it declares (``activ_input``, ``dropout_input``, ``normalize``,
+    - the slot options it declares (``shared``, ``bias``, ``activ_input``, ``dropout_input``, ``normalize``,
       ``dropout_pre_lin``, ``activ_output``, ``dropout_output``) are applied by the skeleton where they
       belong; ``normalization(fused)`` may be overridden where the merge normalises itself.
 
@@ -200,7 +188,7 @@ class Fusion(nn.Module):
             projected = list(inputs)
         else:
             linears = list(projections._modules["linears"]._modules.values())
-            if len(linears) == 1:  # shared
+            if projections.shared:
                 projected = [linears[0](x) for x in inputs]
             else:
                 projected = [linear(x) for linear, x in zip(linears, inputs)]
@@ -317,10 +305,14 @@ class Fusion(nn.Module):
         ``fusion(x, y)`` and ``fusion([x, y])`` are the same call: block.bootstrap.pytorch and MMF models
         pass their fusion one list of inputs.
         """
+        return self.fusion_forward(*self.checked_inputs(inputs))
+
+    def checked_inputs(self, inputs: Sequence[Any]) -> tuple[Tensor, ...]:
+        """The call's inputs (one list or tuple of them unpacked), checked by `check_inputs`."""
         if len(inputs) == 1 and isinstance(inputs[0], (list, tuple)):
             inputs = tuple(inputs[0])
         self.check_inputs(inputs)
-        return self.fusion_forward(*inputs)  # type: ignore[arg-type]
+        return tuple(inputs)
 
     def fusion_forward(self, *inputs: Tensor) -> Tensor:
         """The fusion on inputs that `check_inputs` accepted: the skeleton, unless a subclass overrides it."""

@@ -119,10 +119,7 @@ class GMU(Fusion):
     def gates(self, *inputs: Tensor | Sequence[Tensor]) -> Tensor:
         """The gate of each input in each output unit, ``(*, n, output_dim)``, summing to 1 over the inputs
         (eval mode gives the weights without dropout on the projections)."""
-        if len(inputs) == 1 and isinstance(inputs[0], (list, tuple)):
-            inputs = tuple(inputs[0])
-        self.check_inputs(inputs)
-        return gate_weights(self.input_stage(inputs), self.gate)  # type: ignore[arg-type]
+        return gate_weights(self.input_stage(self.checked_inputs(inputs)), self.gate)
 
     def plain_formulation(self) -> nn.Module:
         return PlainGMU(self)

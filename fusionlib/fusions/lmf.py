@@ -27,15 +27,18 @@ def low_rank_fusion(
     r"""$y = \sum_r w_r \prod_i \big([1; x_i]^\top F_i^{(r)}\big) + b$: TFN's linear map of
     $\mathrm{vec}(\otimes_i [1; x_i])$ with the weight in CP form, without forming the outer product.
 
-    $[1; x_i]^\top F_i = F_i[0] + x_i^\top F_i[1:]$: one matrix multiply per input, for every rank at once.
+    $[1; x_i]^\top F_i$ is one matrix multiply per input for every rank at once, on the input with a 1
+    prepended: multiplying the factor's rows apart ($F_i[0] + x_i^\top F_i[1:]$) would save that copy of
+    the input but slice the parameter, and a slice's gradient fills a zero tensor of the factor's size
+    (at the VQA sizes that made the training step 3x slower than the authors' code).
 
     Shape: ``inputs[i] (*_i, d_i)``, ``factors[i] (d_i + 1, r, o)`` (row 0 multiplies the constant 1),
     ``weights (r,)``, ``bias (o,)`` -> ``(*, o)``.
     """
     per_input = []
     for x, factor in zip(inputs, factors):
-        flat = factor.flatten(1)  # (d + 1, r * o)
-        projected = torch.nn.functional.linear(x, flat[1:].T, flat[0])  # (*, r * o)
+        extended = torch.nn.functional.pad(x, (1, 0), value=1.0)  # (*, d + 1), the 1 first
+        projected = torch.matmul(extended, factor.flatten(1))  # (*, r * o)
         per_input.append(projected.unflatten(-1, factor.shape[1:]))  # (*, r, o)
     product = functools.reduce(operator.mul, per_input)
     # "r, ... r o -> ... o" as (1, r) @ (..., r, o): a batched multiply (a 1-d left operand that needs a
@@ -108,7 +111,8 @@ class LMF(Fusion):
     def flops(cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any) -> int:
         dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
         rank = hp["rank"]
-        return sum(linear_flops(d, rank * out, batch) for d in dims) + linear_flops(rank, out, batch)
+        # The 1 prepended to each input is a row of its GEMM.
+        return sum(linear_flops(d + 1, rank * out, batch) for d in dims) + linear_flops(rank, out, batch)
 
 
 class PlainLMF(nn.Module):

@@ -72,27 +72,22 @@ _SHARED = (
 
 
 def tied(rule: Rule, alias: Callable[[str], str], why: str = _SHARED) -> Rule:
-    """The same rule with each reference key ``k`` for which ``alias(k) != k`` also present under
-    ``alias(k)``, holding equal values."""
-    pairs = [(position, alias(key)) for position, key in enumerate(rule.reference) if alias(key) != key]
+    """The same rule with each reference key also present under ``alias(key)``, holding equal values."""
+    aliases = tuple(alias(key) for key in rule.reference)
     width = len(rule.reference)
 
     def load(tensors: Sequence[Tensor]) -> list[Tensor]:
-        for (position, key), copy in zip(pairs, tensors[width:]):
-            if not torch.equal(tensors[position], copy):
-                raise InteropError(f"{key} differs from {rule.reference[position]}: {why}")
+        for original, key, first, copy in zip(rule.reference, aliases, tensors[:width], tensors[width:]):
+            if not torch.equal(first, copy):
+                raise InteropError(f"{key} differs from {original}: {why}")
         return rule.load(tensors[:width])
-
-    def save(tensors: Sequence[Tensor]) -> list[Tensor]:
-        saved = rule.save(tensors)
-        return saved + [saved[position] for position, _ in pairs]
 
     return replace(
         rule,
-        reference=rule.reference + tuple(key for _, key in pairs),
-        shapes=rule.shapes + tuple(rule.shapes[position] for position, _ in pairs),
+        reference=rule.reference + aliases,
+        shapes=rule.shapes * 2,
         load=load,
-        save=save,
+        save=lambda tensors: rule.save(tensors) * 2,
     )
 
 
