@@ -16,6 +16,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 
 TILE_BYTES = 1 << 21
@@ -65,8 +66,9 @@ class GroupedBilinear(torch.autograd.Function):
         groups, out, left, _ = weight.shape
         outputs = []
         for start, stop in batch_tiles(x.shape[0], groups * out * left, x.element_size(), weight.shape[3]):
-            partial = _project_right(y[start:stop], weight)  # (g, t, o, i)
-            tile = torch.matmul(partial, x[start:stop].transpose(0, 1).unsqueeze(-1)).squeeze(-1)
+            xs, ys = _rows(x, start, stop), _rows(y, start, stop)
+            partial = _project_right(ys, weight)  # (g, t, o, i)
+            tile = torch.matmul(partial, xs.transpose(0, 1).unsqueeze(-1)).squeeze(-1)
             outputs.append(tile.transpose(0, 1))
         return outputs[0] if len(outputs) == 1 else torch.cat(outputs)
 
@@ -83,10 +85,10 @@ class GroupedBilinear(torch.autograd.Function):
         grads_x, grads_y = [], []
         grad_w = None
         for start, stop in batch_tiles(x.shape[0], groups * out * left, x.element_size(), weight.shape[3]):
-            g = grad[start:stop].transpose(0, 1)  # (g, t, o)
-            xs, ys = x[start:stop].transpose(0, 1), y[start:stop].transpose(0, 1)
+            g = _rows(grad, start, stop).transpose(0, 1)  # (g, t, o)
+            xs, ys = _rows(x, start, stop).transpose(0, 1), _rows(y, start, stop).transpose(0, 1)
             if need_x:
-                partial = _project_right(y[start:stop], weight)  # recomputed, not stored
+                partial = _project_right(_rows(y, start, stop), weight)  # recomputed, not stored
                 grads_x.append(torch.matmul(g.unsqueeze(-2), partial).squeeze(-2).transpose(0, 1))
                 del partial  # freed before the next intermediate of the same size is made
             if need_y or need_w:
@@ -101,9 +103,18 @@ class GroupedBilinear(torch.autograd.Function):
                     else:  # accumulate without a second weight-sized tensor
                         grad_w.baddbmm_(outer.transpose(1, 2), ys)
                 del outer
-        grad_x = torch.cat(grads_x) if need_x else None
-        grad_y = torch.cat(grads_y) if need_y else None
+        grad_x = _joined(grads_x) if need_x else None
+        grad_y = _joined(grads_y) if need_y else None
         return grad_x, grad_y, None if grad_w is None else grad_w.view_as(weight)
+
+
+def _rows(x: Tensor, start: int, stop: int) -> Tensor:
+    """Rows ``[start, stop)``; the tensor itself when that is all of it (one op fewer at small batch)."""
+    return x if start == 0 and stop >= x.shape[0] else x[start:stop]
+
+
+def _joined(tiles: list[Tensor]) -> Tensor:
+    return tiles[0] if len(tiles) == 1 else torch.cat(tiles)
 
 
 def grouped_bilinear_contraction(x: Tensor, y: Tensor, weight: Tensor) -> Tensor:
@@ -114,6 +125,25 @@ def grouped_bilinear_contraction(x: Tensor, y: Tensor, weight: Tensor) -> Tensor
     y = y.expand(*leading, groups, right).reshape(-1, groups, right)
     if torch.is_grad_enabled() and (x.requires_grad or y.requires_grad or weight.requires_grad):
         out = GroupedBilinear.apply(x, y, weight)
+    elif torch_bilinear_is_faster(x.shape[0], weight):
+        out = torch.stack([F.bilinear(x[:, g], y[:, g], weight[g]) for g in range(groups)], dim=1)
     else:  # nothing to save for backward: skip the autograd.Function machinery
         out = GroupedBilinear.forward(x, y, weight)
     return out.reshape(*leading, groups, weight.shape[1])
+
+
+def torch_bilinear_is_faster(rows: int, weight: Tensor) -> bool:
+    """Whether torch's own bilinear kernel, one chunk at a time, beats `GroupedBilinear` in a forward
+    without autograd: for cores of 80 features or more once a chunk's intermediate outgrows
+    ``TILE_BYTES`` (measured on one core: 1.2x for a 256³ core from 16 rows, 1.9x for 20 cores of 80³ at
+    256 rows; smaller cores stay faster batched). FlopCounterMode cannot count that kernel, so the FLOP
+    tests count the autograd path, which is all matrix multiplies. One path under compilation, where
+    the batch may be symbolic."""
+    if torch.compiler.is_compiling():
+        return False
+    groups, out, left, right = weight.shape
+    if weight.dtype in (torch.bfloat16, torch.float16) and groups > 1:
+        # Measured: 20 cores of 80³ in bfloat16 at batch 512 took 1.7x the float32 time (batched: 0.24x).
+        return False
+    large_core = min(out, left, right) >= 80
+    return large_core and rows * left * right * weight.element_size() >= TILE_BYTES

@@ -114,8 +114,9 @@ def rank_pool(z: Tensor, rank: int) -> Tensor:
 
     Shape: ``(*, r * d) -> (*, d)``.
     """
-    # "... (r d) -> ... d" with a sum; a view and a native sum, as this runs on every forward.
-    parts = z.unflatten(-1, (rank, -1))
+    # "... (r d) -> ... d" with a sum; a view and a native sum, as this runs on every forward (view, not
+    # unflatten: the same view through a composite op, 1.2 us more per call).
+    parts = z.view(*z.shape[:-1], rank, z.shape[-1] // rank)
     if z.dtype not in _LOW_PRECISION:
         return parts.sum(-2)
     return parts.sum(-2, dtype=torch.float32).to(z.dtype)
@@ -126,8 +127,8 @@ def factor_pool(z: Tensor, factor: int) -> Tensor:
 
     Shape: ``(*, d * k) -> (*, d)``.
     """
-    # "... (d k) -> ... d" with a sum.
-    parts = z.unflatten(-1, (-1, factor))
+    # "... (d k) -> ... d" with a sum (view, as rank_pool).
+    parts = z.view(*z.shape[:-1], z.shape[-1] // factor, factor)
     if z.dtype not in _LOW_PRECISION:
         return parts.sum(-1)
     return parts.sum(-1, dtype=torch.float32).to(z.dtype)
@@ -197,32 +198,38 @@ def block_terms(
     (count_g, size_g, rank * size_g)`` (input-major), ``biases[i][g] (count_g, rank * size_g)`` -> per
     group ``(*, count_g, size_g)``.
     """
-    out = []
-    offset = 0
+    # At large batch the expansions of all chunks leave the cache: a few chunks at a time.
+    tiles = [chunk_tiles(inputs, count, rank * size) for count, size in groups]
+    widths = [(stop - first) * size for (_, size), ranges in zip(groups, tiles) for first, stop in ranges]
+    # One split per input and parameter, whose backward is one concatenation: slicing each piece would
+    # give each its own zero-filled, input-sized gradient to accumulate.
+    pieces = [iter(_split(x, widths, -1)) for x in inputs]
     # The chunk axis leads inside, so each input's leading dims are padded to a common rank to broadcast.
     depth = max(x.dim() for x in inputs) - 1
-    for index, (count, size) in enumerate(groups):
+    out = []
+    for index, ((_, size), ranges) in enumerate(zip(groups, tiles)):
+        counts = [stop - first for first, stop in ranges]
+        tiled_weights = [iter(_split(weight[index], counts, 0)) for weight in weights]
+        tiled_biases = [iter(_split(bias[index], counts, 0)) for bias in biases]
         pooled = []
-        # At large batch the expansions of all chunks leave the cache: a few chunks at a time.
-        for first, stop in chunk_tiles(inputs, count, rank * size):
+        for _ in ranges:
             factors = [
-                _expanded_chunks(x, weight[index], bias[index], offset, size, first, stop, depth)
-                for x, weight, bias in zip(inputs, weights, biases)
+                _expanded_chunks(next(piece), next(weight), next(bias), size, depth)
+                for piece, weight, bias in zip(pieces, tiled_weights, tiled_biases)
             ]
             pooled.append(rank_pool(hadamard(factors), rank))  # (g, *, s)
         out.append((pooled[0] if len(pooled) == 1 else torch.cat(pooled)).movedim(0, -2))
-        offset += count * size
     return out
 
 
-def _expanded_chunks(
-    x: Tensor, weight: Tensor, bias: Tensor, offset: int, size: int, first: int, stop: int, depth: int
-) -> Tensor:
-    """Chunks ``[first, stop)`` of one group, each through its own affine map: ``(g, *, r * s)``."""
-    taken = stop - first
-    if taken != weight.shape[0]:
-        weight, bias = weight[first:stop], bias[first:stop]
-    chunks = x.narrow(-1, offset + first * size, taken * size).reshape(-1, taken, size).transpose(0, 1)
+def _split(x: Tensor, sizes: Sequence[int], dim: int) -> Sequence[Tensor]:
+    return (x,) if len(sizes) == 1 else torch.split(x, list(sizes), dim)
+
+
+def _expanded_chunks(x: Tensor, weight: Tensor, bias: Tensor, size: int, depth: int) -> Tensor:
+    """``x (*, g * s)``: its ``g`` chunks, each through its own affine map, as ``(g, *, r * s)``."""
+    taken = weight.shape[0]
+    chunks = x.reshape(-1, taken, size).transpose(0, 1)
     expanded = torch.baddbmm(bias.unsqueeze(1), chunks, weight)  # (g, rows, r * s)
     leading = (1,) * (depth - x.dim() + 1) + tuple(x.shape[:-1])
     return expanded if len(leading) == 1 else expanded.reshape(taken, *leading, weight.shape[-1])

@@ -50,6 +50,31 @@ def test_leading_dims_broadcast():
     torch.testing.assert_close(grouped_bilinear_contraction(x, y, w), expected)
 
 
+def test_the_kernel_is_chosen_by_size_and_both_give_the_definitions_values():
+    small, large = torch.zeros(2, 40, 40, 40), torch.zeros(2, 80, 80, 80)
+    assert not _contractions.torch_bilinear_is_faster(1000, small)  # small cores stay batched
+    assert not _contractions.torch_bilinear_is_faster(4, large)
+    assert _contractions.torch_bilinear_is_faster(82, large)
+    x = torch.randn(90, 2, 80, dtype=torch.float64)
+    y = torch.randn(90, 2, 80, dtype=torch.float64)
+    w = torch.randn(2, 80, 80, 80, dtype=torch.float64)
+    expected = torch.einsum("bgi,goij,bgj->bgo", x, w, y)
+    with torch.no_grad():
+        torch.testing.assert_close(grouped_bilinear_contraction(x, y, w), expected)
+        torch.testing.assert_close(grouped_bilinear_contraction(x[:3], y[:3], w), expected[:3])
+    torch.testing.assert_close(GroupedBilinear.apply(x, y, w), expected)
+
+
+def test_fusions_give_the_same_values_through_either_kernel():
+    torch.manual_seed(0)
+    fusion = fl.BlockTucker((30, 40), 5, mm_dim=160, chunks=2).double().eval()
+    x, y = torch.randn(100, 30, dtype=torch.float64), torch.randn(100, 40, dtype=torch.float64)
+    assert _contractions.torch_bilinear_is_faster(100, fusion.cores.weights[0])
+    with torch.no_grad():
+        fast = fusion(x, y)
+    torch.testing.assert_close(fast, fusion(x, y))  # with grad: the autograd path
+
+
 @pytest.mark.parametrize("fusion", ["bilinear", "tucker", "block_tucker"])
 def test_full_cores_keep_no_intermediate_for_backward(fusion):
     settings = {

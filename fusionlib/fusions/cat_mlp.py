@@ -70,6 +70,11 @@ class ConcatMLP(Fusion):
         partial = [F.linear(x, w) for x, w in zip(inputs, slices)]
         return sum(partial[1:], partial[0]) + first.bias
 
+    def fusion_forward(self, *inputs: Tensor) -> Tensor:
+        # No projections and no output layer: the skeleton's stages would only hand the inputs through
+        # (1.5 us of a 35 us call at BEEF's sizes, batch 1).
+        return self.merge(list(inputs))
+
     def merge(self, projected: list[Tensor]) -> Tensor:
         # _modules, not attributes: nn.Module's attribute lookup costs as much as a small op at batch 1.
         modules: dict[str, Any] = self._modules
