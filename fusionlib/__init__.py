@@ -18,6 +18,7 @@ from ._registry import (
     unregister,
 )
 from .analytics import count_parameters
+from .attention import AttentionPool
 from .fusions import *  # noqa: F403 (the registered built-in fusions, by class name)
 from .fusions import __all__ as _fusions
 
@@ -32,6 +33,7 @@ def __getattr__(name: str) -> type[Fusion]:
 
 __all__ = [
     *_fusions,
+    "AttentionPool",
     "Fusion",
     "__version__",
     "count_parameters",

@@ -1,0 +1,147 @@
+"""AttentionPool: against a loop over samples, glimpses and valid tokens; padding; broadcasting; errors."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+import fusionlib as fl
+from fusionlib.attention import masked_softmax
+
+QUERY, TOKEN, TOKENS, GLIMPSES = 5, 7, 6, 3
+
+
+def make_pool(fusion="block", **options):
+    torch.manual_seed(0)
+    defaults = {"block": {"mm_dim": 12, "chunks": 3, "rank": 2}, "mlb": {"mm_dim": 8}}.get(fusion, {})
+    return fl.AttentionPool(
+        QUERY, TOKEN, glimpses=GLIMPSES, fusion=fusion, **{**defaults, **options}
+    ).double()
+
+
+def loop_reference(pool, query, tokens, mask):
+    """Per sample and glimpse: softmax over the valid tokens only (scored one at a time), then their sum."""
+    rows = []
+    for q, ts, m in zip(query, tokens, mask):
+        valid = [t for t, keep in zip(ts, m) if keep]
+        if not valid:
+            rows.append(torch.zeros(GLIMPSES * TOKEN, dtype=torch.float64))
+            continue
+        scores = torch.stack([pool.scorer(q, t) for t in valid])  # (valid, G)
+        pooled = []
+        for g in range(GLIMPSES):
+            weights = torch.exp(scores[:, g] - scores[:, g].max())
+            weights = weights / weights.sum()
+            pooled.append(sum(w * t for w, t in zip(weights, valid)))
+        rows.append(torch.cat(pooled))
+    return torch.stack(rows)
+
+
+def padded_batch():
+    query = torch.randn(4, QUERY, dtype=torch.float64)
+    tokens = torch.randn(4, TOKENS, TOKEN, dtype=torch.float64)
+    lengths = torch.tensor([TOKENS, 3, 1, 0])
+    mask = torch.arange(TOKENS) < lengths[:, None]
+    return query, tokens, mask
+
+
+@pytest.mark.parametrize("fusion", ["block", "mlb", "gmu"])
+def test_pooling_matches_a_loop_over_samples_glimpses_and_valid_tokens(fusion):
+    pool = make_pool(fusion)
+    query, tokens, mask = padded_batch()
+    torch.testing.assert_close(pool(query, tokens, mask=mask), loop_reference(pool, query, tokens, mask))
+
+
+def test_without_a_mask_every_token_counts():
+    pool = make_pool()
+    query, tokens, _ = padded_batch()
+    everything = torch.ones(4, TOKENS, dtype=torch.bool)
+    torch.testing.assert_close(pool(query, tokens), loop_reference(pool, query, tokens, everything))
+
+
+def test_padding_gets_exactly_zero_weight_and_its_values_change_nothing():
+    pool = make_pool()
+    query, tokens, mask = padded_batch()
+    weights = pool.attention(query, tokens, mask=mask)
+    assert weights.shape == (4, GLIMPSES, TOKENS)
+    assert torch.all(weights.transpose(1, 2)[~mask] == 0)
+    torch.testing.assert_close(weights.sum(-1)[:3], torch.ones(3, GLIMPSES, dtype=torch.float64))
+    garbage = tokens.clone()
+    garbage[~mask] = float("nan")
+    garbage[0, 0] = tokens[0, 0]  # a valid token stays as it was
+    garbage.requires_grad_(True)
+    out = pool(query, garbage, mask=mask)
+    assert torch.equal(out, pool(query, tokens, mask=mask))
+    out.sum().backward()
+    assert torch.isfinite(garbage.grad).all()
+    assert torch.all(garbage.grad[~mask] == 0)
+    for parameter in pool.parameters():
+        assert torch.isfinite(parameter.grad).all()
+
+
+def test_a_row_without_valid_tokens_pools_to_zeros_with_finite_gradients():
+    pool = make_pool()
+    query = torch.randn(2, QUERY, dtype=torch.float64, requires_grad=True)
+    tokens = torch.randn(2, TOKENS, TOKEN, dtype=torch.float64, requires_grad=True)
+    mask = torch.zeros(2, TOKENS, dtype=torch.bool)
+    out = pool(query, tokens, mask=mask)
+    assert torch.equal(out, torch.zeros_like(out))
+    out.sum().backward()
+    assert torch.isfinite(query.grad).all()
+    assert torch.isfinite(tokens.grad).all()
+
+
+def test_leading_dims_broadcast_between_query_tokens_and_mask():
+    pool = make_pool()
+    query = torch.randn(2, 1, QUERY, dtype=torch.float64)  # one query per outer row
+    tokens = torch.randn(3, TOKENS, TOKEN, dtype=torch.float64)  # shared by the outer rows
+    mask = torch.rand(2, 3, TOKENS) > 0.3
+    out = pool(query, tokens, mask=mask)
+    assert out.shape == (2, 3, GLIMPSES * TOKEN)
+    for i in range(2):
+        expected = loop_reference(pool, query[i].expand(3, QUERY), tokens, mask[i])
+        torch.testing.assert_close(out[i], expected)
+
+
+def test_unbatched_inputs():
+    pool = make_pool()
+    query, tokens, mask = padded_batch()
+    torch.testing.assert_close(pool(query[1], tokens[1], mask=mask[1]), pool(query, tokens, mask=mask)[1])
+
+
+def test_masked_softmax_against_its_definition():
+    scores = torch.randn(4, 5, dtype=torch.float64)
+    mask = torch.tensor(
+        [[1, 1, 0, 1, 0], [0, 0, 0, 0, 0], [1, 0, 0, 0, 0], [1, 1, 1, 1, 1]], dtype=torch.bool
+    )
+    expected = torch.exp(scores) * mask
+    expected = expected / expected.sum(-1, keepdim=True).clamp_min(1e-300)
+    torch.testing.assert_close(masked_softmax(scores, mask, dim=-1), expected)
+
+
+def test_compiles_with_fullgraph():
+    pool = make_pool().float()
+    query, tokens, mask = (t.float() if t.is_floating_point() else t for t in padded_batch())
+    compiled = torch.compile(pool, fullgraph=True)
+    torch.testing.assert_close(compiled(query, tokens, mask=mask), pool(query, tokens, mask=mask))
+
+
+def test_errors_name_the_argument_the_expected_and_the_received():
+    pool = make_pool()
+    query, tokens, mask = padded_batch()
+    with pytest.raises(ValueError, match=r"query must have shape \(\*, query_dim=5\), got shape \(4, 4\)"):
+        pool(query[:, :4], tokens, mask=mask)
+    with pytest.raises(ValueError, match=r"tokens must have shape \(\*, T, token_dim=7\), got shape \(7,\)"):
+        pool(query, tokens[0, 0], mask=mask)
+    with pytest.raises(
+        TypeError, match=r"mask must be a bool tensor \(True: a real token\), got dtype torch.int64"
+    ):
+        pool(query, tokens, mask=mask.long())
+    with pytest.raises(ValueError, match=r"mask must have shape \(\*, T\) with T=6 tokens, got \(4, 5\)"):
+        pool(query, tokens, mask=mask[:, :5])
+    with pytest.raises(ValueError, match=r"glimpses must be"):
+        fl.AttentionPool(QUERY, TOKEN, glimpses=0)
+    with pytest.raises(ValueError, match=r"fusion='film' cannot score tokens: its output has 5 features"):
+        fl.AttentionPool(QUERY, TOKEN, glimpses=2, fusion="film")
+    with pytest.raises(ValueError, match=r"unknown fusion"):
+        fl.AttentionPool(QUERY, TOKEN, fusion="nope")
