@@ -14,6 +14,7 @@ import torch
 
 from .backbone import BackboneSpec
 from .dataset import DrivingData
+from .labels import CAUSES
 from .losses import class_weights, explanation_loss
 from .model import DrivingModel, ModelConfig, build_explainer
 
@@ -61,7 +62,7 @@ def train_explainer(
     explainer = build_explainer(config, spec)
     if explainer is None:
         raise ValueError(f"method {config.method!r} has no explainer to train")
-    weights = class_weights(np.bincount(train.causes.numpy(), minlength=7) / len(train))
+    weights = class_weights(np.bincount(train.causes.numpy(), minlength=len(CAUSES)) / len(train))
     optimizer = torch.optim.Adam(explainer.parameters(), lr=learning_rate)
     explainer.train()
     for step in range(steps):
