@@ -32,6 +32,7 @@ nav:
   # Each fusion's page is added after the overview by docs/hooks/fusion_pages.py, from the registry.
   - The fusions:
       - Overview: fusions/index.md
+  - Missing inputs: missing-inputs.md
   - Attention pooling: attention-pooling.md
   - Adding a fusion: adding-a-fusion.md
   - Testing kit: testing.md

@@ -10,6 +10,7 @@ registry's view of the class. A fusion declares its options and writes `Fusion.m
 from __future__ import annotations
 
 import difflib
+import functools
 import inspect
 import warnings
 from collections.abc import Mapping, Sequence
@@ -19,7 +20,8 @@ import torch
 from torch import Tensor, nn
 
 from ._memory import check_fits
-from ._validation import check_input_dims, check_positive_int
+from ._missing import column, drop_inputs, presence
+from ._validation import check_bool, check_input_dims, check_positive_int, check_probability
 from .functional import power_normalize
 from .layers import InputProjections, activation, dropout
 from .options import Option
@@ -27,6 +29,7 @@ from .options import Option
 __all__ = ["Fusion"]
 
 _FACTORY_KWARGS = ("device", "dtype")
+_ABSENT_KWARGS = ("missing_inputs", "modality_dropout")
 
 
 class Fusion(nn.Module):
@@ -66,6 +69,8 @@ class Fusion(nn.Module):
     """
 
     max_inputs: ClassVar[int | None] = None
+    absent_inputs: ClassVar[str] = "a learned placeholder per input (zeros at first)"
+    """What an absent input becomes under ``missing_inputs=True``; the docs' table lists it per fusion."""
     options: ClassVar[dict[str, Option]] = {}
     small_config: ClassVar[dict[str, Any]] = {"input_dims": (6, 9), "output_dim": 5}
     benchmark_settings: ClassVar[dict[str, dict[str, Any] | str]] = {}
@@ -86,6 +91,9 @@ class Fusion(nn.Module):
                 # parameter of the same name (Bilinear's ``bias``).
                 delattr(cls, name)
         cls.options = declared
+        for name in ("num_parameters", "flops"):
+            if name in vars(cls):
+                setattr(cls, name, classmethod(_absent_aware(vars(cls)[name].__func__, name)))
         if declared and "__init__" not in vars(cls):
             cls.__init__ = _declared_init(cls, declared)  # type: ignore[method-assign]
             cls.__doc__ = _with_options_section(cls.__doc__, declared, cls.max_inputs)
@@ -102,6 +110,8 @@ class Fusion(nn.Module):
         input_dims: Sequence[int],
         output_dim: int,
         *,
+        missing_inputs: bool = False,
+        modality_dropout: float = 0.0,
         device: torch.device | str | None = None,
         dtype: torch.dtype | None = None,
         **hyperparameters: Any,
@@ -111,6 +121,13 @@ class Fusion(nn.Module):
         owner = cls.__name__
         self.input_dims: tuple[int, ...] = check_input_dims(owner, input_dims, self.max_inputs)
         self.output_dim: int = check_positive_int(owner, "output_dim", output_dim)
+        self.missing_inputs: bool = check_bool(owner, "missing_inputs", missing_inputs)
+        self.modality_dropout: float = check_probability(owner, "modality_dropout", modality_dropout)
+        if self.modality_dropout and not self.missing_inputs:
+            raise ValueError(
+                f"{owner}: modality_dropout={self.modality_dropout} drops whole inputs, which needs "
+                "missing_inputs=True"
+            )
         given = _declared_values(cls, hyperparameters) if cls.options else dict(hyperparameters)
         checked = _checked(cls, self.input_dims, self.output_dim, given)
         # device and dtype are where the fusion will allocate: refuse now what cannot fit there.
@@ -121,6 +138,13 @@ class Fusion(nn.Module):
         if cls.fusion_forward is Fusion.fusion_forward:  # the skeleton's stages, for the skeleton's forward
             self._build_stages(device, dtype)
         self.build(device=device, dtype=dtype)
+        if self.missing_inputs:
+            self.placeholders = nn.ParameterDict(
+                {
+                    str(index): nn.Parameter(torch.zeros(self.input_dims[index], device=device, dtype=dtype))
+                    for index in cls.placeholder_inputs(len(self.input_dims))
+                }
+            )
 
     def _build_stages(self, device: torch.device | str | None, dtype: torch.dtype | None) -> None:
         # In this order (projections, output layer, then the merge's own parameters), a seed gives the
@@ -291,6 +315,11 @@ class Fusion(nn.Module):
         """The error of the first input that is not a tensor of the right last dimension."""
         owner = type(self).__name__
         for index, (x, dim) in enumerate(zip(inputs, self.input_dims)):
+            if x is None:
+                raise ValueError(
+                    f"{owner}: input {index} is None; an absent input needs the fusion built with "
+                    "missing_inputs=True (fl.create(..., missing_inputs=True))"
+                )
             if not isinstance(x, Tensor):
                 raise TypeError(f"{owner}: input {index} must be a Tensor, got {type(x).__name__}")
             if x.dim() == 0 or x.shape[-1] != dim:
@@ -299,13 +328,59 @@ class Fusion(nn.Module):
                     f"got shape {tuple(x.shape)}"
                 )
 
-    def forward(self, *inputs: Tensor | Sequence[Tensor]) -> Tensor:
+    def forward(self, *inputs: Tensor | Sequence[Tensor] | None, present: Tensor | None = None) -> Tensor:
         """Check the inputs, then fuse them: ``(*, input_dims[i])`` for each i -> ``(*, output_dim)``.
 
         ``fusion(x, y)`` and ``fusion([x, y])`` are the same call: block.bootstrap.pytorch and MMF models
-        pass their fusion one list of inputs.
+        pass their fusion one list of inputs. Built with ``missing_inputs=True``, an input may be
+        ``None`` (absent from the whole batch) and ``present`` a bool tensor broadcastable to
+        ``(*, n_inputs)`` (False: that input is absent from that sample); see `fuse_absent`.
         """
-        return self.fusion_forward(*self.checked_inputs(inputs))
+        if present is None and not self.missing_inputs:
+            return self.fusion_forward(*self.checked_inputs(inputs))
+        return self._forward_absent(inputs, present)
+
+    def _forward_absent(self, inputs: Sequence[Any], present: Any) -> Tensor:
+        owner = type(self).__name__
+        if not self.missing_inputs:
+            raise ValueError(
+                f"{owner}: present= marks absent inputs, which needs the fusion built with "
+                f"missing_inputs=True (fl.create(..., missing_inputs=True)); got present={present!r}"
+            )
+        if len(inputs) == 1 and isinstance(inputs[0], (list, tuple)):
+            inputs = tuple(inputs[0])
+        dropping = self.training and self.modality_dropout > 0
+        if present is None and not dropping and all(x is not None for x in inputs):
+            return self.fusion_forward(*self.checked_inputs(inputs))
+        filled, mask = presence(owner, inputs, present, self.input_dims)
+        self.check_inputs(filled)
+        if dropping:
+            mask = drop_inputs(mask, self.batch_shape(filled), self.modality_dropout)
+        return self.fuse_absent(filled, mask)
+
+    def fuse_absent(self, inputs: list[Tensor], present: Tensor) -> Tensor:
+        """The fusion of inputs some of which are absent: ``present (*, n)`` bool, the absent inputs'
+        values arbitrary (``None`` ones are zeros). The default replaces each absent input by its learned
+        placeholder ``placeholders[str(i)]`` (``(input_dims[i],)``, zeros at first) and fuses as usual;
+        a fusion with an exact exclusion overrides this (and `placeholder_inputs`)."""
+        placeholders: dict[str, Tensor] = self._modules["placeholders"]._parameters  # type: ignore[union-attr,assignment]
+        filled = [
+            torch.where(column(present, index), x, placeholders[str(index)])
+            if str(index) in placeholders
+            else x
+            for index, x in enumerate(inputs)
+        ]
+        return self.fusion_forward(*filled)
+
+    @classmethod
+    def placeholder_inputs(cls, count: int) -> tuple[int, ...]:
+        """The inputs (of ``count``) that get a learned placeholder under ``missing_inputs=True``: all of
+        them by default; none where `fuse_absent` excludes absent inputs exactly."""
+        return tuple(range(count))
+
+    def batch_shape(self, inputs: Sequence[Tensor]) -> torch.Size:
+        """The leading dims of the call (its samples), that `drop_inputs` draws one mask per."""
+        return torch.broadcast_shapes(*(x.shape[:-1] for x in inputs))
 
     def checked_inputs(self, inputs: Sequence[Any]) -> tuple[Tensor, ...]:
         """The call's inputs (one list or tuple of them unpacked), checked by `check_inputs`."""
@@ -325,6 +400,10 @@ class Fusion(nn.Module):
             reset = getattr(module, "reset_parameters", None)
             if module is not self and callable(reset):
                 reset()
+        if self.missing_inputs:
+            with torch.no_grad():
+                for placeholder in self.placeholders.values():
+                    placeholder.zero_()
 
     def extra_repr(self) -> str:
         items = [f"input_dims={self.input_dims}", f"output_dim={self.output_dim}"]
@@ -332,8 +411,11 @@ class Fusion(nn.Module):
         return ", ".join(items)
 
     def hyperparameters(self) -> dict[str, Any]:
-        """The validated hyperparameters the fusion was built with, by name (sizes excepted)."""
-        return dict(self._hyperparameters)
+        """The validated hyperparameters the fusion was built with, by name (sizes excepted); with
+        ``missing_inputs=True``, that and ``modality_dropout`` too."""
+        if not self.missing_inputs:
+            return dict(self._hyperparameters)
+        return {**self._hyperparameters, "missing_inputs": True, "modality_dropout": self.modality_dropout}
 
     def migrate_state_dict(self, state_dict: dict[str, Any], prefix: str) -> None:
         """Rewrite, in place, the keys under ``prefix`` that an earlier fusionlib saved in another layout.
@@ -391,6 +473,8 @@ def _declared_init(cls: type, declared: Mapping[str, Option]) -> Any:
         inspect.Parameter("input_dims", positional, annotation="Sequence[int]"),
         inspect.Parameter("output_dim", positional, annotation="int"),
         *(inspect.Parameter(name, keyword, default=option.default) for name, option in declared.items()),
+        inspect.Parameter("missing_inputs", keyword, default=False, annotation="bool"),
+        inspect.Parameter("modality_dropout", keyword, default=0.0, annotation="float"),
         inspect.Parameter("device", keyword, default=None, annotation="torch.device | str | None"),
         inspect.Parameter("dtype", keyword, default=None, annotation="torch.dtype | None"),
     ]
@@ -415,7 +499,13 @@ def _with_options_section(
     lines += [
         f"        {name}: {option.doc} (default ``{option.default!r}``)." for name, option in declared.items()
     ]
-    lines += ["        device: where to allocate the parameters.", "        dtype: their dtype.", ""]
+    lines += [
+        "        missing_inputs: accept absent inputs (``None``, ``present=``); see `Fusion.fuse_absent`.",
+        "        modality_dropout: in training, each input of each sample made absent with this probability.",
+        "        device: where to allocate the parameters.",
+        "        dtype: their dtype.",
+        "",
+    ]
     section = "\n".join(lines) + "\n"
     for marker in ("\n    Shape:\n", "\n    Attributes:\n", "\n    Examples:\n"):
         if marker in doc:
@@ -462,10 +552,30 @@ def _checked(cls: type[Fusion], dims: tuple[int, ...], out: int, hp: dict[str, A
 def _constructor_options(cls: type[Fusion]) -> tuple[tuple[str, ...], bool]:
     """The keyword names ``cls(...)`` accepts, and whether it takes any (``**kwargs``)."""
     if cls.options and "__init__" not in vars(cls):
-        return ("input_dims", "output_dim", *cls.options, *_FACTORY_KWARGS), False
+        return ("input_dims", "output_dim", *cls.options, *_ABSENT_KWARGS, *_FACTORY_KWARGS), False
     parameters = list(inspect.signature(cls.__init__).parameters.values())[1:]
     names = tuple(p.name for p in parameters if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD))
     return names, any(p.kind is p.VAR_KEYWORD for p in parameters)
+
+
+def _absent_aware(function: Any, name: str) -> Any:
+    """A fusion's ``num_parameters`` or ``flops`` that accepts ``missing_inputs`` and
+    ``modality_dropout`` too: the count adds the placeholders' parameters; the FLOPs are unchanged (a
+    placeholder is a select)."""
+
+    @functools.wraps(function)
+    def counted(
+        cls: type[Fusion], input_dims: Sequence[int], output_dim: int, *args: Any, **hyperparameters: Any
+    ) -> int:
+        missing = hyperparameters.pop("missing_inputs", False)
+        hyperparameters.pop("modality_dropout", None)
+        value = function(cls, input_dims, output_dim, *args, **hyperparameters)
+        if name == "num_parameters" and missing:
+            dims = tuple(input_dims)
+            value += sum(dims[index] for index in cls.placeholder_inputs(len(dims)))
+        return value
+
+    return counted
 
 
 def check_option_names(cls: type[Fusion], kwargs: Mapping[str, Any]) -> None:

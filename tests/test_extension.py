@@ -77,6 +77,8 @@ def test_the_declared_options_are_the_constructor(registered):
         "mm_dim",
         "dropout_input",
         "activ_output",
+        "missing_inputs",
+        "modality_dropout",
         "device",
         "dtype",
     ]

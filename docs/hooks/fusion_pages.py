@@ -7,7 +7,9 @@ the navigation (titled by the page's first heading), and replaces two markers in
 - ``<!-- fusions:table -->``: name, class, what it computes (the docstring's first line), inputs;
 - ``<!-- fusions:options -->``: every option, the fusions that have it with their defaults, and what it
   does;
-- ``<!-- fusion:options -->`` on a fusion's own page: its constructor's signature and options table.
+- ``<!-- fusion:options -->`` on a fusion's own page: its constructor's signature and options table;
+- ``<!-- fusions:absent -->``: what an absent input becomes in each fusion (``missing_inputs=True``) and
+  the parameters that adds.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ SECTION = "The fusions"
 _TABLE = "<!-- fusions:table -->"
 _OPTIONS = "<!-- fusions:options -->"
 _OWN_OPTIONS = "<!-- fusion:options -->"
+_ABSENT = "<!-- fusions:absent -->"
 
 
 def built_in_fusions() -> list[tuple[str, type]]:
@@ -80,6 +83,21 @@ def options_table() -> str:
     return "\n".join(rows)
 
 
+def absent_table() -> str:
+    """Per fusion: its ``absent_inputs`` description and which inputs get a learned placeholder."""
+    rows = ["| fusion | an absent input becomes | added parameters |", "|---|---|---|"]
+    for name, cls in built_in_fusions():
+        two, three = cls.placeholder_inputs(2), cls.placeholder_inputs(3)
+        if not two:
+            added = "none"
+        elif two == (0, 1) and (cls.max_inputs == 2 or three == (0, 1, 2)):
+            added = "the sum of `input_dims`"
+        else:
+            added = " + ".join(f"`input_dims[{i}]`" for i in two)
+        rows.append(f"| [`{name}`](fusions/{name}.md) | {cls.absent_inputs} | {added} |")
+    return "\n".join(rows)
+
+
 def own_options(name: str) -> str:
     """A fusion's signature and the table of its options, from its declarations."""
     import inspect
@@ -111,4 +129,6 @@ def on_page_markdown(markdown: str, page: Any, **_: Any) -> str:
         markdown = markdown.replace(_TABLE, fusion_table())
     if _OPTIONS in markdown:
         markdown = markdown.replace(_OPTIONS, options_table())
+    if _ABSENT in markdown:
+        markdown = markdown.replace(_ABSENT, absent_table())
     return markdown

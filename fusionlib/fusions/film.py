@@ -13,6 +13,7 @@ from torch import Tensor, nn
 
 from .. import options
 from .._base import Fusion
+from .._missing import column
 from .._registry import register
 from .._validation import as_int
 from ..analytics import linear_flops, linear_parameters
@@ -135,6 +136,35 @@ class FiLM(Fusion):
     def fusion_forward(self, *inputs: Tensor) -> Tensor:
         features, context = inputs
         return feature_modulation(features, self.modulation(context), self.channel_dim)
+
+    absent_inputs = (
+        "the features: a learned placeholder; the context: excluded exactly (no modulation, the features "
+        "pass unchanged)"
+    )
+
+    @classmethod
+    def placeholder_inputs(cls, count: int) -> tuple[int, ...]:
+        return (0,)
+
+    def fuse_absent(self, inputs: list[Tensor], present: Tensor) -> Tensor:
+        features, context = inputs
+        placeholder = self.placeholders["0"]
+        has_features, has_context = column(present, 0), column(present, 1)
+        if self.channel_dim != -1:
+            # present is (*lead, 2) for features (*lead, C, *spatial): each flag over a sample's whole map.
+            spatial = features.dim() - self.channel_dim - 1
+            has_features, has_context = (
+                flag.unflatten(-1, (1,) * (1 + spatial)) for flag in (has_features, has_context)
+            )
+            placeholder = placeholder.view(-1, *(1,) * spatial)
+        features = torch.where(has_features, features, placeholder)
+        modulated = self.fusion_forward(features, torch.where(column(present, 1), context, 0))
+        return torch.where(has_context, modulated, features)
+
+    def batch_shape(self, inputs: Sequence[Tensor]) -> torch.Size:
+        features, context = inputs
+        lead = features.shape[:-1] if self.channel_dim == -1 else features.shape[: self.channel_dim]
+        return torch.broadcast_shapes(lead, context.shape[:-1])
 
     def plain_formulation(self) -> nn.Module:
         return PlainFiLM(self)

@@ -6,13 +6,14 @@ Axis legend: ``*`` broadcast leading dims, ``n`` inputs, ``o`` output units (``o
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, cast
 
 import torch
 from torch import Tensor, nn
 
 from .. import options
 from .._base import Fusion
+from .._missing import presence, zero_absent
 from .._registry import register
 from ..analytics import linear_flops, linear_parameters
 from ..layers import InputProjections
@@ -50,6 +51,14 @@ def gate_weights(hidden: Sequence[Tensor], gate: nn.Linear) -> Tensor:
         z = torch.sigmoid(logits)
         return torch.stack([z, 1 - z], dim=-2)
     return torch.softmax(logits.unflatten(-1, (len(hidden), hidden[0].shape[-1])), dim=-2)
+
+
+def present_gate_weights(hidden: Sequence[Tensor], gate: nn.Linear, present: Tensor) -> Tensor:
+    r"""`gate_weights` renormalised over the present inputs: $g'_i = m_i g_i / \sum_j m_j g_j$, and 0
+    where no input is present. Shape: ``hidden[i] (*_i, o)``, ``present (*, n)`` bool -> ``(*, n, o)``."""
+    kept = gate_weights(hidden, gate) * present.unsqueeze(-1)
+    total = kept.sum(-2, keepdim=True)
+    return kept / total.clamp_min(torch.finfo(total.dtype).tiny)
 
 
 def gated_mix(hidden: Sequence[Tensor], gate: nn.Linear) -> Tensor:
@@ -113,13 +122,38 @@ class GMU(Fusion):
         logits = self.output_dim if count == 2 else count * self.output_dim
         self.gate = nn.Linear(count * self.output_dim, logits, bias=self.bias, device=device, dtype=dtype)
 
+    absent_inputs = (
+        "excluded exactly: the gates are renormalised over the present inputs (with two inputs, one "
+        "absent: the other's projection as it is; none present: zeros)"
+    )
+
     def merge(self, projected: list[Tensor]) -> Tensor:
         return gated_mix(projected, self._modules["gate"])  # type: ignore[arg-type]
 
-    def gates(self, *inputs: Tensor | Sequence[Tensor]) -> Tensor:
+    @classmethod
+    def placeholder_inputs(cls, count: int) -> tuple[int, ...]:
+        return ()
+
+    def fuse_absent(self, inputs: list[Tensor], present: Tensor) -> Tensor:
+        hidden = self.input_stage(zero_absent(inputs, present))
+        weights = present_gate_weights(hidden, self.gate, present)  # (*, n, o)
+        mixed = [weights.select(-2, index) * h for index, h in enumerate(hidden)]
+        return self.output_stage(sum(mixed[1:], mixed[0]))
+
+    def gates(self, *inputs: Tensor | Sequence[Tensor] | None, present: Tensor | None = None) -> Tensor:
         """The gate of each input in each output unit, ``(*, n, output_dim)``, summing to 1 over the inputs
-        (eval mode gives the weights without dropout on the projections)."""
-        return gate_weights(self.input_stage(self.checked_inputs(inputs)), self.gate)
+        (over the present ones, with ``missing_inputs=True``: 0 for an absent input; eval mode gives the
+        weights without dropout on the projections)."""
+        if len(inputs) == 1 and isinstance(inputs[0], (list, tuple)):
+            inputs = tuple(inputs[0])
+        if present is None and all(x is not None for x in inputs):
+            return gate_weights(self.input_stage(self.checked_inputs(inputs)), self.gate)
+        if not self.missing_inputs:  # refused as forward refuses it, saying how to enable absent inputs
+            self.checked_inputs(inputs) if present is None else self._forward_absent(inputs, present)
+        given = cast("list[Tensor | None]", list(inputs))
+        filled, mask = presence(type(self).__name__, given, present, self.input_dims)
+        self.check_inputs(filled)
+        return present_gate_weights(self.input_stage(zero_absent(filled, mask)), self.gate, mask)
 
     def plain_formulation(self) -> nn.Module:
         return PlainGMU(self)

@@ -15,6 +15,7 @@ from torch import Tensor, nn
 
 from .. import options
 from .._base import Fusion
+from .._missing import zero_absent
 from .._registry import register
 from ..analytics import linear_flops
 
@@ -93,6 +94,15 @@ class LMF(Fusion):
             nn.init.xavier_normal_(factor.permute(1, 0, 2))
         nn.init.xavier_normal_(self.rank_weights.view(1, -1))
         nn.init.zeros_(self.bias)
+
+    absent_inputs = "as TFN's: an absent input is 0, and its factors contribute their first row, the 1's"
+
+    @classmethod
+    def placeholder_inputs(cls, count: int) -> tuple[int, ...]:
+        return ()
+
+    def fuse_absent(self, inputs: list[Tensor], present: Tensor) -> Tensor:
+        return self.fusion_forward(*zero_absent(inputs, present))
 
     def merge(self, projected: list[Tensor]) -> Tensor:
         # The parameters from their dicts: nn.Module's attribute lookup costs as much as an op at batch 1.

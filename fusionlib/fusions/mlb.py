@@ -12,6 +12,7 @@ from torch import Tensor, nn
 
 from .. import options
 from .._base import Fusion
+from .._missing import column, zero_absent
 from .._registry import register
 from ..analytics import linear_flops, linear_parameters, projection_parameters
 from ..functional import hadamard
@@ -100,9 +101,19 @@ class LinearSum(_ElementwiseFusion):
     """
 
     small_config = {"input_dims": (6, 9), "output_dim": 5, "mm_dim": 16, "normalize": True}
+    absent_inputs = "excluded exactly: the sum runs over the present inputs' activated projections"
 
     def merge(self, projected: list[Tensor]) -> Tensor:
         return sum(projected[1:], projected[0])
+
+    @classmethod
+    def placeholder_inputs(cls, count: int) -> tuple[int, ...]:
+        return ()
+
+    def fuse_absent(self, inputs: list[Tensor], present: Tensor) -> Tensor:
+        projected = self.input_stage(zero_absent(inputs, present))
+        kept = [x * column(present, index) for index, x in enumerate(projected)]
+        return self.output_stage(self.merge(kept))
 
 
 class PlainElementwise(nn.Module):
