@@ -95,7 +95,9 @@ class LMF(Fusion):
         nn.init.xavier_normal_(self.rank_weights.view(1, -1))
         nn.init.zeros_(self.bias)
 
-    absent_inputs = "as TFN's: an absent input is 0, and its factors contribute their first row, the 1's"
+    absent_inputs = (
+        "excluded as in TFN: an absent input is 0, so its factors contribute only their first row (the 1's)"
+    )
 
     @classmethod
     def placeholder_inputs(cls, count: int) -> tuple[int, ...]:
