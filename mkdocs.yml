@@ -3,9 +3,12 @@ site_description: Multimodal fusion layers for PyTorch behind one interface
 repo_name: torch-fusionlib
 docs_dir: docs
 strict: true
-# Tables that benchmarks/choosing.py writes, included into choosing.md as snippets, not pages of their own.
+# Tables that benchmarks/choosing.py, targets.py and compiled.py write, included into choosing.md and
+# benchmarks.md as snippets, not pages of their own.
 exclude_docs: |
   choosing/*.md
+  benchmarks/targets.md
+  benchmarks/compiled.md
   hooks/
 
 theme:

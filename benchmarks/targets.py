@@ -1,56 +1,68 @@
-"""Measure fusionlib against the performance targets, side by side with the reference formulations.
+"""Measure fusionlib against its performance targets, side by side with each fusion's plain formulation.
 
-Every ratio is (reference time) / (fusionlib time) measured in this one run, on this machine, one thread
-unless noted. Prints each target with its measured ratios and whether it is met, and writes every row to
-``--out`` (JSON with the machine description, CSV, and a Markdown summary).
+Every ratio is (plain formulation's time) / (fusionlib's time), both measured in this one run, in
+alternating rounds, on this machine, one thread, float32 unless noted. The targets (issue 12):
 
-    python benchmarks/targets.py --out docs/benchmarks      # about 10 minutes on 2 cores
-    python benchmarks/targets.py --quick                    # fewer cases, about 3 minutes
+1. never slower: every fusion at the ``beef`` and ``vqa`` presets, batch 1, 16, 256 (and 512 at ``vqa``),
+   forward (inference) and training step: no ratio below 0.95x; per-call overhead at batch 1 <= 3 us;
+2. BLOCK: >= 1.4x for the training step at batch <= 16, >= 1.0x at every batch up to 512;
+3. every fusion whose FLOPs are matrix multiplies: training step at ``vqa`` batch 512 >= 70 % of the GEMM peak;
+4. Tucker and BlockTucker forward at large batch: at least as fast as torch's bilinear kernel (>= 1.0x);
+5. ``torch.compile``'s gains: ``benchmarks/compiled.py``, a separate run (compilation is minutes).
+
+Also measured, as earlier targets: bfloat16 against float32 at ``vqa`` batch 512, and the memory saved for
+backward against the plain formulation's. Prints each target with its cases and whether it is met, and
+writes ``targets.json`` (with the machine), ``targets.csv`` and ``targets.md`` (the tables that
+docs/benchmarks.md includes) into ``--out``.
+
+    python benchmarks/targets.py --out DIR        # about 20 minutes on 2 cores
+    python benchmarks/targets.py --quick --out DIR  # fewer batches, shorter timings: about 5 minutes
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from fusionlib import create
 from fusionlib.bench import Case, Report, describe_machine, gemm_peak, get_preset, has_amx
-from fusionlib.bench.runner import run_case
+from fusionlib.bench.runner import FORWARD_BACKWARD, run_case
 
-MATMUL_FUSIONS = ("mlb", "mfb", "mfh", "mutan", "cat_mlp", "linear_sum", "tucker", "block_tucker", "block")
+PASSES = ("forward", FORWARD_BACKWARD)
+# The fusions at the vqa preset whose FLOPs are matrix multiplies (MCB's are FFTs).
+MATMUL_FUSIONS = (
+    "mlb",
+    "mfb",
+    "mfh",
+    "mutan",
+    "cat_mlp",
+    "linear_sum",
+    "lmf",
+    "gmu",
+    "tucker",
+    "block_tucker",
+    "block",
+)
+NEVER_SLOWER = 0.95
+OVERHEAD_US = 3.0
+BLOCK_SMALL_BATCH = 1.4
+PEAK_FRACTION = 0.70
+# The plain formulation of Tucker trains through nn.Bilinear, whose backward takes about 8 s a call at vqa
+# batch 256 (fusionlib is 19x faster there): batch 512 would add minutes for a ratio that is not close.
+SKIPPED = {("tucker", "vqa", 512, FORWARD_BACKWARD): "nn.Bilinear's backward takes ~16 s a call"}
 
 
-def case(
-    fusion: str,
-    preset: str,
-    batch: int,
-    pass_name: str,
-    dtype: str = "float32",
-    threads: int = 1,
-    **changes: Any,
-) -> Case:
+def case(fusion: str, preset: str, batch: int, pass_name: str, dtype: str = "float32") -> Case:
     settings = get_preset(preset)
-    hyperparameters = {**settings.hyperparameters(fusion), **changes}
     return Case(
-        fusion,
-        settings.input_dims,
-        settings.output_dim,
-        hyperparameters,
-        batch,
-        dtype,
-        pass_name,
-        "auto",
-        threads,
-        preset,
-    )
-
-
-def custom(fusion: str, dims: tuple[int, int], out: int, batch: int, pass_name: str, **hp: Any) -> Case:
-    return Case(fusion, dims, out, hp, batch, "float32", pass_name, "auto", 1, "custom")
+        fusion, settings.input_dims, settings.output_dim, settings.hyperparameters(fusion),
+        batch, dtype, pass_name, "auto", 1, preset,
+    )  # fmt: skip
 
 
 def measure(
@@ -61,17 +73,29 @@ def measure(
         started = time.perf_counter()
         row = run_case(item, compare_naive=naive, min_run_time=min_run_time, peaks=peaks)
         rows.append(row)
-        ratio = f"{row['speedup']:.2f}x" if "speedup" in row else ""
-        print(f"  {item.fusion:<12} {item.preset:<6} b={item.batch:<4} {item.pass_name:<8} {item.dtype:<8} "
-              f"{row['median_ms']:9.3f} ms {ratio:>8}  ({time.perf_counter() - started:.0f} s)", flush=True)  # fmt: skip
+        ratio = f"{row['speedup']:.2f}x" if "speedup" in row else f"{row['peak_fraction']:.0%} of peak"
+        print(f"  {item.fusion:<12} {item.preset:<5} b={item.batch:<4} {item.pass_name:<16} {item.dtype:<8} "
+              f"{row['median_ms']:9.3f} ms {ratio:>12}  ({time.perf_counter() - started:.0f} s)", flush=True)  # fmt: skip
     return rows
+
+
+@dataclass
+class Section:
+    """One target: its title, its rows, and which rows miss it."""
+
+    title: str
+    rows: list[dict[str, Any]]
+    missed: list[dict[str, Any]] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def verdict(self) -> str:
+        return "met" if not self.missed else f"missed in {len(self.missed)} of {len(self.rows)} cases"
 
 
 def bfloat16_error(item: Case) -> float:
     """Largest difference between the bfloat16 and the float32 outputs of one fusion, relative to the
     float32 output's largest magnitude."""
-    from fusionlib import create
-
     torch.manual_seed(0)
     fusion = create(item.fusion, item.input_dims, item.output_dim, **item.hyperparameters).eval()
     inputs = [torch.randn(item.batch, dim) for dim in item.input_dims]
@@ -88,126 +112,158 @@ def main() -> None:
         "--quick", action="store_true", help="fewer batch sizes and a shorter timing per case"
     )
     parser.add_argument("--min-run-time", type=float, default=0.3)
+    parser.add_argument(
+        "--overwrite", action="store_true", help="replace the results of an earlier run in --out"
+    )
     args = parser.parse_args()
+    outputs = [args.out / f"targets.{suffix}" for suffix in ("json", "csv", "md")]
+    if not args.overwrite and any(path.exists() for path in outputs):
+        parser.error(f"{args.out} holds an earlier run's targets: pass another --out, or --overwrite")
     torch.manual_seed(0)
     min_run_time = 0.1 if args.quick else args.min_run_time
-    small = (1, 16) if args.quick else (1, 4, 12, 16)
-    peaks = {("float32", 1): gemm_peak(torch.float32, 1), ("bfloat16", 1): gemm_peak(torch.bfloat16, 1)}
-    print(
-        f"GEMM peak, 1 thread: float32 {peaks[('float32', 1)]:.0f} GFLOP/s, bfloat16 {peaks[('bfloat16', 1)]:.0f} GFLOP/s"
+    batches = (
+        {"beef": (1, 256), "vqa": (1, 512)}
+        if args.quick
+        else {"beef": (1, 16, 256), "vqa": (1, 16, 256, 512)}
     )
-    sections: dict[str, list[dict[str, Any]]] = {}
+    block_batches = (1, 16, 512) if args.quick else (1, 4, 16, 64, 256, 512)
+    peaks = {(dtype, 1): gemm_peak(getattr(torch, dtype), 1) for dtype in ("float32", "bfloat16")}
+    print(f"GEMM peak, 1 thread: float32 {peaks[('float32', 1)]:.0f} GFLOP/s, bfloat16 {peaks[('bfloat16', 1)]:.0f} GFLOP/s")  # fmt: skip
+    started = time.perf_counter()
 
-    print("1. Block and BlockTucker against the per-chunk formulation, batch <= 16 (target >= 2x)")
-    sections["chunked"] = measure(
-        [case(f, p, b, s) for f in ("block", "block_tucker") for p in ("beef", "vqa") for b in small for s in ("forward", "forward+backward")],
-        peaks, min_run_time,
-    )  # fmt: skip
-
-    print("2. Full cores, forward + backward, inputs requiring grad (target >= 10x Tucker, >= 5x Bilinear)")
-    sections["full_core"] = measure(
-        [case("tucker", "vqa", b, "forward+backward") for b in ((256,) if args.quick else (256, 512))]
-        + [custom("bilinear", (64, 256), 64, 256, "forward+backward")],
-        peaks, min(min_run_time, 0.1),
-    )  # fmt: skip
-
-    print("3. Every fusion at both presets (target: never below 0.95x)")
-    batches = (1, 256) if args.quick else (1, 16, 256)
-    everything = [
+    print(f"1. Every fusion against its plain formulation (target: none below {NEVER_SLOWER}x)")
+    wanted = [
         case(f, p, b, s)
-        for p in ("beef", "vqa")
+        for p, bs in batches.items()
         for f in get_preset(p).settings
-        for b in batches
-        for s in ("forward", "forward+backward")
+        for b in bs
+        for s in PASSES
     ]
-    sections["all"] = measure(
-        [
-            c
-            for c in everything
-            if not (c.fusion == "tucker" and c.preset == "vqa" and c.pass_name == "forward+backward")
-        ],
-        peaks,
-        min_run_time,
+
+    def key(c: Case) -> tuple[str, str, int, str]:
+        return c.fusion, c.preset, c.batch, c.pass_name
+
+    skipped = [(c, SKIPPED[key(c)]) for c in wanted if key(c) in SKIPPED]
+    everything = measure([c for c in wanted if key(c) not in SKIPPED], peaks, min_run_time)
+    never_slower = Section(
+        f"1. Never slower than the plain formulation (target: no case below {NEVER_SLOWER}x)",
+        everything,
+        [r for r in everything if r["speedup"] < NEVER_SLOWER],
+        [f"not measured: {c.fusion} {c.preset} batch {c.batch} {c.pass_name} ({why})" for c, why in skipped],
+    )
+    overhead = [r for r in everything if r["preset"] == "beef" and r["batch"] == 1 and r["pass"] == "forward"]
+    overhead_section = Section(
+        f"1b. Per-call overhead at batch 1 (fusionlib's time minus the plain formulation's, `beef`, forward; target <= {OVERHEAD_US:.0f} us)",
+        overhead,
+        [r for r in overhead if (r["median_ms"] - r["naive_median_ms"]) * 1e3 > OVERHEAD_US],
     )
 
-    print("4. Fraction of the GEMM peak, forward, vqa preset, batch 512 (target >= 80%)")
-    sections["peak"] = measure(
-        [case(f, "vqa", 512, "forward") for f in MATMUL_FUSIONS], peaks, min_run_time, naive=False
+    print(f"2. Block against the per-chunk formulation (target: >= {BLOCK_SMALL_BATCH}x training at batch <= 16, >= 1.0x to 512)")  # fmt: skip
+    block_rows = measure([case("block", p, b, s) for p in ("beef", "vqa") for b in block_batches for s in PASSES], peaks, min_run_time)  # fmt: skip
+
+    def block_goal(row: dict[str, Any]) -> float:
+        return BLOCK_SMALL_BATCH if row["batch"] <= 16 and row["pass"] == FORWARD_BACKWARD else 1.0
+
+    block = Section(
+        f"2. BLOCK (target: >= {BLOCK_SMALL_BATCH}x training step at batch <= 16, >= 1.0x everywhere up to 512)",
+        block_rows,
+        [r for r in block_rows if r["speedup"] < block_goal(r)],
     )
 
-    print(
-        f"5. bfloat16 against float32, forward, vqa preset, batch 512 (AMX: {'yes' if has_amx() else 'no'}; target >= 3x)"
+    print(f"3. Training step at vqa batch 512, fraction of the GEMM peak (target >= {PEAK_FRACTION:.0%})")
+    peak_rows = measure([case(f, "vqa", 512, FORWARD_BACKWARD) for f in MATMUL_FUSIONS], peaks, min_run_time, naive=False)  # fmt: skip
+    peak = Section(
+        f"3. Training step at `vqa` batch 512, fraction of the GEMM peak (target >= {PEAK_FRACTION:.0%}; FLOPs: 3x the forward's closed form)",
+        peak_rows,
+        [r for r in peak_rows if r["peak_fraction"] < PEAK_FRACTION],
     )
-    sections["bf16"] = measure(
-        [case(f, "vqa", 512, "forward", dtype="bfloat16") for f in MATMUL_FUSIONS],
-        peaks,
-        min_run_time,
-        naive=False,
+
+    large = [r for r in everything if r["fusion"] in ("tucker", "block_tucker") and r["pass"] == "forward" and r["batch"] >= 256]  # fmt: skip
+    full_cores = Section(
+        "4. Tucker and BlockTucker forward at large batch against `nn.Bilinear` (target >= 1.0x)",
+        large,
+        [r for r in large if r["speedup"] < 1.0],
     )
-    for row, item in zip(sections["bf16"], [case(f, "vqa", 64, "forward") for f in MATMUL_FUSIONS]):
-        row["bf16_vs_fp32_error"] = bfloat16_error(item)
+
+    print(f"E. bfloat16 against float32, forward, vqa batch 512 (AMX: {'yes' if has_amx() else 'no'})")
+    bf16_rows = measure([case(f, "vqa", 512, "forward", dtype="bfloat16") for f in MATMUL_FUSIONS], peaks, min_run_time, naive=False)  # fmt: skip
+    fp32_rows = measure([case(f, "vqa", 512, "forward") for f in MATMUL_FUSIONS], peaks, min_run_time, naive=False)  # fmt: skip
+    for row, exact in zip(bf16_rows, fp32_rows):
+        row["float32_ms"] = exact["median_ms"]
+        row["bf16_speedup"] = exact["median_ms"] / row["median_ms"]
+        row["bf16_vs_fp32_error"] = bfloat16_error(case(row["fusion"], "vqa", 64, "forward"))
+    bf16 = Section("E1. bfloat16 with AMX against float32, forward, `vqa` batch 512 (earlier target >= 3x)", bf16_rows,
+                   [r for r in bf16_rows if r["bf16_speedup"] < 3])  # fmt: skip
+    trained = [r for r in everything + block_rows if r.get("saved_mb") is not None]
+    memory = Section(
+        "E2. Memory saved for backward, against the plain formulation's (earlier target: no more)",
+        trained,
+        [r for r in trained if r["saved_mb"] > r["naive_saved_mb"] * 1.001 + 1e-3],
+    )
+    sections = [never_slower, overhead_section, block, peak, full_cores, bf16, memory]
 
     args.out.mkdir(parents=True, exist_ok=True)
-    report = Report(
-        describe_machine(),
-        {f"{d}@{t}t": v for (d, t), v in peaks.items()},
-        [r for rows in sections.values() for r in rows],
-    )
-    report.write_json(args.out / "targets.json")
-    report.write_csv(args.out / "targets.csv")
-    (args.out / "targets.md").write_text(summary(sections, report))
-    print(summary(sections, report))
-    (args.out / "targets-sections.json").write_text(json.dumps(sections, indent=1))
+    run = {"script": "benchmarks/targets.py", "quick": args.quick, "min_run_time": min_run_time, "minutes": (time.perf_counter() - started) / 60}  # fmt: skip
+    report = Report(describe_machine(), {f"{d}@{t}t": v for (d, t), v in peaks.items()},
+                    [r for s in [*sections[:4], bf16] for r in s.rows], run=run)  # fmt: skip
+    report.write_json(outputs[0])
+    report.write_csv(outputs[1])
+    text = markdown(sections, report, args)
+    outputs[2].write_text(text)
+    print(text)
 
 
-def summary(sections: dict[str, list[dict[str, Any]]], report: Report) -> str:
-    lines = [report.header(), ""]
-
-    def ratios(rows: list[dict[str, Any]]) -> str:
-        return ", ".join(
-            f"{r['fusion']} {r['preset']} b{r['batch']} {r['pass'][:3]} {r['speedup']:.2f}x" for r in rows
-        )
-
-    chunked = sections["chunked"]
-    worst = min(chunked, key=lambda r: r["speedup"])
-    lines.append(f"1. chunked fusions at batch <= 16: min {worst['speedup']:.2f}x ({worst['fusion']} {worst['preset']} b{worst['batch']} {worst['pass']}), "
-                 f"{'met' if worst['speedup'] >= 2 else 'MISSED'} (>= 2x); all: {ratios(chunked)}")  # fmt: skip
-    for row in sections["full_core"]:
-        goal = 10 if row["fusion"] == "tucker" else 5
-        memory = row["peak_mb"] / row["naive_peak_mb"] if row.get("naive_peak_mb") else float("nan")
-        lines.append(f"2. {row['fusion']} b{row['batch']} forward+backward: {row['speedup']:.1f}x ({'met' if row['speedup'] >= goal else 'MISSED'} >= {goal}x), "
-                     f"peak memory {row['peak_mb']:.1f} MB vs reference {row['naive_peak_mb']:.1f} MB ({memory:.2f}x)")  # fmt: skip
-    slow = [r for r in sections["all"] if r["speedup"] < 0.95]
-    lines.append(
-        f"3. never slower: {len(sections['all'])} cases, {len(slow)} below 0.95x"
-        + (f": {ratios(slow)}" if slow else "")
-    )
-    worse_memory = [
-        r
-        for r in sections["all"] + sections["chunked"]
-        if r.get("saved_mb") is not None and r["saved_mb"] > r["naive_saved_mb"] * 1.001 + 1e-3
+def ratio_table(rows: list[dict[str, Any]], missed: list[dict[str, Any]]) -> list[str]:
+    lines = [
+        "| fusion | preset | batch | pass | fusionlib ms | plain ms | ratio |",
+        "|---|---|---|---|---|---|---|",
     ]
-    lines.append(
-        f"6. saved-for-backward memory larger than the reference's: {len(worse_memory)} cases"
-        + (
-            ": "
-            + ", ".join(
-                f"{r['fusion']} {r['preset']} b{r['batch']} {r['saved_mb']:.2f} vs {r['naive_saved_mb']:.2f} MB"
-                for r in worse_memory
-            )
-            if worse_memory
-            else ""
-        )
-    )
-    for row in sections["peak"]:
-        lines.append(
-            f"4. {row['fusion']} forward b512 vqa: {row['gflops_per_s']:.0f} GFLOP/s = {row['peak_fraction']:.0%} of peak ({'met' if row['peak_fraction'] >= 0.8 else 'MISSED'})"
-        )
-    fp32 = {r["fusion"]: r for r in sections["peak"]}
-    for row in sections["bf16"]:
-        ratio = fp32[row["fusion"]]["median_ms"] / row["median_ms"]
-        lines.append(f"5. {row['fusion']} bf16 forward b512 vqa: {ratio:.2f}x float32 ({'met' if ratio >= 3 else 'MISSED'}), "
-                     f"output vs float32: {row['bf16_vs_fp32_error']:.3g} of the largest output")  # fmt: skip
+    for r in rows:
+        flag = " **missed**" if r in missed else ""
+        lines.append(f"| {r['fusion']} | {r['preset']} | {r['batch']} | {pass_label(r)} | {r['median_ms']:.3f} | "
+                     f"{r['naive_median_ms']:.3f} | {r['speedup']:.2f}x{flag} |")  # fmt: skip
+    return lines
+
+
+def pass_label(row: dict[str, Any]) -> str:
+    return "training" if row["pass"] == FORWARD_BACKWARD else "forward"
+
+
+def markdown(sections: list[Section], report: Report, args: argparse.Namespace) -> str:
+    never_slower, overhead, block, peak, full_cores, bf16, memory = sections
+    command = "python benchmarks/targets.py" + (" --quick" if args.quick else "") + f" --out {args.out}"
+    lines = [f"`{command}` ({report.run['minutes']:.0f} min): {report.header()}", ""]
+    worst = min(never_slower.rows, key=lambda r: r["speedup"])
+    lines += [f"#### {never_slower.title}: {never_slower.verdict}", "",
+              f"{len(never_slower.rows)} cases; the lowest ratio is {worst['speedup']:.2f}x ({worst['fusion']} {worst['preset']} "
+              f"batch {worst['batch']} {pass_label(worst)}).", ""]  # fmt: skip
+    lines += [f"- {note}" for note in never_slower.notes] + ([""] if never_slower.notes else [])
+    lines += [*ratio_table(never_slower.rows, never_slower.missed), ""]
+    lines += [
+        f"#### {overhead.title}: {overhead.verdict}",
+        "",
+        "| fusion | fusionlib us | plain us | overhead us |",
+        "|---|---|---|---|",
+    ]
+    for r in overhead.rows:
+        lines.append(f"| {r['fusion']} | {r['median_ms'] * 1e3:.1f} | {r['naive_median_ms'] * 1e3:.1f} | "
+                     f"{(r['median_ms'] - r['naive_median_ms']) * 1e3:+.1f}{' **missed**' if r in overhead.missed else ''} |")  # fmt: skip
+    lines += ["", f"#### {block.title}: {block.verdict}", "", *ratio_table(block.rows, block.missed), ""]
+    lines += [
+        f"#### {peak.title}: {peak.verdict}",
+        "",
+        "| fusion | ms | GFLOP/s | of peak |",
+        "|---|---|---|---|",
+    ]
+    for r in peak.rows:
+        lines.append(f"| {r['fusion']} | {r['median_ms']:.1f} | {r['gflops_per_s']:.0f} | {r['peak_fraction']:.0%}{' **missed**' if r in peak.missed else ''} |")  # fmt: skip
+    lines += ["", f"#### {full_cores.title}: {full_cores.verdict}", "", *ratio_table(full_cores.rows, full_cores.missed), ""]  # fmt: skip
+    lines += [f"#### {bf16.title}: {bf16.verdict}", "", "| fusion | float32 ms | bfloat16 ms | speed-up | error |", "|---|---|---|---|---|"]  # fmt: skip
+    for r in bf16.rows:
+        lines.append(f"| {r['fusion']} | {r['float32_ms']:.1f} | {r['median_ms']:.1f} | {r['bf16_speedup']:.2f}x | {r['bf16_vs_fp32_error']:.4f} |")  # fmt: skip
+    lines += ["", f"#### {memory.title}: {memory.verdict}", ""]
+    lines += [f"- {r['fusion']} {r['preset']} batch {r['batch']}: {r['saved_mb']:.2f} MB against {r['naive_saved_mb']:.2f} MB" for r in memory.missed]  # fmt: skip
+    lines += ["", "`torch.compile`'s gains (target 5) come from `benchmarks/compiled.py`: see below."]
     return "\n".join(lines) + "\n"
 
 
