@@ -22,6 +22,15 @@ def test_contract(name):
     assert_fusion_contract(functools.partial(fl.create, name, **SMALL[name]))
 
 
+@pytest.mark.parametrize("name", fl.list_fusions())
+def test_contract_with_missing_inputs(name):
+    # Every check again with placeholders in the module: counts, dtypes, meta, config, pickling.
+    assert_fusion_contract(
+        functools.partial(fl.create, name, **SMALL[name], missing_inputs=True, modality_dropout=0.2),
+        skip=("compile",),
+    )
+
+
 @pytest.mark.parametrize("name", sorted(set(fl.list_fusions()) - BINARY))
 def test_contract_three_inputs(name):
     assert_fusion_contract(functools.partial(fl.create, name, **three_inputs(name)), skip=("compile",))

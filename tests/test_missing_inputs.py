@@ -288,3 +288,23 @@ def test_onnx_with_the_mask_as_an_input_matches_onnxruntime(name, tmp_path):
     feeds = {arg.name: value.numpy() for arg, value in zip(session.get_inputs(), (*inputs, mask))}
     (out,) = session.run(None, feeds)
     torch.testing.assert_close(torch.from_numpy(out), fusion(*inputs, present=mask), rtol=1e-4, atol=1e-5)
+
+
+class ReadsAbsentValues(fl.Fusion):
+    """A fusion whose fuse_absent forgets to replace the absent values: the contract must catch it."""
+
+    mm_dim: int = fl.options.size(8, "width")
+
+    def merge(self, projected):
+        return projected[0] * projected[1]
+
+    def fuse_absent(self, inputs, present):
+        return self.fusion_forward(*inputs)
+
+
+def test_the_contract_catches_a_fusion_that_reads_its_absent_inputs():
+    from fusionlib.testing.contract import check_absent_inputs
+
+    with pytest.raises(AssertionError, match="NaN in absent inputs reached the output"):
+        check_absent_inputs(lambda: ReadsAbsentValues((6, 9), 5, missing_inputs=True))
+    check_absent_inputs(lambda: ReadsAbsentValues((6, 9), 5))  # refuses None, as it should

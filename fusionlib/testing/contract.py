@@ -345,6 +345,45 @@ def check_parameter_count(factory: Factory) -> None:
     assert counted == expected, f"num_parameters() says {expected}, the module has {counted}"
 
 
+def check_absent_inputs(factory: Factory) -> None:
+    """Built with ``missing_inputs=True``: a sample's output does not depend on its absent inputs (NaN
+    there gives the same, finite output, and zero gradient there), and ``None`` is an input absent from
+    every sample. Built without it: a ``None`` input is refused with a ValueError naming the option."""
+    fusion = _eval(factory())
+    if not isinstance(fusion, Fusion):
+        return
+    count = len(fusion.input_dims)
+    inputs = make_inputs(fusion, (6,))
+    if not fusion.missing_inputs:
+        try:
+            fusion(None, *inputs[1:])
+        except ValueError as error:
+            assert "missing_inputs=True" in str(error), f"a None input's error {str(error)!r} should say how to enable absent inputs (missing_inputs=True)"  # fmt: skip
+            return
+        raise AssertionError("a None input was accepted by a fusion built without missing_inputs=True")
+    generator = torch.Generator().manual_seed(0)
+    present = torch.rand(6, count, generator=generator) > 0.5
+    present[0], present[1] = True, False  # every input present, and none
+    expected = fusion(*inputs, present=present)
+    poisoned = [
+        torch.where(present[:, index : index + 1], x, float("nan")).requires_grad_(True)
+        for index, x in enumerate(inputs)
+    ]
+    out = fusion(*poisoned, present=present)
+    assert torch.isfinite(out).all(), "NaN in absent inputs reached the output"
+    assert torch.equal(out.detach(), expected.detach()), (
+        "a sample's output changed with its absent inputs' values"
+    )
+    out.sum().backward()
+    for index, x in enumerate(poisoned):
+        grad = x.grad
+        assert grad is not None and torch.isfinite(grad).all(), f"input {index}'s gradient is not finite"
+        assert torch.all(grad[~present[:, index]] == 0), f"absent values of input {index} got a gradient"
+    absent_second = torch.ones(count, dtype=torch.bool)
+    absent_second[1] = False
+    _close(fusion(inputs[0], None, *inputs[2:]), fusion(*inputs, present=absent_second), "a None input")
+
+
 CHECKS: dict[str, Callable[[Factory], None]] = {
     "attributes": check_attributes,
     "shapes": check_shapes_and_broadcasting,
@@ -359,6 +398,7 @@ CHECKS: dict[str, Callable[[Factory], None]] = {
     "determinism": check_determinism,
     "autocast": check_autocast,
     "parameter_count": check_parameter_count,
+    "absent_inputs": check_absent_inputs,
     "compile": check_compile,
 }
 
