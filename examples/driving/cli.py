@@ -1,7 +1,8 @@
 """Command line of the driving example: ``python -m examples.driving [COMMAND] [OPTIONS]``.
 
 Commands: ``demo`` (the default: data, BEEF with BLOCK, test metrics and explanations), ``train``,
-``evaluate``, ``compare`` (the paper's fusion table), ``layers`` (the layer study), ``explain``
+``evaluate``, ``compare`` (the paper's fusion table), ``layers`` (the layer study), ``missing`` (the
+mid-level feature absent from test frames), ``explain``
 (a test drive as a picture strip or GIF) and ``caption`` (natural-language explanations: ``caption
 train``, ``evaluate``, ``compare``, ``samples``). ``train`` runs on several processes under ``torchrun``.
 """
@@ -20,7 +21,14 @@ from .backbone import LAYER_NAMES
 from .captions.cli import add_caption_parser
 from .captions.commands import command_caption
 from .checkpoint import CheckpointError
-from .commands import command_demo, command_evaluate, command_explain, command_study, command_train
+from .commands import (
+    command_demo,
+    command_evaluate,
+    command_explain,
+    command_missing,
+    command_study,
+    command_train,
+)
 from .config import PRESETS
 from .datasets import add_data_options
 from .datasets.errors import DatasetError
@@ -28,7 +36,7 @@ from .model import METHODS
 from .options import non_negative_int, positive_float, positive_int
 from .run_folder import RunFolderError
 
-COMMANDS = ("demo", "train", "evaluate", "compare", "layers", "explain", "caption")
+COMMANDS = ("demo", "train", "evaluate", "compare", "layers", "missing", "explain", "caption")
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -111,6 +119,18 @@ def build_parser() -> argparse.ArgumentParser:
         )
         if name == "compare":
             study.add_argument("--fusions", nargs="+", help="fusions to compare (default: all registered)")
+    missing = commands.add_parser(
+        "missing", parents=[common], help="BEEF's mAP with the mid-level feature absent from test frames"
+    )
+    missing.add_argument("--seeds", type=positive_int, default=3, help="training seeds per method")
+    missing.add_argument("--explainer-steps", type=positive_int, default=3000, help="steps per explainer")
+    missing.add_argument(
+        "--fractions", type=float, nargs="+", default=[0.0, 0.25, 0.5, 0.75, 1.0],
+        help="fractions of the test frames without the feature",
+    )  # fmt: skip
+    missing.add_argument(
+        "--modality-dropout", type=float, default=0.3, help="rate of the explainer trained to do without"
+    )
     explain = commands.add_parser("explain", parents=[common], help="draw a test drive with the explanations")
     explain.add_argument("--checkpoint", type=Path, help="default: OUT/checkpoint.pt")
     explain.add_argument("--drive", type=non_negative_int, default=0, help="test drive to draw")
@@ -132,6 +152,7 @@ HANDLERS = {
     "evaluate": command_evaluate,
     "compare": command_study,
     "layers": command_study,
+    "missing": command_missing,
     "explain": command_explain,
     "caption": command_caption,
 }

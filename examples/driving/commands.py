@@ -13,6 +13,7 @@ import torch
 
 import fusionlib as fl
 
+from .absence import AbsenceStudy, run_absence_study, write_absence_outputs
 from .config import Preset, get_preset
 from .dataset import DrivingData, describe, generate_split
 from .distributed import Process, barrier, init_process, shutdown
@@ -243,6 +244,34 @@ def command_study(args: argparse.Namespace) -> None:
             args.out / "layers.png",
             title,
         )
+    print(f"\n{note}\n\n{table}\n\nwritten to {args.out}")
+
+
+def command_missing(args: argparse.Namespace) -> None:
+    preset = resolve_preset(args)
+    base = RunConfig(preset=preset, model=model_config(args), seed=args.seed)
+    fractions = sorted(set(args.fractions))
+    if any(not 0 <= fraction <= 1 for fraction in fractions):
+        raise ValueError(f"--fractions must lie in [0, 1], got {args.fractions}")
+    if not 0 <= args.modality_dropout < 1:
+        raise ValueError(f"--modality-dropout must be in [0, 1), got {args.modality_dropout}")
+    seeds = [args.seed + offset for offset in range(args.seeds)]
+    study = AbsenceStudy(
+        args.fusion, args.layer, seeds, fractions, args.explainer_steps, args.modality_dropout
+    )
+    identity = run_identity(args)
+    check_record_owner(args.out / "missing.json", identity, overwrite=args.overwrite)
+    train_data, test_data = load_split(preset, "train", args), load_split(preset, "test", args)
+    started = time.perf_counter()
+    rows = run_absence_study(study, base, train_data, test_data, progress=not args.no_progress)
+    note = (
+        f"missing: preset {preset.name!r}, BEEF[{args.fusion}] on {args.layer}, one frozen driver "
+        f"({preset.steps} steps), {args.explainer_steps} steps per explainer, modality dropout "
+        f"{args.modality_dropout}, {len(seeds)} seeds, {len(test_data)} test frames; test mAP (mean ± std "
+        f"over seeds) with the {args.layer} feature absent from a fraction of the test frames; "
+        f"{time.perf_counter() - started:.0f} s"
+    )
+    table = write_absence_outputs(rows, fractions, args.out, note, identity)
     print(f"\n{note}\n\n{table}\n\nwritten to {args.out}")
 
 

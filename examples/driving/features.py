@@ -62,6 +62,22 @@ def train_explainer(
     explainer = build_explainer(config, spec)
     if explainer is None:
         raise ValueError(f"method {config.method!r} has no explainer to train")
+    return fit_explainer(
+        explainer, train, seed=seed, steps=steps, batch_size=batch_size, learning_rate=learning_rate
+    )
+
+
+def fit_explainer(
+    explainer: torch.nn.Module,
+    train: Features,
+    *,
+    seed: int,
+    steps: int = 3000,
+    batch_size: int = 64,
+    learning_rate: float = 1e-3,
+) -> torch.nn.Module:
+    """Fit a built explainer on frozen features (Adam, class-weighted loss, batches drawn from ``seed``);
+    eval mode after. Dropout draws from torch's global generator, as it was left by building."""
     weights = class_weights(np.bincount(train.causes.numpy(), minlength=len(CAUSES)) / len(train))
     optimizer = torch.optim.Adam(explainer.parameters(), lr=learning_rate)
     explainer.train()

@@ -15,6 +15,7 @@ Axis legend: ``b`` batch, ``k`` trajectory point (13: 6 past, current, 6 future)
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from einops import rearrange, repeat
@@ -107,20 +108,25 @@ class FusionExplainer(Explainer):
     layer to the 7 causes.
     """
 
-    def __init__(self, fusion: str, layer: str, layer_dim: int, detach_trajectory: bool = False) -> None:
+    def __init__(
+        self, fusion: str, layer: str, layer_dim: int, detach_trajectory: bool = False, **options: Any
+    ) -> None:
         super().__init__()
         self.layer, self.detach_trajectory = layer, detach_trajectory
         dims = (2 * POINTS, layer_dim)
         fixed = fl.get_fusion_class(fusion).required_output_dim(dims)
         width = len(CAUSES) if fixed is None else fixed
-        self.fusion = fl.create(fusion, dims, width, **settings_for(fusion))
+        self.fusion = fl.create(fusion, dims, width, **{**settings_for(fusion), **options})
         self.head = None if width == len(CAUSES) else nn.Linear(width, len(CAUSES))
 
     def forward(self, outputs: dict[str, torch.Tensor]) -> torch.Tensor:
+        """``outputs["present"]`` (``(b, 2)`` bool, a fusion built with ``missing_inputs=True``) marks the
+        trajectory or the feature absent from a frame."""
         trajectory = outputs["trajectory"]
         if self.detach_trajectory:
             trajectory = trajectory.detach()
-        fused = self.fusion(rearrange(trajectory, "b k xy -> b (k xy)"), outputs[self.layer])
+        flat = rearrange(trajectory, "b k xy -> b (k xy)")
+        fused = self.fusion(flat, outputs[self.layer], present=outputs.get("present"))
         return fused if self.head is None else self.head(fused)
 
 

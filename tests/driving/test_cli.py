@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import subprocess
@@ -101,9 +102,40 @@ def test_layers_study(tmp_path):
     assert (tmp_path / "layers.png").stat().st_size > 1000
 
 
+def test_missing_study_scores_each_method_at_each_absent_fraction(tmp_path):
+    args = [
+        "missing",
+        "--steps",
+        "2",
+        "--explainer-steps",
+        "4",
+        "--seeds",
+        "2",
+        "--fractions",
+        "0",
+        "0.5",
+        "1",
+    ]
+    assert main([*args, "--out", str(tmp_path), *TINY]) == 0
+    table = (tmp_path / "missing.md").read_text()
+    for method in ("zero-filled", "missing_inputs", "missing_inputs + modality dropout"):
+        assert f"| {method} |" in table
+    rows = list(csv.DictReader((tmp_path / "missing.csv").open()))
+    assert len(rows) == 3 * 2 * 3
+    by = {(r["method"], r["seed"], float(r["fraction"])): float(r["map"]) for r in rows}
+    for seed in ("0", "1"):
+        # Nothing absent, or a placeholder that nothing trained (zeros, as the zero-filling): the same
+        # explainer (same seed, same batches) gives the same scores.
+        for fraction in (0.0, 1.0):
+            assert by[("missing_inputs", seed, fraction)] == by[("zero-filled", seed, fraction)]
+    assert (tmp_path / "missing.png").stat().st_size > 1000
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [
+        (["missing", "--fractions", "1.5"], "--fractions must lie in [0, 1], got [1.5]"),
+        (["missing", "--modality-dropout", "1"], "--modality-dropout must be in [0, 1), got 1.0"),
         (["--fusion", "blokc"], "blokc"),
         (["--layer", "layer7"], "unknown layer 'layer7'"),
         (["--preset", "huge"], "unknown preset 'huge'"),
