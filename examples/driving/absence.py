@@ -22,7 +22,7 @@ import csv
 import json
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -31,10 +31,10 @@ import torch
 
 from .backbone import BackboneSpec
 from .dataset import DrivingData
-from .features import Features, explainer_probabilities, extract_features, fit_explainer
+from .features import Features, explainer_probabilities, fit_explainer, frozen_driver_features
 from .metrics import average_precisions, mean_average_precision
-from .model import FusionExplainer, ModelConfig
-from .training import RunConfig, train
+from .model import FusionExplainer
+from .training import RunConfig
 
 __all__ = ["AbsenceStudy", "run_absence_study", "write_absence_outputs"]
 
@@ -89,11 +89,7 @@ def run_absence_study(
 ) -> list[dict[str, Any]]:
     """One row per (method, seed, fraction): its test mAP and per-cause AP."""
     started = time.perf_counter()
-    log(f"training the driver once ({base.preset.steps} steps), then the explainers on its features")
-    driver = train(
-        replace(base, model=ModelConfig(method="driver")), train_data, progress=progress, log=log
-    ).model
-    train_features, test_features = extract_features(driver, train_data), extract_features(driver, test_data)
+    train_features, test_features = frozen_driver_features(base, train_data, test_data, log, progress)
     spec: BackboneSpec = base.preset.backbone
     rows = []
     for seed in study.seeds:
@@ -158,11 +154,12 @@ def plot_absence(rows: list[dict[str, Any]], fractions: Sequence[float], path: P
     import matplotlib.pyplot as plt
 
     figure, axis = plt.subplots(figsize=(6, 4))
-    for method in dict.fromkeys(r["method"] for r in rows):
+    styles = [("o", "-"), ("s", "--"), ("^", "-"), ("D", ":")]  # methods that coincide stay visible
+    for (marker, line), method in zip(styles * 2, dict.fromkeys(r["method"] for r in rows)):
         values = [[r["map"] for r in rows if r["method"] == method and r["fraction"] == f] for f in fractions]
         means, spreads = np.mean(values, axis=1), np.std(values, axis=1)
         percent = [100 * f for f in fractions]
-        axis.errorbar(percent, means, yerr=spreads, marker="o", capsize=3, label=method)
+        axis.errorbar(percent, means, yerr=spreads, marker=marker, linestyle=line, capsize=3, label=method)
     axis.set_xlabel("test frames without the mid-level feature (%)")
     axis.set_ylabel("test mAP (mean ± std over seeds)")
     axis.set_title("BEEF's explainer with its mid-level feature absent")

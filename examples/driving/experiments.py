@@ -19,7 +19,7 @@ import numpy as np
 
 from .backbone import LAYER_NAMES
 from .dataset import DrivingData
-from .features import explainer_probabilities, extract_features, train_explainer
+from .features import explainer_probabilities, frozen_driver_features, train_explainer
 from .metrics import FOREGROUND, average_precisions, driver_error, mean_average_precision
 from .model import ModelConfig
 from .training import RunConfig, predict, score, train
@@ -48,13 +48,7 @@ def run_study(
     rows = []
     started = time.perf_counter()
     if study.frozen:
-        driver_run = replace(base, model=ModelConfig(method="driver"))
-        log(
-            f"training the driver once ({driver_run.preset.steps} steps), then the explainers on its features"
-        )
-        driver = train(driver_run, train_data, progress=progress, log=log).model
-        train_features = extract_features(driver, train_data)
-        test_features = extract_features(driver, test_data)
+        train_features, test_features = frozen_driver_features(base, train_data, test_data, log, progress)
         error = driver_error(test_features.outputs["trajectory"].numpy(), test_data.trajectories)
         for config in study.configs:
             for seed in study.seeds:

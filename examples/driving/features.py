@@ -7,7 +7,9 @@ a full training each.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 import torch
@@ -17,6 +19,8 @@ from .dataset import DrivingData
 from .labels import CAUSES
 from .losses import class_weights, explanation_loss
 from .model import DrivingModel, ModelConfig, build_explainer
+from .training import RunConfig
+from .training import train as train_model
 
 
 @dataclass(frozen=True)
@@ -34,6 +38,21 @@ class Features:
         return {name: value[index] for name, value in self.outputs.items()}
 
 
+def frozen_driver_features(
+    base: RunConfig,
+    train_data: DrivingData,
+    test_data: DrivingData,
+    log: Callable[[str], None],
+    progress: bool,
+) -> tuple[Features, Features]:
+    """Train the driver of ``base`` once and return its features on the train and test splits."""
+    log(f"training the driver once ({base.preset.steps} steps), then the explainers on its features")
+    driver = train_model(
+        replace(base, model=ModelConfig(method="driver")), train_data, progress=progress, log=log
+    ).model
+    return extract_features(driver, train_data), extract_features(driver, test_data)
+
+
 @torch.no_grad()
 def extract_features(model: DrivingModel, data: DrivingData, batch_size: int = 64) -> Features:
     model.eval()
@@ -48,23 +67,15 @@ def extract_features(model: DrivingModel, data: DrivingData, batch_size: int = 6
 
 
 def train_explainer(
-    config: ModelConfig,
-    spec: BackboneSpec,
-    train: Features,
-    *,
-    seed: int,
-    steps: int = 3000,
-    batch_size: int = 64,
-    learning_rate: float = 1e-3,
+    config: ModelConfig, spec: BackboneSpec, train: Features, *, seed: int, **fit: Any
 ) -> torch.nn.Module:
-    """Train only an explainer on frozen features, with the same class-weighted loss as joint training."""
+    """Train only an explainer on frozen features, with the same class-weighted loss as joint training
+    (``fit``: `fit_explainer`'s ``steps``, ``batch_size``, ``learning_rate``)."""
     torch.manual_seed(seed)
     explainer = build_explainer(config, spec)
     if explainer is None:
         raise ValueError(f"method {config.method!r} has no explainer to train")
-    return fit_explainer(
-        explainer, train, seed=seed, steps=steps, batch_size=batch_size, learning_rate=learning_rate
-    )
+    return fit_explainer(explainer, train, seed=seed, **fit)
 
 
 def fit_explainer(
