@@ -16,22 +16,11 @@ from typing import Any
 
 from scaling import sweep
 
+from fusionlib import get_fusion_class, list_fusions
 from fusionlib.bench import PRESETS, Report, run_benchmark
 from fusionlib.bench.plots import plot_report
 
-FUSIONS = (
-    "bilinear",
-    "block",
-    "block_tucker",
-    "mutan",
-    "tucker",
-    "mlb",
-    "mfb",
-    "mfh",
-    "mcb",
-    "linear_sum",
-    "cat_mlp",
-)
+FUSIONS = tuple(list_fusions())  # every registered fusion, the ones added later included
 # Sizes and settings of each sweep: (hyperparameter, values, fusions it applies to).
 SWEEPS: tuple[tuple[str, list[int], tuple[str, ...]], ...] = (
     ("mm_dim", [64, 128, 256, 512], ("block", "block_tucker", "mutan", "tucker", "mlb", "mfb", "mfh", "linear_sum")),
@@ -49,6 +38,15 @@ def _cell(rows: list[dict[str, Any]], fusion: str, preset: str, batch: int, pass
     return f"{found[0]['median_ms']:.3g}" if found else "n/a"
 
 
+def not_built(fusion: str) -> str:
+    """The VQA cell of a fusion that cannot run there: its closed-form count, not built."""
+    vqa = PRESETS["vqa"]
+    count = get_fusion_class(fusion).num_parameters(
+        vqa.input_dims, vqa.output_dim_for(fusion), **vqa.hyperparameters(fusion)
+    )
+    return f"{count / 1e9:.1f} billion (not built)" if count >= 1e9 else f"{count:,} (not built)"
+
+
 def table(beef: Report, vqa: Report) -> str:
     """Markdown: parameters, forward MFLOP per row, and median latencies (ms) per fusion."""
     rows = beef.rows + vqa.rows
@@ -57,13 +55,17 @@ def table(beef: Report, vqa: Report) -> str:
         "forward, BEEF b=1 | forward, BEEF b=64 | fwd+bwd, BEEF b=64 | forward, VQA b=64 | fwd+bwd, VQA b=64 |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
+    absent = []
     for fusion in FUSIONS:
-        small = next(r for r in beef.rows if r["fusion"] == fusion)
+        small = next((r for r in beef.rows if r["fusion"] == fusion), None)
+        if small is None:
+            absent.append(f"[{fusion}](fusions/{fusion}.md): {PRESETS['beef'].unsupported[fusion]}.")
+            continue
         large = next((r for r in vqa.rows if r["fusion"] == fusion), None)
         cells = [
             f"[{fusion}](fusions/{fusion}.md)",
             f"{small['parameters']:,}",
-            f"{large['parameters']:,}" if large else "14.7 billion (not built)",
+            f"{large['parameters']:,}" if large else not_built(fusion),
             f"{small['gflop'] * 1e3 / small['batch']:.3g}",
             f"{large['gflop'] * 1e3 / large['batch']:.4g}" if large else "n/a",
             _cell(rows, fusion, "beef", 1, "forward"),
@@ -73,6 +75,8 @@ def table(beef: Report, vqa: Report) -> str:
             _cell(rows, fusion, "vqa", 64, "forward+backward"),
         ]
         lines.append("| " + " | ".join(cells) + " |")
+    if absent:
+        lines += ["", "Not in the table, as its output cannot be the preset's: " + " ".join(absent)]
     return "\n".join(lines) + "\n"
 
 
@@ -89,7 +93,9 @@ def main() -> None:
         "progress": False,
     }
     beef = run_benchmark(list(FUSIONS), preset="beef", batches=[1, 64], **common)
-    vqa = run_benchmark(list(FUSIONS), preset="vqa", batches=[64], measure_peak=False, **common)
+    vqa = run_benchmark(
+        list(PRESETS["vqa"].settings), preset="vqa", batches=[64], measure_peak=False, **common
+    )
     beef.write_json(args.out / "beef.json")
     vqa.write_json(args.out / "vqa.json")
     (args.out / "table.md").write_text(table(beef, vqa))

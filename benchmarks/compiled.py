@@ -100,7 +100,7 @@ def main() -> None:
         for pass_name in PASSES:
             for batch in args.batches:
                 case = Case(
-                    fusion, preset.input_dims, preset.output_dim, preset.hyperparameters(fusion),
+                    fusion, preset.input_dims, preset.output_dim_for(fusion), preset.hyperparameters(fusion),
                     batch, "float32", pass_name, "auto", 1, preset.name,
                 )  # fmt: skip
                 row = compiled_ratio(case, args.min_run_time)

@@ -44,6 +44,7 @@ MATMUL_FUSIONS = (
     "linear_sum",
     "lmf",
     "gmu",
+    "film",
     "tucker",
     "block_tucker",
     "block",
@@ -60,7 +61,7 @@ SKIPPED = {("tucker", "vqa", 512, FORWARD_BACKWARD): "nn.Bilinear's backward tak
 def case(fusion: str, preset: str, batch: int, pass_name: str, dtype: str = "float32") -> Case:
     settings = get_preset(preset)
     return Case(
-        fusion, settings.input_dims, settings.output_dim, settings.hyperparameters(fusion),
+        fusion, settings.input_dims, settings.output_dim_for(fusion), settings.hyperparameters(fusion),
         batch, dtype, pass_name, "auto", 1, preset,
     )  # fmt: skip
 
@@ -90,6 +91,8 @@ class Section:
 
     @property
     def verdict(self) -> str:
+        if not self.rows:
+            return "not measured in this run"
         return "met" if not self.missed else f"missed in {len(self.missed)} of {len(self.rows)} cases"
 
 
@@ -115,6 +118,11 @@ def main() -> None:
     parser.add_argument(
         "--overwrite", action="store_true", help="replace the results of an earlier run in --out"
     )
+    parser.add_argument(
+        "--fusions",
+        nargs="+",
+        help="registry names to measure (default: every fusion; target 2 runs if block is one)",
+    )
     args = parser.parse_args()
     outputs = [args.out / f"targets.{suffix}" for suffix in ("json", "csv", "md")]
     if not args.overwrite and any(path.exists() for path in outputs):
@@ -132,10 +140,14 @@ def main() -> None:
     started = time.perf_counter()
 
     print(f"1. Every fusion against its plain formulation (target: none below {NEVER_SLOWER}x)")
+
+    def chosen(names: Any) -> list[str]:
+        return [name for name in names if args.fusions is None or name in args.fusions]
+
     wanted = [
         case(f, p, b, s)
         for p, bs in batches.items()
-        for f in get_preset(p).settings
+        for f in chosen(get_preset(p).settings)
         for b in bs
         for s in PASSES
     ]
@@ -159,7 +171,7 @@ def main() -> None:
     )
 
     print(f"2. Block against the per-chunk formulation (target: >= {BLOCK_SMALL_BATCH}x training at batch <= 16, >= 1.0x to 512)")  # fmt: skip
-    block_rows = measure([case("block", p, b, s) for p in ("beef", "vqa") for b in block_batches for s in PASSES], peaks, min_run_time)  # fmt: skip
+    block_rows = measure([case("block", p, b, s) for p in ("beef", "vqa") for b in block_batches for s in PASSES if chosen(["block"])], peaks, min_run_time)  # fmt: skip
 
     def block_goal(row: dict[str, Any]) -> float:
         return BLOCK_SMALL_BATCH if row["batch"] <= 16 and row["pass"] == FORWARD_BACKWARD else 1.0
@@ -171,7 +183,7 @@ def main() -> None:
     )
 
     print(f"3. Training step at vqa batch 512, fraction of the GEMM peak (target >= {PEAK_FRACTION:.0%})")
-    peak_rows = measure([case(f, "vqa", 512, FORWARD_BACKWARD) for f in MATMUL_FUSIONS], peaks, min_run_time, naive=False)  # fmt: skip
+    peak_rows = measure([case(f, "vqa", 512, FORWARD_BACKWARD) for f in chosen(MATMUL_FUSIONS)], peaks, min_run_time, naive=False)  # fmt: skip
     peak = Section(
         f"3. Training step at `vqa` batch 512, fraction of the GEMM peak (target >= {PEAK_FRACTION:.0%}; FLOPs: 3x the forward's closed form)",
         peak_rows,
@@ -186,8 +198,8 @@ def main() -> None:
     )
 
     print(f"E. bfloat16 against float32, forward, vqa batch 512 (AMX: {'yes' if has_amx() else 'no'})")
-    bf16_rows = measure([case(f, "vqa", 512, "forward", dtype="bfloat16") for f in MATMUL_FUSIONS], peaks, min_run_time, naive=False)  # fmt: skip
-    fp32_rows = measure([case(f, "vqa", 512, "forward") for f in MATMUL_FUSIONS], peaks, min_run_time, naive=False)  # fmt: skip
+    bf16_rows = measure([case(f, "vqa", 512, "forward", dtype="bfloat16") for f in chosen(MATMUL_FUSIONS)], peaks, min_run_time, naive=False)  # fmt: skip
+    fp32_rows = measure([case(f, "vqa", 512, "forward") for f in chosen(MATMUL_FUSIONS)], peaks, min_run_time, naive=False)  # fmt: skip
     for row, exact in zip(bf16_rows, fp32_rows):
         row["float32_ms"] = exact["median_ms"]
         row["bf16_speedup"] = exact["median_ms"] / row["median_ms"]
@@ -231,7 +243,10 @@ def pass_label(row: dict[str, Any]) -> str:
 
 def markdown(sections: list[Section], report: Report, args: argparse.Namespace) -> str:
     never_slower, overhead, block, peak, full_cores, bf16, memory = sections
-    command = "python benchmarks/targets.py" + (" --quick" if args.quick else "") + f" --out {args.out}"
+    chosen = f" --fusions {' '.join(args.fusions)}" if args.fusions else ""
+    command = (
+        "python benchmarks/targets.py" + (" --quick" if args.quick else "") + chosen + f" --out {args.out}"
+    )
     lines = [f"`{command}` ({report.run['minutes']:.0f} min): {report.header()}", ""]
     worst = min(never_slower.rows, key=lambda r: r["speedup"])
     lines += [f"#### {never_slower.title}: {never_slower.verdict}", "",

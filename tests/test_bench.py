@@ -154,3 +154,15 @@ def test_no_peak_says_the_peak_was_not_measured(capsys):
     printed = capsys.readouterr().out
     assert "measured GEMM peak: not measured (--no-peak)" in printed
     assert "measured GEMM peak: \n" not in printed
+
+
+def test_a_fusion_whose_inputs_fix_its_output_runs_at_the_presets_with_that_output():
+    assert PRESETS["beef"].output_dim_for("film") == 26  # the features it modulates: the first input
+    assert PRESETS["beef"].output_dim_for("block") == 7
+    report = run_benchmark(
+        ["film"], preset="beef", batches=[2], passes=["forward"], compare_naive=True,
+        min_run_time=0.01, measure_peak=False, progress=False,
+    )  # fmt: skip
+    (row,) = report.rows
+    assert (row["fusion"], row["output_dim"], row["outputs_match"]) == ("film", 26, True)
+    assert not report.skipped

@@ -8,7 +8,8 @@
   full (2400 x 2048 x 3000) core of 14.7 billion parameters cannot be built.
 
 A fusion states its settings for each preset in its ``benchmark_settings`` (`fusionlib.Fusion`); one that
-states none runs with its defaults.
+states none runs with its defaults. A fusion whose output size its inputs fix (FiLM) runs with that size
+(`Preset.output_dim_for`).
 """
 
 from __future__ import annotations
@@ -28,6 +29,12 @@ class Preset:
     name: str
     input_dims: tuple[int, ...]
     output_dim: int
+
+    def output_dim_for(self, fusion: str) -> int:
+        """The output size ``fusion`` runs with here: the preset's, unless the fusion's math fixes it
+        from its inputs (FiLM's is its first input's: the features it modulates)."""
+        required = get_fusion_class(fusion).required_output_dim(self.input_dims)
+        return self.output_dim if required is None else required
 
     def hyperparameters(self, fusion: str) -> dict[str, Any]:
         """The hyperparameters ``fusion`` (a registry name) runs with at this preset (a copy)."""

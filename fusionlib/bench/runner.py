@@ -237,7 +237,7 @@ def build_cases(
             skipped.append(f"{name}: {settings.unsupported[name]}")
             continue
         dims = tuple(input_dims) if input_dims else (settings.input_dims if settings else (26, 256))
-        out = output_dim or (settings.output_dim if settings else 7)
+        out = output_dim or (settings.output_dim_for(name) if settings else 7)
         own = per_fusion.get(registered_name(get_fusion_class(name)), {})
         hp = {**(settings.hyperparameters(name) if settings else {}), **common, **own}
         try:  # every fusion's options are checked before the first case runs

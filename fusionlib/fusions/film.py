@@ -81,10 +81,8 @@ class FiLM(Fusion):
 
     max_inputs = 2
     small_config = {"input_dims": (6, 9), "output_dim": 6}
-    benchmark_settings = {
-        "beef": "FiLM's output has the size of its first input (26), not the preset's 7",
-        "vqa": "FiLM's output has the size of its first input (2400), not the preset's 3000",
-    }
+    # At the presets' inputs, with the output its first input fixes (26 for beef, 2400 for vqa).
+    benchmark_settings = {"beef": {}, "vqa": {}}
 
     @classmethod
     def check_hyperparameters(
