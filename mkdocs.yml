@@ -7,8 +7,8 @@ strict: true
 # benchmarks.md as snippets, not pages of their own.
 exclude_docs: |
   choosing/*.md
-  benchmarks/targets.md
-  benchmarks/compiled.md
+  benchmarks/targets*.md
+  benchmarks/compiled*.md
   hooks/
 
 theme:

@@ -58,6 +58,14 @@ def _varying(report: Report) -> set[str]:
     return {key for key in ("dtype", "threads") if len({row[key] for row in report.rows}) > 1}
 
 
+def _styles(colors: Any) -> Any:
+    """(colour, marker) pairs: the colours in turn, a new marker each time they run out, so that more
+    series than colours stay apart."""
+    for marker in itertools.cycle("os^Dv"):
+        for color in colors:
+            yield color, marker
+
+
 def _ordered_passes(report: Report) -> list[str]:
     from .runner import PASSES
 
@@ -72,10 +80,10 @@ def _plot_against_batch(report: Report, folder: Path, plt: Any, colors: Any) -> 
     for axis, pass_name in zip(axes[0], passes):
         rows = [r for r in report.rows if r["pass"] == pass_name]
         series = dict.fromkeys(_series_label(r, varying) for r in rows)
-        for color, label in zip(itertools.cycle(colors), series):
+        for (color, marker), label in zip(_styles(colors), series):
             points = sorted((r for r in rows if _series_label(r, varying) == label), key=lambda r: r["batch"])
             batches = [r["batch"] for r in points]
-            axis.plot(batches, [r["median_ms"] for r in points], marker="o", color=color, label=label)
+            axis.plot(batches, [r["median_ms"] for r in points], marker=marker, color=color, label=label)
             if any(r.get("naive_median_ms") is not None for r in points):
                 naive = [
                     (r["batch"], r["naive_median_ms"]) for r in points if r.get("naive_median_ms") is not None
@@ -98,7 +106,7 @@ def _plot_against_sweep(report: Report, folder: Path, name: str, plt: Any, color
     figure, (latency, size) = plt.subplots(1, 2, figsize=(11, 4))
     varying = _varying(report)
     keys = dict.fromkeys((r["fusion"], r["pass"], r["batch"], r["dtype"], r["threads"]) for r in report.rows)
-    for color, key in zip(itertools.cycle(colors), keys):
+    for (color, marker), key in zip(_styles(colors), keys):
         rows = [
             r for r in report.rows if (r["fusion"], r["pass"], r["batch"], r["dtype"], r["threads"]) == key
         ]
@@ -113,7 +121,7 @@ def _plot_against_sweep(report: Report, folder: Path, name: str, plt: Any, color
             if r
         )
         label = f"{fusion} {pass_name} b={batch}{extra}"
-        latency.plot(values, [r["median_ms"] for r in rows], marker="o", color=color, label=label)
+        latency.plot(values, [r["median_ms"] for r in rows], marker=marker, color=color, label=label)
         if any(r.get("naive_median_ms") is not None for r in rows):
             latency.plot(
                 values,
@@ -123,11 +131,11 @@ def _plot_against_sweep(report: Report, folder: Path, name: str, plt: Any, color
                 color=color,
                 label=f"{label} (plain)",
             )
-    for color, fusion in zip(itertools.cycle(colors), dict.fromkeys(r["fusion"] for r in report.rows)):
+    for (color, marker), fusion in zip(_styles(colors), dict.fromkeys(r["fusion"] for r in report.rows)):
         first = dict.fromkeys(
             (r["sweep_value"], r["parameters"]) for r in report.rows if r["fusion"] == fusion
         )
-        size.plot([v for v, _ in first], [p for _, p in first], marker="o", color=color, label=fusion)
+        size.plot([v for v, _ in first], [p for _, p in first], marker=marker, color=color, label=fusion)
     _spread_scale(latency, [r["median_ms"] for r in report.rows])
     _spread_scale(size, [r["parameters"] for r in report.rows])
     latency.set_xlabel(name)

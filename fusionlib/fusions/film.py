@@ -33,7 +33,9 @@ def feature_modulation(features: Tensor, scale_shift: Tensor, channel_dim: int) 
     if channel_dim != -1:
         spatial = features.dim() - channel_dim - 1
         delta_gamma, beta = (t.reshape(*t.shape, *([1] * spatial)) for t in (delta_gamma, beta))
-    return features + delta_gamma * features + beta
+    # (1 + dgamma) made fresh, as the authors': a product with dgamma itself would keep the whole
+    # scale_shift (of which it is a view) for backward, twice the memory.
+    return torch.addcmul(beta, 1 + delta_gamma, features)
 
 
 def _check_channel_dim(owner: str, name: str, value: Any) -> int:
