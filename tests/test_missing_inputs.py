@@ -241,11 +241,12 @@ def test_config_and_state_dict_carry_the_placeholders():
     assert "placeholders.1" in fusion.state_dict()
 
 
-def test_compiles_with_fullgraph_with_the_mask_as_an_input():
+@pytest.mark.parametrize("name", NAMES)
+def test_compiles_with_fullgraph_with_the_mask_as_an_input(name):
     import torch._dynamo
 
     torch._dynamo.reset()
-    fusion = build({"name": "block", **SMALL["block"]}).float()
+    fusion = build({"name": name, **SMALL[name]}).float()
     x, y = (t.float() for t in inputs_for(fusion, 8))
     compiled = torch.compile(fusion, backend="aot_eager", fullgraph=True)
     present = TWO
@@ -261,7 +262,7 @@ def exported_with_mask(name):
     return fusion, (x, y), shapes
 
 
-@pytest.mark.parametrize("name", ["block", "gmu", "film", "linear_sum"])
+@pytest.mark.parametrize("name", NAMES)
 def test_torch_export_with_the_mask_as_an_input(name):
     fusion, inputs, shapes = exported_with_mask(name)
     program = torch.export.export(fusion, inputs, {"present": TWO}, dynamic_shapes=shapes)
@@ -273,7 +274,7 @@ def test_torch_export_with_the_mask_as_an_input(name):
 
 
 @pytest.mark.onnx
-@pytest.mark.parametrize("name", ["block", "gmu"])
+@pytest.mark.parametrize("name", NAMES)
 def test_onnx_with_the_mask_as_an_input_matches_onnxruntime(name, tmp_path):
     onnxruntime = import_extra("onnxruntime", "onnx")
     import_extra("onnxscript", "onnx")
@@ -287,7 +288,8 @@ def test_onnx_with_the_mask_as_an_input_matches_onnxruntime(name, tmp_path):
     mask = torch.rand(8, 2) > 0.5
     feeds = {arg.name: value.numpy() for arg, value in zip(session.get_inputs(), (*inputs, mask))}
     (out,) = session.run(None, feeds)
-    torch.testing.assert_close(torch.from_numpy(out), fusion(*inputs, present=mask), rtol=1e-4, atol=1e-5)
+    # As test_export's ONNX check: another FFT and GEMM order (MCB) moves float32 rounding.
+    torch.testing.assert_close(torch.from_numpy(out), fusion(*inputs, present=mask), rtol=1e-3, atol=1e-4)
 
 
 class ReadsAbsentValues(fl.Fusion):
