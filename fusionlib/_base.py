@@ -71,6 +71,9 @@ class Fusion(nn.Module):
     max_inputs: ClassVar[int | None] = None
     absent_inputs: ClassVar[str] = "a learned placeholder per input (zeros at first)"
     """What an absent input becomes under ``missing_inputs=True``; the docs' table lists it per fusion."""
+    placeholder_inputs: ClassVar[tuple[int, ...] | None] = None
+    """The inputs that get a learned placeholder under ``missing_inputs=True`` (``None``: all of them);
+    an absent input without one is 0 in `fuse_absent`, unless the fusion overrides it."""
     options: ClassVar[dict[str, Option]] = {}
     small_config: ClassVar[dict[str, Any]] = {"input_dims": (6, 9), "output_dim": 5}
     benchmark_settings: ClassVar[dict[str, dict[str, Any] | str]] = {}
@@ -142,7 +145,7 @@ class Fusion(nn.Module):
             self.placeholders = nn.ParameterDict(
                 {
                     str(index): nn.Parameter(torch.zeros(self.input_dims[index], device=device, dtype=dtype))
-                    for index in cls.placeholder_inputs(len(self.input_dims))
+                    for index in cls.placeholder_indices(len(self.input_dims))
                 }
             )
 
@@ -338,45 +341,51 @@ class Fusion(nn.Module):
         """
         if present is None and not self.missing_inputs:
             return self.fusion_forward(*self.checked_inputs(inputs))
-        return self._forward_absent(inputs, present)
+        filled, mask = self.checked_presence(inputs, present, drop=self.training)
+        return self.fusion_forward(*filled) if mask is None else self.fuse_absent(filled, mask)
 
-    def _forward_absent(self, inputs: Sequence[Any], present: Any) -> Tensor:
+    def checked_presence(
+        self, inputs: Sequence[Any], present: Any, *, drop: bool
+    ) -> tuple[tuple[Tensor, ...], Tensor | None]:
+        """The call's inputs, checked, and the mask ``(*, n)`` of the present ones: ``None`` when every
+        input is present (and ``drop`` draws no modality dropout), each ``None`` input then zeros. A
+        fusion built without ``missing_inputs=True`` refuses absent inputs, saying how to allow them."""
+        if len(inputs) == 1 and isinstance(inputs[0], (list, tuple)):
+            inputs = tuple(inputs[0])
+        dropping = drop and self.modality_dropout > 0
+        if present is None and not dropping and all(x is not None for x in inputs):
+            return self.checked_inputs(inputs), None
         owner = type(self).__name__
         if not self.missing_inputs:
+            if present is None:
+                self.check_inputs(inputs)  # names the None input and the option
             raise ValueError(
                 f"{owner}: present= marks absent inputs, which needs the fusion built with "
                 f"missing_inputs=True (fl.create(..., missing_inputs=True)); got present={present!r}"
             )
-        if len(inputs) == 1 and isinstance(inputs[0], (list, tuple)):
-            inputs = tuple(inputs[0])
-        dropping = self.training and self.modality_dropout > 0
-        if present is None and not dropping and all(x is not None for x in inputs):
-            return self.fusion_forward(*self.checked_inputs(inputs))
         filled, mask = presence(owner, inputs, present, self.input_dims)
         self.check_inputs(filled)
         if dropping:
             mask = drop_inputs(mask, self.batch_shape(filled), self.modality_dropout)
-        return self.fuse_absent(filled, mask)
+        return tuple(filled), mask
 
-    def fuse_absent(self, inputs: list[Tensor], present: Tensor) -> Tensor:
+    def fuse_absent(self, inputs: Sequence[Tensor], present: Tensor) -> Tensor:
         """The fusion of inputs some of which are absent: ``present (*, n)`` bool, the absent inputs'
         values arbitrary (``None`` ones are zeros). The default replaces each absent input by its learned
-        placeholder ``placeholders[str(i)]`` (``(input_dims[i],)``, zeros at first) and fuses as usual;
-        a fusion with an exact exclusion overrides this (and `placeholder_inputs`)."""
+        placeholder ``placeholders[str(i)]`` (``(input_dims[i],)``, zeros at first), or by 0 where the
+        fusion has none (`placeholder_inputs`), and fuses as usual; a fusion whose exact exclusion is
+        not a substitution overrides this."""
         placeholders: dict[str, Tensor] = self._modules["placeholders"]._parameters  # type: ignore[union-attr,assignment]
         filled = [
-            torch.where(column(present, index), x, placeholders[str(index)])
-            if str(index) in placeholders
-            else x
+            torch.where(column(present, index), x, placeholders.get(str(index), 0))
             for index, x in enumerate(inputs)
         ]
         return self.fusion_forward(*filled)
 
     @classmethod
-    def placeholder_inputs(cls, count: int) -> tuple[int, ...]:
-        """The inputs (of ``count``) that get a learned placeholder under ``missing_inputs=True``: all of
-        them by default; none where `fuse_absent` excludes absent inputs exactly."""
-        return tuple(range(count))
+    def placeholder_indices(cls, count: int) -> tuple[int, ...]:
+        """`placeholder_inputs` for a fusion of ``count`` inputs."""
+        return tuple(range(count)) if cls.placeholder_inputs is None else cls.placeholder_inputs
 
     def batch_shape(self, inputs: Sequence[Tensor]) -> torch.Size:
         """The leading dims of the call (its samples), that `drop_inputs` draws one mask per."""
@@ -572,7 +581,7 @@ def _absent_aware(function: Any, name: str) -> Any:
         value = function(cls, input_dims, output_dim, *args, **hyperparameters)
         if name == "num_parameters" and missing:
             dims = tuple(input_dims)
-            value += sum(dims[index] for index in cls.placeholder_inputs(len(dims)))
+            value += sum(dims[index] for index in cls.placeholder_indices(len(dims)))
         return value
 
     return counted

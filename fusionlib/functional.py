@@ -223,6 +223,7 @@ def block_terms(
 
 
 def _split(x: Tensor, sizes: Sequence[int], dim: int) -> Sequence[Tensor]:
+    """``torch.split``, skipped for a single piece (one op fewer on the hot path)."""
     return (x,) if len(sizes) == 1 else torch.split(x, list(sizes), dim)
 
 
@@ -289,7 +290,7 @@ def circular_convolution(sketches: Sequence[Tensor]) -> Tensor:
 def split_last(x: Tensor, groups: Sequence[tuple[int, int]]) -> list[Tensor]:
     """Split the last dim into the chunk groups of `size_groups`, each viewed ``(*, g, s)``."""
     widths = [count * size for count, size in groups]
-    parts = torch.split(x, widths, dim=-1) if len(widths) > 1 else (x,)
+    parts = _split(x, widths, -1)
     # "... (g s) -> ... g s" for each part.
     return [part.unflatten(-1, (count, size)) for part, (count, size) in zip(parts, groups)]
 

@@ -87,7 +87,7 @@ def absent_table() -> str:
     """Per fusion: its ``absent_inputs`` description and which inputs get a learned placeholder."""
     rows = ["| fusion | an absent input becomes | added parameters |", "|---|---|---|"]
     for name, cls in built_in_fusions():
-        two, three = cls.placeholder_inputs(2), cls.placeholder_inputs(3)
+        two, three = cls.placeholder_indices(2), cls.placeholder_indices(3)
         if not two:
             added = "none"
         elif two == (0, 1) and (cls.max_inputs == 2 or three == (0, 1, 2)):

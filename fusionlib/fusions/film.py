@@ -141,12 +141,9 @@ class FiLM(Fusion):
         "the features: a learned placeholder; the context: excluded exactly (no modulation, the features "
         "pass unchanged)"
     )
+    placeholder_inputs = (0,)
 
-    @classmethod
-    def placeholder_inputs(cls, count: int) -> tuple[int, ...]:
-        return (0,)
-
-    def fuse_absent(self, inputs: list[Tensor], present: Tensor) -> Tensor:
+    def fuse_absent(self, inputs: Sequence[Tensor], present: Tensor) -> Tensor:
         features, context = inputs
         placeholder = self.placeholders["0"]
         has_features, has_context = column(present, 0), column(present, 1)

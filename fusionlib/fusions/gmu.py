@@ -6,20 +6,20 @@ Axis legend: ``*`` broadcast leading dims, ``n`` inputs, ``o`` output units (``o
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any, cast
+from typing import Any
 
 import torch
 from torch import Tensor, nn
 
 from .. import options
 from .._base import Fusion
-from .._missing import presence, zero_absent
+from .._missing import zero_absent
 from .._registry import register
 from ..analytics import linear_flops, linear_parameters
 from ..layers import InputProjections
 from ..plain import apply_activation, copy_linear, copy_linears
 
-__all__ = ["GMU", "gate_logits", "gate_weights", "gated_mix"]
+__all__ = ["GMU", "gate_logits", "gate_weights", "gated_mix", "present_gate_weights", "weighted_sum"]
 
 
 def gate_logits(hidden: Sequence[Tensor], gate: nn.Linear) -> Tensor:
@@ -69,7 +69,14 @@ def gated_mix(hidden: Sequence[Tensor], gate: nn.Linear) -> Tensor:
     """
     if len(hidden) == 2:
         return torch.lerp(hidden[1], hidden[0], torch.sigmoid(gate_logits(hidden, gate)))
-    weights = gate_weights(hidden, gate)  # (*, n, o)
+    return weighted_sum(hidden, gate_weights(hidden, gate))
+
+
+def weighted_sum(hidden: Sequence[Tensor], weights: Tensor) -> Tensor:
+    r"""$\sum_i w_i \odot h_i$ without stacking the ``h_i`` (their leading dims may differ).
+
+    Shape: ``hidden[i] (*_i, o)``, ``weights (*, n, o)`` -> ``(*, o)``.
+    """
     mixed = [weights.select(-2, index) * h for index, h in enumerate(hidden)]
     return sum(mixed[1:], mixed[0])
 
@@ -126,33 +133,22 @@ class GMU(Fusion):
         "excluded exactly: the gates are renormalised over the present inputs (with two inputs, one "
         "absent: the other's projection as it is; none present: zeros)"
     )
+    placeholder_inputs = ()
 
     def merge(self, projected: list[Tensor]) -> Tensor:
         return gated_mix(projected, self._modules["gate"])  # type: ignore[arg-type]
 
-    @classmethod
-    def placeholder_inputs(cls, count: int) -> tuple[int, ...]:
-        return ()
-
-    def fuse_absent(self, inputs: list[Tensor], present: Tensor) -> Tensor:
+    def fuse_absent(self, inputs: Sequence[Tensor], present: Tensor) -> Tensor:
         hidden = self.input_stage(zero_absent(inputs, present))
-        weights = present_gate_weights(hidden, self.gate, present)  # (*, n, o)
-        mixed = [weights.select(-2, index) * h for index, h in enumerate(hidden)]
-        return self.output_stage(sum(mixed[1:], mixed[0]))
+        return self.output_stage(weighted_sum(hidden, present_gate_weights(hidden, self.gate, present)))
 
     def gates(self, *inputs: Tensor | Sequence[Tensor] | None, present: Tensor | None = None) -> Tensor:
         """The gate of each input in each output unit, ``(*, n, output_dim)``, summing to 1 over the inputs
         (over the present ones, with ``missing_inputs=True``: 0 for an absent input; eval mode gives the
         weights without dropout on the projections)."""
-        if len(inputs) == 1 and isinstance(inputs[0], (list, tuple)):
-            inputs = tuple(inputs[0])
-        if present is None and all(x is not None for x in inputs):
-            return gate_weights(self.input_stage(self.checked_inputs(inputs)), self.gate)
-        if not self.missing_inputs:  # refused as forward refuses it, saying how to enable absent inputs
-            self.checked_inputs(inputs) if present is None else self._forward_absent(inputs, present)
-        given = cast("list[Tensor | None]", list(inputs))
-        filled, mask = presence(type(self).__name__, given, present, self.input_dims)
-        self.check_inputs(filled)
+        filled, mask = self.checked_presence(inputs, present, drop=False)
+        if mask is None:
+            return gate_weights(self.input_stage(filled), self.gate)
         return present_gate_weights(self.input_stage(zero_absent(filled, mask)), self.gate, mask)
 
     def plain_formulation(self) -> nn.Module:

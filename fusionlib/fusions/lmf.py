@@ -15,7 +15,6 @@ from torch import Tensor, nn
 
 from .. import options
 from .._base import Fusion
-from .._missing import zero_absent
 from .._registry import register
 from ..analytics import linear_flops
 
@@ -98,13 +97,7 @@ class LMF(Fusion):
     absent_inputs = (
         "excluded as in TFN: an absent input is 0, so its factors contribute only their first row (the 1's)"
     )
-
-    @classmethod
-    def placeholder_inputs(cls, count: int) -> tuple[int, ...]:
-        return ()
-
-    def fuse_absent(self, inputs: list[Tensor], present: Tensor) -> Tensor:
-        return self.fusion_forward(*zero_absent(inputs, present))
+    placeholder_inputs = ()
 
     def merge(self, projected: list[Tensor]) -> Tensor:
         # The parameters from their dicts: nn.Module's attribute lookup costs as much as an op at batch 1.

@@ -102,15 +102,12 @@ class LinearSum(_ElementwiseFusion):
 
     small_config = {"input_dims": (6, 9), "output_dim": 5, "mm_dim": 16, "normalize": True}
     absent_inputs = "excluded exactly: the sum runs over the present inputs' activated projections"
+    placeholder_inputs = ()
 
     def merge(self, projected: list[Tensor]) -> Tensor:
         return sum(projected[1:], projected[0])
 
-    @classmethod
-    def placeholder_inputs(cls, count: int) -> tuple[int, ...]:
-        return ()
-
-    def fuse_absent(self, inputs: list[Tensor], present: Tensor) -> Tensor:
+    def fuse_absent(self, inputs: Sequence[Tensor], present: Tensor) -> Tensor:
         projected = self.input_stage(zero_absent(inputs, present))
         kept = [x * column(present, index) for index, x in enumerate(projected)]
         return self.output_stage(self.merge(kept))

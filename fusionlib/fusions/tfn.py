@@ -16,7 +16,6 @@ from torch import Tensor, nn
 
 from .. import layers, options
 from .._base import Fusion
-from .._missing import zero_absent
 from .._registry import register
 from ..analytics import mlp_flops, mlp_parameters
 from ..plain import apply_mlp, copy_linears
@@ -105,13 +104,7 @@ class TFN(Fusion):
         self.hidden_dropout = layers.dropout(self.dropout)
 
     absent_inputs = "excluded exactly: an absent input is 0, so [1; x] keeps only the 1 and the outer product is the other inputs' own"
-
-    @classmethod
-    def placeholder_inputs(cls, count: int) -> tuple[int, ...]:
-        return ()
-
-    def fuse_absent(self, inputs: list[Tensor], present: Tensor) -> Tensor:
-        return self.fusion_forward(*zero_absent(inputs, present))
+    placeholder_inputs = ()
 
     def merge(self, projected: list[Tensor]) -> Tensor:
         modules: dict[str, Any] = self._modules  # as ConcatMLP: no nn.Module attribute lookups per call
