@@ -6,7 +6,7 @@ an 8 MB buffer (more than a core's L2 cache) before each call, as a call whose w
 the cache leaves it: the same Python then costs more. One thread; each formulation called alternately,
 medians over ``--repeats`` calls (the first 10 % dropped).
 
-    python benchmarks/cold_overhead.py                      # about 30 seconds
+    python benchmarks/cold_overhead.py                      # 23 s on 2 cores
     python benchmarks/cold_overhead.py --fusions mfh mutan --repeats 8000
 """
 

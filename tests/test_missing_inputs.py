@@ -96,7 +96,9 @@ def test_none_is_an_input_absent_from_the_whole_batch(name):
         fusion(None, None)
 
 
-@pytest.mark.parametrize("name", [n for n in NAMES if fl.get_fusion_class(n).placeholder_indices(2) == (0, 1)])
+@pytest.mark.parametrize(
+    "name", [n for n in NAMES if fl.get_fusion_class(n).placeholder_indices(2) == (0, 1)]
+)
 def test_a_placeholder_fusion_fuses_the_placeholder_in_place_of_the_absent_input(name):
     fusion = build({"name": name, **SMALL[name]})
     x, y = inputs_for(fusion, 3)
