@@ -202,13 +202,9 @@ class Fusion(nn.Module):
     # so a swapped or quantised layer is the one that runs), the projections' container is not called
     # (its linears are, hooks and all), and an activation runs as the torch function its module names.
     def input_stage(self, inputs: Sequence[Tensor]) -> list[Tensor]:
-        """``projections -> activ_input -> dropout_input``, each where the fusion has it."""
-        projected = self.project(inputs)
-        dropout = self._modules.get("input_dropout")
-        return projected if dropout is None else [dropout(x) for x in projected]
-
-    def project(self, inputs: Sequence[Tensor]) -> list[Tensor]:
-        """``projections -> activ_input``, each where the fusion has it (no dropout)."""
+        """``projections -> activ_input -> dropout_input``, each where the fusion has it, input by input
+        (each activation on the projection just written, still in cache: stage by stage cost a few
+        microseconds a call more at BEEF's sizes, batch 1)."""
         modules: dict[str, Any] = self._modules
         projections = modules.get("projections")
         if projections is None:
@@ -216,13 +212,13 @@ class Fusion(nn.Module):
         else:
             linears = list(projections._modules["linears"]._modules.values())
             if projections.shared:
-                projected = [linears[0](x) for x in inputs]
-            else:
-                projected = [linear(x) for linear, x in zip(linears, inputs)]
-        activation = modules.get("input_activation")
-        if activation is not None:
+                linears = linears[:1] * len(inputs)
+            projected = [linear(x) for linear, x in zip(linears, inputs)]
+        if (activation := modules.get("input_activation")) is not None:
             function = activation.function
             projected = [function(x) for x in projected]
+        if (dropout := modules.get("input_dropout")) is not None:
+            projected = [dropout(x) for x in projected]
         return projected
 
     def output_stage(self, fused: Tensor) -> Tensor:
@@ -340,7 +336,12 @@ class Fusion(nn.Module):
         ``(*, n_inputs)`` (False: that input is absent from that sample); see `fuse_absent`.
         """
         if present is None and not self.missing_inputs:
-            return self.fusion_forward(*self.checked_inputs(inputs))
+            # checked_inputs inline: a function call is a microsecond at batch 1 once the weights have
+            # pushed the interpreter's state out of the cache.
+            if len(inputs) == 1 and isinstance(inputs[0], (list, tuple)):
+                inputs = tuple(inputs[0])
+            self.check_inputs(inputs)
+            return self.fusion_forward(*inputs)  # type: ignore[arg-type]
         filled, mask = self.checked_presence(inputs, present, drop=self.training)
         return self.fusion_forward(*filled) if mask is None else self.fuse_absent(filled, mask)
 
