@@ -2,10 +2,15 @@
 
 Run ``python -m examples.driving`` (the main job) or ``python -m examples.driving --help``.
 
-Modules: `.timeline`, `.episodes`, `.scenario`, `.route`, `.render` and
-`.world` make the world;
-`.dataset` cuts it into samples; `.backbone` and `.model` are the network;
-`.losses`, `.metrics` and `.training` train and score it; `.features` and
-`.experiments` run the paper's studies; `.explain` draws drives; `.cli` parses the command
-line and `.commands` runs it.
+The folders are the pipeline, in the order the data flows; each imports only the ones before it
+(``tests/driving/test_layout.py`` checks it):
+
+1. `.world`: the synthetic world and its drives;
+2. `.data`: samples cut from drives, and the HDD loader;
+3. `.model`: the R(2+1)D driver and its explainers (BEEF and the baselines);
+4. `.training`: joint training, presets, checkpoints;
+5. `.evaluation`: predictions, metrics and pictures of a trained model;
+6. `.studies`: the paper's tables (fusions, layers, a missing feature);
+7. `.captions`: the natural-language explanations (and the BDD-X loader);
+8. `.cli`: the command line.
 """

@@ -1,7 +1,7 @@
-"""``python -m examples.driving``: see `examples.driving.cli`."""
+"""``python -m examples.driving``: see `examples.driving.cli.parser`."""
 
 import sys
 
-from .cli import main
+from .cli.parser import main
 
 sys.exit(main())

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from examples.driving.config import get_preset
-from examples.driving.dataset import generate_split
+from examples.driving.data.samples import generate_split
+from examples.driving.training.config import get_preset
 
 from ..conftest import import_extra
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from examples.driving.backbone import LAYER_NAMES, R2Plus1D, factorized_mid_channels, pool_activations
-from examples.driving.config import get_preset
+from examples.driving.model.backbone import LAYER_NAMES, R2Plus1D, factorized_mid_channels, pool_activations
+from examples.driving.training.config import get_preset
 
 # From the notes on the official code: a 3x21x90x160 clip through R(2+1)D-18.
 PAPER_SHAPES = {

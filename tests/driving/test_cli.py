@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from examples.driving.cli import main
-from examples.driving.training import CHECKPOINT
+from examples.driving.cli.parser import main
+from examples.driving.training.loop import CHECKPOINT
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = [

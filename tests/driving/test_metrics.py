@@ -8,15 +8,15 @@ import numpy as np
 import pytest
 import torch
 
-from examples.driving.labels import CAUSES
-from examples.driving.losses import class_weights, explanation_loss, trajectory_loss
-from examples.driving.metrics import (
+from examples.driving.evaluation.metrics import (
     absent_causes,
     average_precisions,
     chance_average_precisions,
     driver_error,
     mean_average_precision,
 )
+from examples.driving.training.losses import class_weights, explanation_loss, trajectory_loss
+from examples.driving.world.labels import CAUSES
 
 
 def scores_for(cause: int, values: list[float]) -> np.ndarray:

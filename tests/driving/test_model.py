@@ -6,8 +6,8 @@ import pytest
 import torch
 
 import fusionlib as fl
-from examples.driving.config import get_preset
-from examples.driving.model import BASELINES, DrivingModel, ModelConfig
+from examples.driving.model.driving import BASELINES, DrivingModel, ModelConfig
+from examples.driving.training.config import get_preset
 
 PRESET = get_preset("tiny")
 

@@ -8,9 +8,9 @@ import json
 import pytest
 import torch
 
-from examples.driving.checkpoint import load_checkpoint, save_checkpoint
-from examples.driving.cli import main
-from examples.driving.training import CHECKPOINT
+from examples.driving.cli.parser import main
+from examples.driving.training.checkpoint import load_checkpoint, save_checkpoint
+from examples.driving.training.loop import CHECKPOINT
 
 from .test_cli import TINY
 
@@ -121,7 +121,7 @@ def test_a_non_finite_loss_stops_training_and_keeps_the_good_checkpoint(
 ):
     capsys.readouterr()
     before = (three_step_run / CHECKPOINT).read_bytes()
-    import examples.driving.training as training
+    import examples.driving.training.loop as training
 
     monkeypatch.setattr(
         training, "trajectory_loss", lambda *_: torch.tensor(float("nan"), requires_grad=True)
@@ -134,7 +134,7 @@ def test_a_non_finite_loss_stops_training_and_keeps_the_good_checkpoint(
 
 
 def test_parameters_that_became_non_finite_are_not_saved(tmp_path, cache, capsys, monkeypatch):
-    import examples.driving.training as training
+    import examples.driving.training.loop as training
 
     class Exploding(torch.optim.Adam):
         def step(self, closure=None):
@@ -183,8 +183,8 @@ def test_a_wrong_typed_checkpoint_field_is_named(three_step_run, capsys):
 
 
 def test_caption_commands_refuse_another_runs_folder(tmp_path, capsys):
-    from examples.driving.cli import build_parser
-    from examples.driving.run_folder import run_identity
+    from examples.driving.cli.parser import build_parser
+    from examples.driving.training.run_folder import run_identity
 
     command = ["caption", "train", "--no-meteor", "--out", str(tmp_path)]
     earlier = run_identity(build_parser().parse_args([*command, "--method", "decision"]))

@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 import torch
 
-from examples.driving.checkpoint import CheckpointError, load_checkpoint
-from examples.driving.losses import class_weights, explanation_loss, trajectory_loss
-from examples.driving.model import DrivingModel, ModelConfig
-from examples.driving.training import CHECKPOINT, RunConfig, load_model, predict, score, train
+from examples.driving.evaluation.scoring import predict, score
+from examples.driving.model.driving import DrivingModel, ModelConfig
+from examples.driving.training.checkpoint import CheckpointError, load_checkpoint
+from examples.driving.training.loop import CHECKPOINT, RunConfig, load_model, train
+from examples.driving.training.losses import class_weights, explanation_loss, trajectory_loss
 
 
 def test_loss_decreases_on_a_fixed_batch(preset, train_data):

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from examples.driving.dataset import describe, drive_seed, generate_split
-from examples.driving.labels import (
+from examples.driving.data.samples import describe, drive_seed, generate_split
+from examples.driving.world.labels import (
     CAUSES,
     CONGESTION,
     CROSSING_PEDESTRIAN,
@@ -16,7 +16,7 @@ from examples.driving.labels import (
     RIGHT_BLINKER,
     STOP_SIGN,
 )
-from examples.driving.world import WorldConfig, simulate_drive
+from examples.driving.world.simulate import WorldConfig, simulate_drive
 
 WORLD = WorldConfig(drive_seconds=120.0)
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ..dataset import SPLITS, DrivingData
+from ..data.samples import SPLITS, DrivingData
 from .driver import DriverFeatures
 from .segments import Segment, cut_drive
 from .vocabulary import Vocabulary

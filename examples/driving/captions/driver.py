@@ -16,8 +16,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..backbone import LAYER_NAMES, BackboneSpec, R2Plus1D, pool_activations
-from ..dataset import DrivingData
+from ..data.samples import DrivingData
+from ..model.backbone import LAYER_NAMES, BackboneSpec, R2Plus1D, pool_activations
 from .controls import Controls, ControlStatistics
 
 __all__ = ["ControlDriver", "DriverFeatures", "driver_errors", "extract_driver_features", "train_driver"]

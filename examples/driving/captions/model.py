@@ -21,7 +21,7 @@ from torch import Tensor, nn
 import fusionlib as fl
 
 from ...fusion_settings import settings_for
-from ..model import check_choices
+from ..model.driving import check_choices
 from .data import SLOTS, CaptionInputs
 from .decoder import AttentionDecoder
 

@@ -19,9 +19,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from ..config import Preset, get_preset
-from ..dataset import DrivingData, generate_split
+from ..data.samples import DrivingData, generate_split
+from ..training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from ..training.config import Preset, get_preset
 from .controls import Controls, ControlStatistics, drive_controls
 from .data import CaptionInputs, CaptionSegments, caption_inputs, caption_segments
 from .driver import ControlDriver, DriverFeatures, driver_errors, extract_driver_features, train_driver
@@ -96,7 +96,7 @@ def _split_data(
     """A split's frames, controls and captioned segments, from the synthetic world or from BDD-X."""
     preset = run.world_preset()
     if run.data == "bddx":
-        from ..datasets.bddx import load_bddx
+        from .bddx import load_bddx
 
         assert run.data_dir is not None
         loaded = load_bddx(Path(run.data_dir), split, preset.height, preset.width, preset.context, log=log)

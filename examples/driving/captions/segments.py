@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..labels import (
+from ..world.labels import (
     BACKGROUND,
     CONGESTION,
     CROSSING_PEDESTRIAN,

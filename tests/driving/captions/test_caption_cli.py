@@ -8,7 +8,7 @@ import json
 import pytest
 
 from examples.driving.captions import metrics
-from examples.driving.cli import main
+from examples.driving.cli.parser import main
 
 from ...conftest import import_extra
 

@@ -15,8 +15,8 @@ from examples.driving.captions.grammar import (
 )
 from examples.driving.captions.segments import AFTER_REASONS, CAUSE_REASONS, action_kind, cut_drive
 from examples.driving.captions.vocabulary import END, NULL, START, TOKENS, UNK, Vocabulary, tokenize
-from examples.driving.labels import BACKGROUND, LEFT_BLINKER, NO_BLINKER, PARKED_VEHICLE, RED_LIGHT
-from examples.driving.world import WorldConfig, simulate_drive
+from examples.driving.world.labels import BACKGROUND, LEFT_BLINKER, NO_BLINKER, PARKED_VEHICLE, RED_LIGHT
+from examples.driving.world.simulate import WorldConfig, simulate_drive
 
 
 def test_every_event_has_several_wordings_within_the_word_limit():

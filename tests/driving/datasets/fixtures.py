@@ -64,7 +64,7 @@ def assert_error_names(load: object, root: Path, named: str, message: str) -> No
 
     import pytest
 
-    from examples.driving.datasets.errors import DatasetError
+    from examples.driving.data.errors import DatasetError
 
     with pytest.raises(DatasetError, match=re.escape(message)) as caught:
         load(root)  # type: ignore[operator]

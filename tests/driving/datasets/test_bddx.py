@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from examples.driving.captions.bddx import load_bddx
 from examples.driving.captions.data import SLOTS
-from examples.driving.datasets.bddx import load_bddx
 
 from .fixtures import BDDX_FRAMES, BDDX_NAME, HEIGHT, WIDTH, assert_error_names, replace_in_file, write_bddx
 

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from examples.driving.cli import main
+from examples.driving.cli.parser import main
 
 from ...conftest import import_extra
 from .fixtures import write_bddx, write_hdd

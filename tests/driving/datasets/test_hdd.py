@@ -7,9 +7,9 @@ import pickle
 import numpy as np
 import pytest
 
-from examples.driving.datasets.errors import DatasetError
-from examples.driving.datasets.frames import require_ffmpeg
-from examples.driving.datasets.hdd import ego_trajectories, load_hdd
+from examples.driving.data.errors import DatasetError
+from examples.driving.data.frames import require_ffmpeg
+from examples.driving.data.hdd import ego_trajectories, load_hdd
 
 from .fixtures import HEIGHT, VIDEO_STEM, WIDTH, assert_error_names, replace_in_file, write_hdd
 

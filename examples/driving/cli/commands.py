@@ -13,11 +13,13 @@ import torch
 
 import fusionlib as fl
 
-from .absence import AbsenceStudy, run_absence_study, write_absence_outputs
-from .config import Preset, get_preset
-from .dataset import DrivingData, describe, generate_split
-from .distributed import Process, barrier, init_process, shutdown
-from .experiments import (
+from ..data.samples import DrivingData, describe, generate_split
+from ..evaluation.drawings import describe_frame, explanation_gif, explanation_strip
+from ..evaluation.metrics import FOREGROUND
+from ..evaluation.scoring import predict, score
+from ..model.driving import ModelConfig
+from ..studies.absence import AbsenceStudy, run_absence_study, write_absence_outputs
+from ..studies.comparison import (
     Study,
     fusion_study_configs,
     layer_study_configs,
@@ -27,12 +29,11 @@ from .experiments import (
     summarize,
     write_outputs,
 )
-from .explain import describe_frame, explanation_gif, explanation_strip
-from .labels import CAUSES
-from .metrics import FOREGROUND
-from .model import ModelConfig
-from .run_folder import check_checkpoint_owner, check_record_owner, run_identity
-from .training import CHECKPOINT, RunConfig, load_model, predict, score, train
+from ..training.config import Preset, get_preset
+from ..training.distributed import Process, barrier, init_process, shutdown
+from ..training.loop import CHECKPOINT, RunConfig, load_model, train
+from ..training.run_folder import check_checkpoint_owner, check_record_owner, run_identity
+from ..world.labels import CAUSES
 
 
 def resolve_preset(args: argparse.Namespace, trained: Preset | None = None) -> Preset:
@@ -82,7 +83,7 @@ def load_split(
     if args.data == "hdd":
         if args.data_dir is None:
             raise ValueError("--data hdd needs --data-dir, the folder holding HDD (see docs/driving.md)")
-        from .datasets.hdd import load_hdd
+        from ..data.hdd import load_hdd
 
         return load_hdd(args.data_dir, split, preset.height, preset.width, preset.context)
     drives = {"train": preset.train_drives, "val": preset.val_drives, "test": preset.test_drives}[split]

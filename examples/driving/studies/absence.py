@@ -29,12 +29,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from .backbone import BackboneSpec
-from .dataset import DrivingData
+from ..data.samples import DrivingData
+from ..evaluation.metrics import average_precisions, mean_average_precision
+from ..model.backbone import BackboneSpec
+from ..model.driving import FusionExplainer
+from ..training.loop import RunConfig
 from .features import Features, explainer_probabilities, fit_explainer, frozen_driver_features
-from .metrics import average_precisions, mean_average_precision
-from .model import FusionExplainer
-from .training import RunConfig
 
 __all__ = ["AbsenceStudy", "run_absence_study", "write_absence_outputs"]
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from .backbone import BackboneSpec, output_size
-from .world import WorldConfig
+from ..model.backbone import BackboneSpec, output_size
+from ..world.simulate import WorldConfig
 
 
 @dataclass(frozen=True)

@@ -26,13 +26,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ..captions.controls import Controls, course_change
-from ..captions.data import SLOTS, CaptionSegments, attended_slots
-from ..captions.grammar import MAX_WORDS
-from ..captions.vocabulary import tokenize
-from ..dataset import DrivingData
-from .errors import DatasetError, require_columns
-from .frames import extract_frames, read_frame
+from ..data.errors import DatasetError, require_columns
+from ..data.frames import extract_frames, read_frame
+from ..data.samples import DrivingData
+from .controls import Controls, course_change
+from .data import SLOTS, CaptionSegments, attended_slots
+from .grammar import MAX_WORDS
+from .vocabulary import tokenize
 
 __all__ = ["ANNOTATIONS", "BDDXSplit", "load_bddx", "read_split"]
 

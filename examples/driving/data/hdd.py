@@ -31,10 +31,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..dataset import DrivingData
 from .errors import DatasetError, require_columns
 from .frames import extract_frames, read_frame
 from .safe_pickle import load_restricted_pickle
+from .samples import DrivingData
 
 __all__ = ["CAUSE_EVENT_IDS", "HDDSession", "ego_trajectories", "load_hdd", "read_split", "subsample_step"]
 

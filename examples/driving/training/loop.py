@@ -1,4 +1,4 @@
-"""Joint training of the driver and its explainer, evaluation, and the run's configuration.
+"""Joint training of the driver and its explainer, its checkpoints, and the run's configuration.
 
 Batches are drawn with replacement, as the official code's sampler does, from a generator seeded by
 ``(seed, step)``: a resumed run draws the batches the uninterrupted run would have drawn, and under
@@ -19,20 +19,13 @@ import numpy as np
 import torch
 from torch.nn.parallel import DistributedDataParallel
 
-from .backbone import BackboneSpec
+from ..data.samples import DrivingData
+from ..model.backbone import BackboneSpec
+from ..model.driving import DrivingModel, ModelConfig
 from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from .config import Preset, get_preset
-from .dataset import DrivingData
 from .distributed import Process
 from .losses import class_weights, explanation_loss, trajectory_loss
-from .metrics import (
-    absent_causes,
-    average_precisions,
-    chance_average_precisions,
-    driver_error,
-    mean_average_precision,
-)
-from .model import DrivingModel, ModelConfig
 
 CHECKPOINT = "checkpoint.pt"
 
@@ -240,42 +233,3 @@ def load_model(path: Path) -> tuple[RunConfig, DrivingModel]:
     except (KeyError, TypeError, ValueError, RuntimeError) as error:
         raise CheckpointError(f"checkpoint {path} does not match this code's model: {error}") from None
     return run, model.eval()
-
-
-@torch.no_grad()
-def predict(
-    model: DrivingModel, data: DrivingData, batch_size: int = 64, progress: bool = False
-) -> dict[str, np.ndarray]:
-    """Softmax scores ``(n, 7)`` (absent for the driver alone) and trajectories ``(n, 13, 2)``."""
-    model.eval()
-    starts = range(0, len(data), batch_size)
-    if progress:
-        from tqdm.auto import tqdm
-
-        starts = tqdm(starts, desc="evaluating", unit="batch", leave=False)
-    probabilities, trajectories = [], []
-    for start in starts:
-        batch = data.batch(np.arange(start, min(start + batch_size, len(data))))
-        outputs = model(batch["frames"], batch["blinker"])
-        trajectories.append(outputs["trajectory"].numpy())
-        if "logits" in outputs:
-            probabilities.append(outputs["logits"].softmax(-1).numpy())
-    result = {"trajectories": np.concatenate(trajectories)}
-    if probabilities:
-        result["probabilities"] = np.concatenate(probabilities)
-    return result
-
-
-def score(data: DrivingData, predictions: dict[str, np.ndarray]) -> dict[str, Any]:
-    """The paper's metrics: per-cause AP, mAP (with chance levels) and the driver's error."""
-    result: dict[str, Any] = {
-        "frames": len(data),
-        "driver_error_m": driver_error(predictions["trajectories"], data.trajectories),
-        "chance_ap": chance_average_precisions(data.causes),
-        "absent_causes": absent_causes(data.causes),
-    }
-    result["chance_map"] = mean_average_precision(result["chance_ap"])
-    if "probabilities" in predictions:
-        result["ap"] = average_precisions(data.causes, predictions["probabilities"])
-        result["map"] = mean_average_precision(result["ap"])
-    return result

@@ -6,7 +6,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .labels import CAUSES
+from ..world.labels import CAUSES
 
 OUTLIER_METRES = 100.0
 

@@ -17,10 +17,14 @@ from typing import NoReturn
 
 import torch
 
-from .backbone import LAYER_NAMES
-from .captions.cli import add_caption_parser
-from .captions.commands import command_caption
-from .checkpoint import CheckpointError
+from ..data.errors import DatasetError
+from ..model.backbone import LAYER_NAMES
+from ..model.driving import METHODS
+from ..training.checkpoint import CheckpointError
+from ..training.config import PRESETS
+from ..training.run_folder import RunFolderError
+from .caption_commands import command_caption
+from .caption_parser import add_caption_parser
 from .commands import (
     command_demo,
     command_evaluate,
@@ -29,12 +33,7 @@ from .commands import (
     command_study,
     command_train,
 )
-from .config import PRESETS
-from .datasets import add_data_options
-from .datasets.errors import DatasetError
-from .model import METHODS
-from .options import non_negative_int, positive_float, positive_int
-from .run_folder import RunFolderError
+from .options import add_data_options, non_negative_int, positive_float, positive_int
 
 COMMANDS = ("demo", "train", "evaluate", "compare", "layers", "missing", "explain", "caption")
 

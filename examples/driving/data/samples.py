@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .labels import CAUSES
-from .world import Drive, WorldConfig, simulate_drive
+from ..world.labels import CAUSES
+from ..world.simulate import Drive, WorldConfig, simulate_drive
 
 SPLITS = ("train", "val", "test")
 CACHE_FORMAT = 2

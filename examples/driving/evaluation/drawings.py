@@ -13,8 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from .dataset import DrivingData
-from .labels import BLINKERS, CAUSES
+from ..data.samples import DrivingData
+from ..world.labels import BLINKERS, CAUSES
 
 CAUSE_PHRASES = (
     "nothing",

@@ -14,13 +14,13 @@ from typing import Any
 import numpy as np
 import torch
 
-from .backbone import BackboneSpec
-from .dataset import DrivingData
-from .labels import CAUSES
-from .losses import class_weights, explanation_loss
-from .model import DrivingModel, ModelConfig, build_explainer
-from .training import RunConfig
-from .training import train as train_model
+from ..data.samples import DrivingData
+from ..model.backbone import BackboneSpec
+from ..model.driving import DrivingModel, ModelConfig, build_explainer
+from ..training.loop import RunConfig
+from ..training.loop import train as train_model
+from ..training.losses import class_weights, explanation_loss
+from ..world.labels import CAUSES
 
 
 @dataclass(frozen=True)

@@ -17,12 +17,13 @@ from typing import Any
 
 import numpy as np
 
-from .backbone import LAYER_NAMES
-from .dataset import DrivingData
+from ..data.samples import DrivingData
+from ..evaluation.metrics import FOREGROUND, average_precisions, driver_error, mean_average_precision
+from ..evaluation.scoring import predict, score
+from ..model.backbone import LAYER_NAMES
+from ..model.driving import BASELINES, ModelConfig
+from ..training.loop import RunConfig, train
 from .features import explainer_probabilities, frozen_driver_features, train_explainer
-from .metrics import FOREGROUND, average_precisions, driver_error, mean_average_precision
-from .model import ModelConfig
-from .training import RunConfig, predict, score, train
 
 
 @dataclass(frozen=True)
@@ -182,10 +183,7 @@ def plot_layers(
 
 def fusion_study_configs(fusions: Sequence[str], layer: str) -> list[ModelConfig]:
     """The paper's fusion table: the baselines, then BEEF with each fusion."""
-    baselines = [
-        ModelConfig(method=method, layer=layer)
-        for method in ("driver", "multihead", "multihead_blinker", "layer")
-    ]
+    baselines = [ModelConfig(method=method, layer=layer) for method in BASELINES]
     return baselines + [ModelConfig(method="beef", fusion=fusion, layer=layer) for fusion in fusions]
 
 

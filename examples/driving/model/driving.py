@@ -23,9 +23,9 @@ from torch import nn
 
 import fusionlib as fl
 
-from ..fusion_settings import settings_for
+from ...fusion_settings import settings_for
+from ..world.labels import BLINKERS, CAUSES
 from .backbone import LAYER_NAMES, BackboneSpec, R2Plus1D, pool_activations
-from .labels import BLINKERS, CAUSES
 
 POINTS = 13
 BLINKER_DIM = 32

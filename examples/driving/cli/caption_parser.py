@@ -6,11 +6,10 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from ..backbone import LAYER_NAMES
-from ..config import PRESETS
-from ..datasets import add_data_options
-from ..options import non_negative_int, positive_float, positive_int
-from .model import METHODS
+from ..captions.model import METHODS
+from ..model.backbone import LAYER_NAMES
+from ..training.config import PRESETS
+from .options import add_data_options, non_negative_int, positive_float, positive_int
 
 __all__ = ["add_caption_parser"]
 

@@ -1,11 +1,17 @@
-"""argparse types that validate a value where it is parsed, so the error names the option."""
+"""Options shared by the commands: argparse types that validate a value where it is parsed (so the error
+names the option), and the data source options."""
 
 from __future__ import annotations
 
 import argparse
 import math
+from pathlib import Path
 
-__all__ = ["non_negative_int", "positive_float", "positive_int"]
+__all__ = ["SOURCES", "add_data_options", "non_negative_int", "positive_float", "positive_int"]
+
+# The real datasets are read from the layouts their releases use (see docs/driving.md); neither can be
+# downloaded here.
+SOURCES = ("synthetic", "hdd", "bddx")
 
 
 def _integer(text: str) -> int:
@@ -40,3 +46,9 @@ def positive_float(text: str) -> float:
     if not math.isfinite(value) or value <= 0:
         raise argparse.ArgumentTypeError(f"must be a finite number above 0, got {text}")
     return value
+
+
+def add_data_options(group: argparse._ArgumentGroup, text: str) -> None:
+    """``--data`` and ``--data-dir``, shared by every command; ``text`` says which sources it reads."""
+    group.add_argument("--data", default="synthetic", choices=SOURCES, help=text)
+    group.add_argument("--data-dir", type=Path, help="folder holding the dataset named by --data")

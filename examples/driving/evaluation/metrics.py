@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .labels import CAUSES
+from ..world.labels import CAUSES
 
 FOREGROUND = CAUSES[1:]
 

@@ -10,10 +10,9 @@ from typing import Any
 
 import numpy as np
 
-from ..run_folder import RunFolderError, check_record_owner, run_identity
-from .metrics import require_java
-from .model import METHODS, CaptionConfig, CaptionNet
-from .pipeline import (
+from ..captions.metrics import require_java
+from ..captions.model import METHODS, CaptionConfig, CaptionNet
+from ..captions.pipeline import (
     CaptionRun,
     Prepared,
     evaluate,
@@ -24,6 +23,7 @@ from .pipeline import (
     train_captioner,
     write_json,
 )
+from ..training.run_folder import RunFolderError, check_record_owner, run_identity
 
 __all__ = ["command_caption"]
 
