@@ -38,15 +38,41 @@ def trained(tmp_path_factory):
 
 
 def test_demo_trains_evaluates_and_explains(tmp_path, capsys):
-    assert main(["--steps", "2", "--out", str(tmp_path), *TINY]) == 0
+    assert main(["--steps", "2", "--explainer-steps", "3", "--out", str(tmp_path), *TINY]) == 0
     printed = capsys.readouterr().out
     assert "mAP" in printed
     assert "driver error" in printed
     assert "annotated:" in printed
-    results = json.loads((tmp_path / "results.json").read_text())
-    assert 0 <= results["test"]["map"] <= 100
-    assert results["test"]["chance_map"] > 0
-    assert (tmp_path / CHECKPOINT).exists()
+    assert "each explainer fitted from scratch for 3 steps of 64" in printed
+    table = printed[printed.index("the paper's claim") :].splitlines()
+    assert [line.split("  ")[1] for line in table[2:6]] == [
+        "BEEF: BLOCK of the predicted trajectory and layer3",
+        "Multi-head: a linear head on the driver's last feature",
+        "layer3 alone (an MLP)",
+        "chance",
+    ]
+    results = json.loads((tmp_path / "results.json").read_text())["test"]
+    assert 0 <= results["map"] <= 100
+    assert results["chance_map"] > 0
+    assert sorted(results["side_by_side"]) == ["beef[block]", "layer[layer3]", "multihead"]
+    assert results["side_by_side"]["beef[block]"]["map"] == results["map"]  # the main job's model is BEEF's
+    assert results["explainer_phase"] == {"steps": 3, "batch_size": 64}
+    # The checkpoint holds the explainer fitted after joint training: evaluating it gives the same mAP.
+    evaluation = tmp_path / "evaluation"
+    assert (
+        main(["evaluate", "--checkpoint", str(tmp_path / CHECKPOINT), "--out", str(evaluation), *TINY]) == 0
+    )
+    evaluated = json.loads((evaluation / "evaluate-test.json").read_text())["test"]
+    assert evaluated["map"] == pytest.approx(results["map"], abs=1e-9)
+    assert evaluated["map"] != pytest.approx(results["joint_map"], abs=1e-9)
+
+
+def test_demo_of_the_driver_alone_has_no_explainer_phase(tmp_path, capsys):
+    assert main(["--steps", "1", "--method", "driver", "--out", str(tmp_path), *TINY]) == 0
+    printed = capsys.readouterr().out
+    assert "driver error" in printed
+    assert "the paper's claim" not in printed
+    assert "side_by_side" not in json.loads((tmp_path / "results.json").read_text())["test"]
 
 
 def test_train_resumes_and_writes_its_summary(trained, capsys):
@@ -177,3 +203,20 @@ def test_torchrun_trains_on_two_processes(tmp_path):
     assert (tmp_path / "run" / CHECKPOINT).exists()
     summary = json.loads((tmp_path / "run" / "train.json").read_text())
     assert summary["processes"] == 2
+
+
+def test_the_main_job_warms_up_and_decays_its_rate_and_the_other_commands_keep_the_preset():
+    from examples.driving.cli.commands import MAIN_JOB_SCHEDULE, resolve_preset
+    from examples.driving.cli.parser import build_parser
+
+    parser = build_parser()
+    demo = resolve_preset(parser.parse_args(["demo"]), defaults=MAIN_JOB_SCHEDULE)
+    assert (demo.warmup_steps, demo.schedule) == (50, "cosine")
+    train = resolve_preset(parser.parse_args(["train"]))
+    assert (train.warmup_steps, train.schedule) == (0, "constant")
+    chosen = resolve_preset(
+        parser.parse_args(["demo", "--schedule", "constant", "--warmup-steps", "0"]),
+        defaults=MAIN_JOB_SCHEDULE,
+    )
+    assert (chosen.warmup_steps, chosen.schedule) == (0, "constant")
+    assert resolve_preset(parser.parse_args(["train", "--schedule", "cosine"])).schedule == "cosine"

@@ -39,6 +39,8 @@ def test_demo_refuses_to_replace_a_different_run(three_step_run, cache, capsys):
         "demo",
         "--steps",
         "1",
+        "--explainer-steps",
+        "2",
         "--fusion",
         "mlb",
         "--out",
@@ -59,7 +61,18 @@ def test_demo_refuses_to_replace_a_different_run(three_step_run, cache, capsys):
 
 
 def test_demo_may_rerun_the_same_run(tmp_path, cache):
-    args = ["demo", "--steps", "1", "--out", str(tmp_path), "--cache", str(cache), *TINY]
+    args = [
+        "demo",
+        "--steps",
+        "1",
+        "--explainer-steps",
+        "2",
+        "--out",
+        str(tmp_path),
+        "--cache",
+        str(cache),
+        *TINY,
+    ]
     assert main(args) == 0
     first = json.loads((tmp_path / "results.json").read_text())["test"]
     assert main(args) == 0  # the same configuration: the same deterministic result, nothing lost

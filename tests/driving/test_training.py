@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -9,6 +11,7 @@ import torch
 from examples.driving.evaluation.scoring import predict, score
 from examples.driving.model.driving import DrivingModel, ModelConfig
 from examples.driving.training.checkpoint import CheckpointError, load_checkpoint
+from examples.driving.training.config import get_preset
 from examples.driving.training.loop import CHECKPOINT, RunConfig, load_model, train
 from examples.driving.training.losses import class_weights, explanation_loss, trajectory_loss
 
@@ -49,13 +52,36 @@ def test_same_seed_same_model_and_other_seed_other_model(preset, train_data):
     assert not torch.equal(first.driver.decoder.head.weight, other.driver.decoder.head.weight)
 
 
-def test_resuming_continues_as_if_never_interrupted(tmp_path, preset, train_data):
-    whole = train(RunConfig(preset=preset.replace(steps=4)), train_data, tmp_path / "whole", progress=False)
-    train(RunConfig(preset=preset.replace(steps=2)), train_data, tmp_path / "parts", progress=False)
+def test_resuming_continues_as_if_never_interrupted(tmp_path, preset, train_data, monkeypatch):
+    run = RunConfig(preset=preset.replace(steps=4))
+    whole = train(run, train_data, tmp_path / "whole", progress=False)
+    original, calls = type(train_data).batch, []
+
+    def interrupted_at_the_third_step(self, indices):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return original(self, indices)
+
+    monkeypatch.setattr(type(train_data), "batch", interrupted_at_the_third_step)
+    with pytest.raises(KeyboardInterrupt):
+        train(run, train_data, tmp_path / "parts", progress=False, checkpoint_every=2)
+    monkeypatch.undo()
     assert load_checkpoint(tmp_path / "parts" / CHECKPOINT)[1]["step"] == 2
-    resumed = train(RunConfig(preset=preset.replace(steps=4)), train_data, tmp_path / "parts", progress=False)
+    resumed = train(run, train_data, tmp_path / "parts", progress=False)
     assert_same_state(state(whole.model), state(resumed.model))
     assert len(resumed.losses) == 4
+
+
+def test_a_finished_run_resumed_with_more_steps_trains_on(tmp_path, preset, train_data):
+    # At a constant rate, 2 steps then 2 more are the 4-step run; a schedule over --steps would differ.
+    constant = preset.replace(warmup_steps=0, schedule="constant")
+    whole = train(RunConfig(preset=constant.replace(steps=4)), train_data, tmp_path / "whole", progress=False)
+    train(RunConfig(preset=constant.replace(steps=2)), train_data, tmp_path / "parts", progress=False)
+    resumed = train(
+        RunConfig(preset=constant.replace(steps=4)), train_data, tmp_path / "parts", progress=False
+    )
+    assert_same_state(state(whole.model), state(resumed.model))
 
 
 def test_checkpoint_round_trip(tmp_path, preset, train_data, test_data):
@@ -96,3 +122,37 @@ def test_corrupt_or_foreign_checkpoints_fail_clearly(tmp_path, preset, train_dat
         load_model(foreign)
     with pytest.raises(CheckpointError, match="does not exist"):
         load_model(tmp_path / "missing.pt")
+
+
+def test_learning_rate_warms_up_then_follows_a_half_cosine_to_zero():
+    preset = get_preset("tiny").replace(steps=100, learning_rate=0.01, warmup_steps=10, schedule="cosine")
+    rates = [preset.learning_rate_at(step) for step in range(100)]
+    for step, rate in enumerate(rates):
+        warm = min(1.0, (step + 1) / 10)
+        assert rate == pytest.approx(0.01 * warm * 0.5 * (1 + math.cos(math.pi * step / 100)), rel=1e-12)
+    assert rates[0] == pytest.approx(0.001 * 0.5 * (1 + math.cos(0.0)))
+    assert max(rates) < 0.01
+    assert rates[-1] < 1e-5
+    constant = preset.replace(warmup_steps=0, schedule="constant")
+    assert {constant.learning_rate_at(step) for step in range(100)} == {0.01}
+
+
+def test_training_sets_the_scheduled_rate_on_every_step(monkeypatch, preset, train_data):
+    seen = []
+    original = torch.optim.Adam.step
+
+    def step(self, *args, **kwargs):
+        seen.append(self.param_groups[0]["lr"])
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(torch.optim.Adam, "step", step)
+    preset = preset.replace(steps=4, warmup_steps=2, schedule="cosine")
+    train(RunConfig(preset=preset, model=ModelConfig(method="driver")), train_data, progress=False)
+    assert seen == pytest.approx([preset.learning_rate_at(step) for step in range(4)], rel=1e-12)
+    assert seen[0] == pytest.approx(preset.learning_rate / 2)
+    assert seen[1] < preset.learning_rate
+
+
+def test_an_unknown_schedule_is_refused_naming_the_choices():
+    with pytest.raises(ValueError, match=r"schedule must be one of \['constant', 'cosine'\], got 'linear'"):
+        get_preset("tiny").replace(schedule="linear")

@@ -6,19 +6,30 @@ import numpy as np
 import pytest
 
 from examples.driving.data.samples import describe, drive_seed, generate_split
+from examples.driving.world.episodes import EPISODES
 from examples.driving.world.labels import (
     CAUSES,
     CONGESTION,
     CROSSING_PEDESTRIAN,
+    CROSSING_VEHICLE,
     LEFT_BLINKER,
+    NO_DETAIL,
     PARKED_VEHICLE,
     RED_LIGHT,
     RIGHT_BLINKER,
+    SIDES,
     STOP_SIGN,
 )
 from examples.driving.world.simulate import WorldConfig, simulate_drive
+from examples.driving.world.timeline import CAR_COLORS, ScenarioRates, Timeline, car_color, car_paint
 
 WORLD = WorldConfig(drive_seconds=120.0)
+EPISODE_CAUSES = {
+    "congestion": CONGESTION,
+    "crossing_vehicle": CROSSING_VEHICLE,
+    "parked_vehicle": PARKED_VEHICLE,
+    "crossing_pedestrian": CROSSING_PEDESTRIAN,
+}
 
 
 @pytest.fixture(scope="module")
@@ -116,6 +127,8 @@ def test_cache_round_trip(tmp_path, preset):
     again = generate_split(preset.world(), "val", 1, preset.context, cache_dir=tmp_path)
     np.testing.assert_array_equal(first.frames, again.frames)
     np.testing.assert_array_equal(first.trajectories, again.trajectories)
+    np.testing.assert_array_equal(first.subject_colors, again.subject_colors)
+    np.testing.assert_array_equal(first.subject_sides, again.subject_sides)
 
 
 def test_windows_are_zero_padded_at_a_drive_start(train_data, preset):
@@ -136,3 +149,38 @@ def test_bad_world_settings_are_refused():
         WorldConfig(height=4, width=64)
     with pytest.raises(ValueError, match="fps must divide"):
         WorldConfig(fps=7.0)
+
+
+@pytest.mark.parametrize(
+    "episode", ["congestion", "crossing_vehicle", "parked_vehicle", "crossing_pedestrian"]
+)
+def test_a_reaction_records_the_paint_and_side_of_its_subject(episode):
+    for seed in range(6):
+        timeline = Timeline(cruise_speed=10.0, rng=np.random.default_rng(seed))
+        timeline.segment(2.0)
+        EPISODES[episode](timeline, ScenarioRates(turn_rate=0.0))
+        (start, stop, paint, side), subject = timeline.subjects[-1], timeline.objects[-1]
+        labels = timeline.arrays()["label"]
+        assert set(labels[start:stop].tolist()) == {EPISODE_CAUSES[episode]}  # over the reaction's frames
+        if subject.kind == "car":
+            # The object's colour is its paint times a brightness factor in [0.85, 1.1].
+            ratio = np.asarray(subject.color) / CAR_COLORS[paint]
+            assert np.ptp(ratio) < 1e-9
+            assert 0.85 <= ratio[0] <= 1.1
+        else:
+            assert paint == NO_DETAIL
+        if episode.startswith("crossing"):
+            first = subject.offset[subject.start] if np.ndim(subject.offset) else subject.offset
+            assert SIDES[side] == ("left" if first > 0 else "right")
+        else:
+            assert side == NO_DETAIL
+        arrays = timeline.arrays()
+        assert (arrays["subject_color"][start:stop] == paint).all()
+        assert (arrays["subject_color"][:start] == NO_DETAIL).all()
+
+
+def test_naming_the_paint_draws_what_choosing_the_colour_drew():
+    # Recording a car's paint must not change any drive: car_paint consumes car_color's draws.
+    first, second = np.random.default_rng(3), np.random.default_rng(3)
+    assert car_paint(first)[0] == car_color(second)
+    assert first.random() == second.random()

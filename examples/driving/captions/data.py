@@ -57,6 +57,11 @@ class CaptionSegments:
     mask: np.ndarray
     actions: tuple[str, ...]
     justifications: tuple[str, ...]
+    reasons: tuple[str, ...] = ()
+    """Each segment's reason (`.grammar.JUSTIFICATIONS`' keys), with the paint and side its justification
+    names (None where it names none): on the synthetic world only, for `.analysis`."""
+    colors: tuple[str | None, ...] = ()
+    sides: tuple[str | None, ...] = ()
 
     def __len__(self) -> int:
         return len(self.drive)
@@ -70,9 +75,15 @@ def caption_segments(data: DrivingData, fps: float, seed: int, split: str) -> Ca
         frames = data.drive(drive)
         offset, end = int(frames[0]), int(frames[-1]) + 1
         rng = np.random.default_rng([seed, SPLITS.index(split), drive, 7])
+        subjects = (
+            (data.subject_colors[frames], data.subject_sides[frames])
+            if data.subject_colors is not None and data.subject_sides is not None
+            else (None, None)
+        )
         for segment in cut_drive(
-            data.causes[frames], data.blinkers[frames], data.speeds[frames], data.headings[frames], fps, rng
-        ):
+            data.causes[frames], data.blinkers[frames], data.speeds[frames], data.headings[frames], fps, rng,
+            *subjects,
+        ):  # fmt: skip
             rows.append((drive, offset, segment))
             slot, mask = attended_slots(offset + segment.start, offset + segment.stop, offset, end, fps)
             slots.append(slot)
@@ -85,6 +96,9 @@ def caption_segments(data: DrivingData, fps: float, seed: int, split: str) -> Ca
         mask=np.stack(masks),
         actions=tuple(s.action_text for _, _, s in rows),
         justifications=tuple(s.justification for _, _, s in rows),
+        reasons=tuple(s.reason for _, _, s in rows),
+        colors=tuple(s.color for _, _, s in rows),
+        sides=tuple(s.side for _, _, s in rows),
     )
 
 

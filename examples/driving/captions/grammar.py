@@ -5,6 +5,11 @@ red") for each segment of a video, in their own words. Here a small grammar play
 kind of action and every reason has several phrasings built from interchangeable parts, and each segment
 draws one of them with the drive's seeded generator, so the same event has several valid sentences and a
 caption model cannot score 100 by memorising one string per event.
+
+A justification names what the driving decision does not need: the paint of the car the ego reacts to
+(``{color}``) and the side a crossing car or pedestrian comes from (``{side}``). The ego brakes the same
+for a blue car as for a white one, from the left as from the right; only the frames tell which, so a
+justification needs the scene as well as the decision, as the paper argues of real ones.
 """
 
 from __future__ import annotations
@@ -13,7 +18,15 @@ import itertools
 
 import numpy as np
 
-__all__ = ["ACTIONS", "JUSTIFICATIONS", "MAX_WORDS", "SUBJECTS", "action_sentence", "justification_sentence"]
+__all__ = [
+    "ACTIONS",
+    "JUSTIFICATIONS",
+    "MAX_WORDS",
+    "SUBJECTS",
+    "action_sentence",
+    "details_of",
+    "justification_sentence",
+]
 
 MAX_WORDS = 20
 """Sentences longer than this are left out, as the BDD-X preprocessing does."""
@@ -51,23 +64,23 @@ JUSTIFICATIONS: dict[str, tuple[str, ...]] = {
     ),
     "congestion": _expand(
         _BECAUSE,
-        ("the car ahead", "the car in front", "the vehicle ahead", "traffic ahead"),
+        ("the {color} car ahead", "the {color} car in front", "the {color} vehicle ahead"),
         ("is stopped", "has stopped", "is stopping"),
     ),
     "crossing_vehicle": _expand(
         _BECAUSE,
-        ("a car", "a vehicle", "another car"),
-        ("is crossing the intersection", "is crossing in front of it", "crosses the road ahead"),
+        ("a {color} car", "a {color} vehicle"),
+        ("is crossing from the {side}", "crosses from the {side}", "comes from the {side}"),
     ),
     "parked_vehicle": _expand(
         _BECAUSE,
-        ("a car", "a vehicle"),
+        ("a {color} car", "a {color} vehicle"),
         ("is parked in its lane", "is parked ahead", "blocks the lane"),
     ),
     "crossing_pedestrian": _expand(
         _BECAUSE,
         ("a pedestrian", "a person", "someone"),
-        ("is crossing the street", "is crossing the road", "walks across the street"),
+        ("is crossing from the {side}", "walks across from the {side}", "steps out from the {side}"),
     ),
     "turn": _expand(
         ("to", "in order to"), ("turn at the intersection", "make a turn", "take the next street")
@@ -109,7 +122,20 @@ def action_sentence(kind: str, rng: np.random.Generator) -> str:
     return f"{SUBJECTS[rng.integers(len(SUBJECTS))]} {ACTIONS[kind][rng.integers(len(ACTIONS[kind]))]}"
 
 
-def justification_sentence(reason: str, rng: np.random.Generator) -> str:
-    """One phrasing of a reason: ``"because the light ahead is red"``."""
+def justification_sentence(
+    reason: str, rng: np.random.Generator, color: str | None = None, side: str | None = None
+) -> str:
+    """One phrasing of a reason, its subject's paint and side filled in: ``"because a blue car is crossing
+    from the left"``. A reason whose phrasings name a detail needs it."""
     choices = JUSTIFICATIONS[reason]
-    return choices[rng.integers(len(choices))]
+    phrasing = choices[rng.integers(len(choices))]
+    for slot, value in (("color", color), ("side", side)):
+        if "{" + slot + "}" in phrasing and value is None:
+            raise ValueError(f"justification {reason!r} names the subject's {slot}, and none was given")
+    return phrasing.format(color=color, side=side)
+
+
+def details_of(reason: str) -> tuple[str, ...]:
+    """The details (``color``, ``side``) that the phrasings of ``reason`` name."""
+    phrasing = JUSTIFICATIONS[reason][0]
+    return tuple(slot for slot in ("color", "side") if "{" + slot + "}" in phrasing)

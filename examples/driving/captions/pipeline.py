@@ -22,6 +22,7 @@ import torch
 from ..data.samples import DrivingData, generate_split
 from ..training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from ..training.config import Preset, get_preset
+from .analysis import part_accuracies
 from .controls import Controls, ControlStatistics, drive_controls
 from .data import CaptionInputs, CaptionSegments, caption_inputs, caption_segments
 from .driver import ControlDriver, DriverFeatures, driver_errors, extract_driver_features, train_driver
@@ -183,6 +184,9 @@ def evaluate(
     part = prepared.splits[split]
     hypotheses = generate(model, part.inputs(prepared.vocabulary, model.config.layer), prepared.vocabulary)
     scores = caption_scores(part.segments.justifications, hypotheses, meteor=meteor)
+    segments = part.segments
+    if segments.reasons:  # the synthetic world: which parts of the justifications are right
+        scores.update(part_accuracies(segments.reasons, segments.colors, segments.sides, hypotheses))
     scores.update(driver_errors(part.features, part.controls))
     return scores, hypotheses
 

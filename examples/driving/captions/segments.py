@@ -17,15 +17,18 @@ import numpy as np
 
 from ..world.labels import (
     BACKGROUND,
+    CAR_COLOR_NAMES,
     CONGESTION,
     CROSSING_PEDESTRIAN,
     CROSSING_VEHICLE,
     NO_BLINKER,
+    NO_DETAIL,
     PARKED_VEHICLE,
     RED_LIGHT,
+    SIDES,
     STOP_SIGN,
 )
-from .grammar import MAX_WORDS, action_sentence, justification_sentence
+from .grammar import MAX_WORDS, action_sentence, details_of, justification_sentence
 
 __all__ = ["Segment", "action_kind", "cut_drive"]
 
@@ -64,6 +67,10 @@ class Segment:
     reason: str
     action_text: str
     justification: str
+    color: str | None = None
+    """The paint of the car the justification names, if it names one."""
+    side: str | None = None
+    """The side the justification says a road user comes from, if it says one."""
 
 
 def action_kind(speeds: np.ndarray, headings: np.ndarray, cause: int) -> str:
@@ -119,8 +126,12 @@ def cut_drive(
     headings: np.ndarray,
     fps: float,
     rng: np.random.Generator,
+    subject_colors: np.ndarray | None = None,
+    subject_sides: np.ndarray | None = None,
 ) -> list[Segment]:
-    """The segments of one drive, in time order, each with a sentence drawn from the grammar."""
+    """The segments of one drive, in time order, each with a sentence drawn from the grammar; an event's
+    justification names its subject's paint and side from ``subject_colors``/``subject_sides`` (per frame,
+    `.world.labels` indices, -1 for none), which a reason that names them needs."""
     rate = np.abs(np.gradient(headings)) * fps
     turning = rate > TURN_RATE
     segments = []
@@ -134,11 +145,27 @@ def cut_drive(
             reason = _reason(cause, action, bool((blinkers[a:b] != NO_BLINKER).any()), previous_cause, index)
             if reason is None:
                 continue
-            text, why = action_sentence(action, rng), justification_sentence(reason, rng)
+            details = _subject(reason, a, b, subject_colors, subject_sides)
+            text, why = action_sentence(action, rng), justification_sentence(reason, rng, **details)
             if len(f"{text} {why}".split()) <= MAX_WORDS:
-                segments.append(Segment(a, b, action, reason, text, why))
+                segments.append(Segment(a, b, action, reason, text, why, **details))
         previous_cause = cause
     return segments
+
+
+def _subject(
+    reason: str, a: int, b: int, colors: np.ndarray | None, sides: np.ndarray | None
+) -> dict[str, str | None]:
+    """The paint and side that ``reason``'s phrasings name, as recorded on frames ``[a, b)``."""
+    details: dict[str, str | None] = {}
+    for slot, per_frame, names in (("color", colors, CAR_COLOR_NAMES), ("side", sides, SIDES)):
+        if slot not in details_of(reason):
+            continue
+        recorded = [] if per_frame is None else [v for v in per_frame[a:b].tolist() if v != NO_DETAIL]
+        if not recorded:
+            raise ValueError(f"a {reason!r} segment (frames {a} to {b}) has no recorded {slot} to name")
+        details[slot] = names[max(set(recorded), key=recorded.count)]
+    return details
 
 
 def _reason(cause: int, action: str, blinking: bool, previous_cause: int, index: int) -> str | None:

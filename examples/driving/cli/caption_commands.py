@@ -29,6 +29,13 @@ __all__ = ["command_caption"]
 
 CHECKPOINT = "caption.pt"
 METRICS = (("bleu4", "BLEU-4"), ("meteor", "METEOR"), ("cider", "CIDEr-D"))
+PARTS = (
+    ("grammatical", "a phrasing of the grammar"),
+    ("reason", "right reason"),
+    ("color", "right paint"),
+    ("side", "right side"),
+)
+"""`..captions.analysis.part_accuracies`, in % of the test segments (of those naming a paint or a side)."""
 
 
 def _run(args: argparse.Namespace) -> CaptionRun:
@@ -220,6 +227,17 @@ def _write_table(
             + " | ".join(f"{values[k][0]:.2f} ± {values[k][1]:.2f}" for k, _ in present)
             + " |"
         )
+    parts = [(key, name) for key, name in PARTS if key in next(iter(summary.values()))]
+    if parts:
+        lines += [
+            "",
+            "| model | " + " | ".join(name for _, name in parts) + " |",
+            "|---|" + "---|" * len(parts),
+        ]
+        lines += [
+            f"| {label} | " + " | ".join(f"{values[k][0]:.1f} ± {values[k][1]:.1f}" for k, _ in parts) + " |"
+            for label, values in summary.items()
+        ]
     text = "\n".join(lines) + "\n"
     out.mkdir(parents=True, exist_ok=True)
     (out / "caption-compare.md").write_text(text)

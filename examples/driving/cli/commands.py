@@ -29,18 +29,30 @@ from ..studies.comparison import (
     summarize,
     write_outputs,
 )
+from ..studies.headline import fit_on_frozen_driver, headline_table
 from ..training.config import Preset, get_preset
 from ..training.distributed import Process, barrier, init_process, shutdown
-from ..training.loop import CHECKPOINT, RunConfig, load_model, train
+from ..training.loop import CHECKPOINT, RunConfig, load_model, store_model, train
 from ..training.run_folder import check_checkpoint_owner, check_record_owner, run_identity
 from ..world.labels import CAUSES
 
+# The main job's schedule (docs/driving.md, "The main job's recipe"): over seeds 0, 1 and 2 a constant
+# rate left the jointly trained explainer wherever its last steps happened to leave it, and the explainer
+# fitted after it too (81.21 to 91.32); warmed up and decayed to 0, the fitted explainer's test mAP held
+# within a point. The studies keep the preset's constant rate, which their tables were measured with.
+MAIN_JOB_SCHEDULE = {"warmup_steps": 50, "schedule": "cosine"}
 
-def resolve_preset(args: argparse.Namespace, trained: Preset | None = None) -> Preset:
-    """The preset named by ``--preset`` (or the one a checkpoint was trained with) and the overrides."""
+
+def resolve_preset(
+    args: argparse.Namespace, trained: Preset | None = None, defaults: dict[str, Any] | None = None
+) -> Preset:
+    """The preset named by ``--preset`` (or the one a checkpoint was trained with), then ``defaults`` (the
+    command's own, for settings the preset leaves open), then the command line's overrides."""
     if trained is not None and args.preset is not None and args.preset != trained.name:
         raise ValueError(f"the checkpoint was trained with preset {trained.name!r}, not {args.preset!r}")
     preset = trained or get_preset(args.preset or "tiny")
+    if trained is None and defaults:
+        preset = preset.replace(**defaults)
     changes: dict[str, Any] = {
         "steps": args.steps,
         "batch_size": args.batch_size,
@@ -49,6 +61,8 @@ def resolve_preset(args: argparse.Namespace, trained: Preset | None = None) -> P
         "val_drives": args.val_drives,
         "test_drives": args.test_drives,
         "drive_seconds": args.drive_seconds,
+        "warmup_steps": args.warmup_steps,
+        "schedule": args.schedule,
     }
     if args.frame_size is not None:
         if trained is not None:
@@ -129,7 +143,7 @@ def example_frames(data: DrivingData, count: int = 7) -> list[int]:
 
 def command_demo(args: argparse.Namespace) -> None:
     started = time.perf_counter()
-    preset = resolve_preset(args)
+    preset = resolve_preset(args, defaults=MAIN_JOB_SCHEDULE)
     run = RunConfig(preset=preset, model=model_config(args), seed=args.seed)
     print(
         f"BEEF on a synthetic driving world: {run.model.label} on {run.model.layer}, preset {preset.name!r}"
@@ -140,9 +154,31 @@ def command_demo(args: argparse.Namespace) -> None:
     print(describe(test_data, "test"))
     print(f"data ready in {time.perf_counter() - started:.0f} s")
     trained = train(run, train_data, args.out, resume=False, progress=not args.no_progress)
-    predictions = predict(trained.model, test_data, progress=not args.no_progress)
+    print(f"joint training done in {time.perf_counter() - started:.0f} s")
+    headline = None
+    if trained.model.explainer is None:  # --method driver: nothing to explain
+        predictions = predict(trained.model, test_data, progress=not args.no_progress)
+    else:
+        headline = fit_on_frozen_driver(
+            trained.model, preset.backbone, train_data, test_data, seed=args.seed, steps=args.explainer_steps
+        )
+        trained.model.explainer = headline.main.explainer
+        store_model(args.out / CHECKPOINT, trained.model)
+        predictions = {
+            "trajectories": headline.test_features.outputs["trajectory"].numpy(),
+            "probabilities": headline.main.probabilities,
+        }
     result = score(test_data, predictions)
-    print_scores(result, f"test drives ({result['frames']} frames)")
+    print_scores(result, f"test drives ({result['frames']} frames), {run.model.label} on {run.model.layer}")
+    if headline is not None:
+        print(f"  (after joint training alone, before the explainer phase: mAP {headline.joint_map:.2f})")
+        print()
+        print(headline_table(headline))
+        result["joint_map"] = headline.joint_map
+        result["explainer_phase"] = {"steps": headline.steps, "batch_size": headline.batch_size}
+        result["side_by_side"] = {
+            item.config.label: {"map": item.map, "ap": item.ap} for item in headline.fitted
+        }
     print("\nexplanations of a few test frames:")
     for index in example_frames(test_data):
         drive, frame = int(test_data.drive_index[index]), index - int(test_data.drive_start[index])

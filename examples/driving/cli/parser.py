@@ -21,7 +21,7 @@ from ..data.errors import DatasetError
 from ..model.backbone import LAYER_NAMES
 from ..model.driving import METHODS
 from ..training.checkpoint import CheckpointError
-from ..training.config import PRESETS
+from ..training.config import PRESETS, SCHEDULES
 from ..training.run_folder import RunFolderError
 from .caption_commands import command_caption
 from .caption_parser import add_caption_parser
@@ -57,6 +57,14 @@ def common_options() -> OneLineParser:
     group.add_argument("--steps", type=positive_int, help="training steps (default: the preset's)")
     group.add_argument("--batch-size", type=positive_int, help="samples per step (default: the preset's)")
     group.add_argument("--lr", type=positive_float, help="Adam learning rate (default: the preset's)")
+    group.add_argument(
+        "--warmup-steps", type=non_negative_int,
+        help="steps of linear warm-up of the rate (default: the preset's 0; demo: 50)",
+    )  # fmt: skip
+    group.add_argument(
+        "--schedule", choices=SCHEDULES,
+        help="the rate after warm-up: constant, or cosine down to 0 (default: the preset's constant; demo: cosine)",
+    )  # fmt: skip
     group.add_argument(
         "--seed", type=non_negative_int, default=0, help="seed of the model's initialisation and batches"
     )
@@ -96,7 +104,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser = OneLineParser(prog="python -m examples.driving", description=__doc__.split("\n\n")[0])
     commands = parser.add_subparsers(dest="command", metavar="COMMAND")
     common = common_options()
-    commands.add_parser("demo", parents=[common], help="the main job: train BEEF with BLOCK, test, explain")
+    demo = commands.add_parser(
+        "demo", parents=[common], help="the main job: train BEEF with BLOCK, test, explain"
+    )
+    demo.add_argument(
+        "--explainer-steps", type=positive_int, default=3000,
+        help="steps of each explainer fitted on the frozen driver after joint training",
+    )  # fmt: skip
     train_parser = commands.add_parser("train", parents=[common], help="train a model (resumes from --out)")
     train_parser.add_argument(
         "--no-resume", action="store_true", help="start over even if --out has a checkpoint"

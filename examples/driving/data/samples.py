@@ -21,8 +21,9 @@ from ..world.labels import CAUSES
 from ..world.simulate import Drive, WorldConfig, simulate_drive
 
 SPLITS = ("train", "val", "test")
-CACHE_FORMAT = 2
-"""Bumped when the cached arrays change (2: headings and positions), so an old cache is not read."""
+CACHE_FORMAT = 3
+"""Bumped when the cached arrays change (2: headings and positions; 3: the reactions' subjects), so an
+old cache is not read."""
 # Kinetics-400 statistics, used by the official code to normalise HDD frames.
 MEAN = np.array([0.43216, 0.394666, 0.37645], np.float32)
 STD = np.array([0.22803, 0.22145, 0.216989], np.float32)
@@ -42,6 +43,10 @@ class DrivingData:
     drive_index: np.ndarray
     drive_start: np.ndarray
     context: int
+    subject_colors: np.ndarray | None = None
+    """What each frame's reaction is about, where the world records it (see `.world.simulate.Drive`):
+    the car's paint and the side a crossing road user comes from, -1 for none; None for HDD and BDD-X."""
+    subject_sides: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.causes)
@@ -93,6 +98,8 @@ def concatenate(drives: list[Drive], context: int) -> DrivingData:
         speeds=np.concatenate([drive.speeds for drive in drives]),
         headings=np.concatenate([drive.headings for drive in drives]),
         positions=np.concatenate([drive.positions for drive in drives]),
+        subject_colors=np.concatenate([drive.subject_colors for drive in drives]),
+        subject_sides=np.concatenate([drive.subject_sides for drive in drives]),
         drive_index=np.repeat(np.arange(len(drives)), lengths),
         drive_start=np.repeat(starts, lengths),
         context=context,
@@ -135,7 +142,11 @@ def generate_split(
     data = concatenate([simulate_drive(world, drive_seed(seed, split, index)) for index in iterator], context)
     if cache is not None:
         cache.parent.mkdir(parents=True, exist_ok=True)
-        arrays = {field.name: getattr(data, field.name) for field in fields(data) if field.name != "context"}
+        arrays = {
+            field.name: getattr(data, field.name)
+            for field in fields(data)
+            if field.name != "context" and getattr(data, field.name) is not None
+        }
         temporary = cache.with_suffix(".tmp.npz")
         np.savez(temporary, **arrays)
         temporary.replace(cache)

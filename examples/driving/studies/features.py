@@ -9,18 +9,20 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import torch
 
 from ..data.samples import DrivingData
 from ..model.backbone import BackboneSpec
-from ..model.driving import DrivingModel, ModelConfig, build_explainer
+from ..model.driving import DrivingModel, Explainer, ModelConfig, build_explainer
 from ..training.loop import RunConfig
 from ..training.loop import train as train_model
 from ..training.losses import class_weights, explanation_loss
 from ..world.labels import CAUSES
+
+ExplainerT = TypeVar("ExplainerT", bound=torch.nn.Module)
 
 
 @dataclass(frozen=True)
@@ -68,7 +70,7 @@ def extract_features(model: DrivingModel, data: DrivingData, batch_size: int = 6
 
 def train_explainer(
     config: ModelConfig, spec: BackboneSpec, train: Features, *, seed: int, **fit: Any
-) -> torch.nn.Module:
+) -> Explainer:
     """Train only an explainer on frozen features, with the same class-weighted loss as joint training
     (``fit``: `fit_explainer`'s ``steps``, ``batch_size``, ``learning_rate``)."""
     torch.manual_seed(seed)
@@ -79,14 +81,14 @@ def train_explainer(
 
 
 def fit_explainer(
-    explainer: torch.nn.Module,
+    explainer: ExplainerT,
     train: Features,
     *,
     seed: int,
     steps: int = 3000,
     batch_size: int = 64,
     learning_rate: float = 1e-3,
-) -> torch.nn.Module:
+) -> ExplainerT:
     """Fit a built explainer on frozen features (Adam, class-weighted loss, batches drawn from ``seed``);
     eval mode after. Dropout draws from torch's global generator, as it was left by building."""
     weights = class_weights(np.bincount(train.causes.numpy(), minlength=len(CAUSES)) / len(train))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 from ..model.backbone import BackboneSpec, output_size
@@ -11,7 +12,11 @@ from ..world.simulate import WorldConfig
 
 @dataclass(frozen=True)
 class Preset:
-    """Everything a preset fixes. ``context`` past frames are seen with the current one (HDD: 20)."""
+    """Everything a preset fixes. ``context`` past frames are seen with the current one (HDD: 20).
+
+    The learning rate rises linearly over ``warmup_steps`` and then follows ``schedule``: ``constant``
+    (the official code's) or ``cosine`` (half a cosine from ``learning_rate`` down to 0 at ``steps``).
+    """
 
     name: str
     backbone: BackboneSpec
@@ -25,6 +30,8 @@ class Preset:
     val_drives: int
     test_drives: int
     drive_seconds: float
+    warmup_steps: int = 0
+    schedule: str = "constant"
 
     def world(self) -> WorldConfig:
         return WorldConfig(height=self.height, width=self.width, drive_seconds=self.drive_seconds)
@@ -36,16 +43,31 @@ class Preset:
                 f"preset {self.name!r}: frames of {self.height}x{self.width} pixels leave less than 2x2 "
                 f"positions after the backbone's 16x reduction; use frames of at least 24x24"
             )
+        if self.schedule not in SCHEDULES:
+            raise ValueError(
+                f"preset {self.name!r}: schedule must be one of {list(SCHEDULES)}, got {self.schedule!r}"
+            )
         if self.context < 2:
             raise ValueError(
                 f"preset {self.name!r}: context must be at least 2 past frames, got {self.context}"
             )
+
+    def learning_rate_at(self, step: int) -> float:
+        """The learning rate of step ``step`` (0-based): warm-up, then the schedule."""
+        rate = self.learning_rate
+        if step < self.warmup_steps:
+            rate *= (step + 1) / self.warmup_steps
+        if self.schedule == "cosine":
+            rate *= 0.5 * (1.0 + math.cos(math.pi * step / self.steps))
+        return rate
 
     def replace(self, **changes: object) -> Preset:
         preset = dataclasses.replace(self, **changes)  # type: ignore[arg-type]
         preset.check()
         return preset
 
+
+SCHEDULES = ("constant", "cosine")
 
 PRESETS = {
     # Sized so that the main job trains and evaluates in a few minutes on 2 CPU cores.

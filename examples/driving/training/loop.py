@@ -141,6 +141,8 @@ def train(
         indices = batch_indices(run.seed, step, preset.batch_size, len(data))[
             process.rank :: process.world_size
         ]
+        for group in optimizer.param_groups:
+            group["lr"] = preset.learning_rate_at(step)
         batch = data.batch(indices)
         outputs = network(batch["frames"], batch["blinker"])
         driving = trajectory_loss(outputs["trajectory"], batch["trajectory"])
@@ -199,7 +201,8 @@ def restore(
     path: Path, run: RunConfig, model: DrivingModel, optimizer: torch.optim.Optimizer
 ) -> tuple[int, list[list[float]]]:
     saved, contents = load_checkpoint(path)
-    # A run may be resumed to train longer: every setting but the number of steps must match.
+    # A run may be resumed to train longer: every setting but the number of steps must match (a cosine
+    # schedule then follows the new number of steps from where the run stopped).
     wanted = without_steps(run.to_dict())
     if without_steps(saved) != wanted:
         changed = sorted(key for key in wanted if without_steps(saved).get(key) != wanted[key])
@@ -233,3 +236,13 @@ def load_model(path: Path) -> tuple[RunConfig, DrivingModel]:
     except (KeyError, TypeError, ValueError, RuntimeError) as error:
         raise CheckpointError(f"checkpoint {path} does not match this code's model: {error}") from None
     return run, model.eval()
+
+
+def store_model(path: Path, model: DrivingModel) -> None:
+    """Rewrite the checkpoint at ``path`` with ``model``'s current weights, keeping its configuration,
+    step, optimizer state and losses (the main job stores the explainer it fitted after joint training)."""
+    config, contents = load_checkpoint(path)
+    state = {name: value for name, value in contents.items() if name not in ("format", "config", "step")}
+    save_checkpoint(
+        path, config=config, step=int(contents["step"]), state={**state, "model": model.state_dict()}
+    )

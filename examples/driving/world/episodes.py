@@ -27,6 +27,7 @@ from .timeline import (
     SceneObject,
     Timeline,
     car_color,
+    car_paint,
     clothes,
     stopping_time,
 )
@@ -42,6 +43,11 @@ EVENT_KINDS = (
     "parked_vehicle",
     "crossing_pedestrian",
 )
+
+
+def side_index(offset_sign: float) -> int:
+    """`.labels.SIDES` index of the side an offset of this sign is on (positive: left)."""
+    return 0 if offset_sign > 0 else 1
 
 
 def turn_at_intersection(timeline: Timeline, start_speed: float, blinker_lead: float = 4.0) -> None:
@@ -76,8 +82,13 @@ def stop_and_go(
     timeline.segment(wait)
     go = timeline.samples
     timeline.segment(4.0, speed=timeline.cruise_speed)
-    timeline.relabel(begin, go + round(1.0 / DT), label)
+    timeline.relabel(begin, reaction_end(go), label)
     return begin, rest, go
+
+
+def reaction_end(go: int) -> int:
+    """The sample after a stop's label: one second after the ego moves off, as HDD's annotators marked it."""
+    return go + round(1.0 / DT)
 
 
 def maybe_turn_after(timeline: Timeline, stop_at: float, go: int, rates: ScenarioRates) -> None:
@@ -97,7 +108,7 @@ def maybe_turn_after(timeline: Timeline, stop_at: float, go: int, rates: Scenari
 def congestion(timeline: Timeline, rates: ScenarioRates) -> None:
     rng = timeline.rng
     approach = timeline.samples
-    _, _, go = stop_and_go(
+    begin, _, go = stop_and_go(
         timeline, CONGESTION, wait=rng.uniform(2.0, 6.0), deceleration=rng.uniform(2.0, 3.0)
     )
     timeline.segment(4.0)
@@ -108,9 +119,11 @@ def congestion(timeline: Timeline, rates: ScenarioRates) -> None:
     gap = gap + np.clip(samples - (go + round(6.0 / DT)), 0, None) * DT * 4.0
     start = max(approach - round(8.0 / DT), 0)
     gap[:approach] = 6.5 + 2.0 * speeds[:approach] + (approach - samples[:approach]) * DT * 1.5
+    color, paint = car_paint(rng)
     timeline.objects.append(
-        SceneObject("car", distances + gap, -LANE, color=car_color(rng), start=start, stop=len(distances))
+        SceneObject("car", distances + gap, -LANE, color=color, start=start, stop=len(distances))
     )
+    timeline.describe_subject(begin, reaction_end(go), color=paint)
 
 
 def stop_sign(timeline: Timeline, rates: ScenarioRates) -> None:
@@ -135,7 +148,7 @@ def red_light(timeline: Timeline, rates: ScenarioRates) -> None:
 def crossing_vehicle(timeline: Timeline, rates: ScenarioRates) -> None:
     rng = timeline.rng
     lowest = float(rng.choice([0.0, 0.0, 2.0]))
-    _, rest, go = stop_and_go(timeline, CROSSING_VEHICLE, wait=1.0, lowest=lowest)
+    begin, rest, go = stop_and_go(timeline, CROSSING_VEHICLE, wait=1.0, lowest=lowest)
     timeline.segment(2.0)
     center = rest + 8.0
     timeline.crossings.append(center)
@@ -145,9 +158,12 @@ def crossing_vehicle(timeline: Timeline, rates: ScenarioRates) -> None:
     lateral = side * (samples - (go - round(0.5 / DT))) * DT * 8.0
     visible = np.abs(lateral) < 45.0
     first, last = int(np.argmax(visible)), int(len(visible) - np.argmax(visible[::-1]))
+    color, paint = car_paint(rng)
     timeline.objects.append(
-        SceneObject("car", center, lateral, heading=np.pi / 2, color=car_color(rng), start=first, stop=last)
+        SceneObject("car", center, lateral, heading=np.pi / 2, color=color, start=first, stop=last)
     )
+    # It starts on the side opposite to its direction (offsets are positive to the left).
+    timeline.describe_subject(begin, reaction_end(go), color=paint, side=side_index(-side))
     maybe_turn_after(timeline, rest, go, rates)
 
 
@@ -159,7 +175,7 @@ def crossing_pedestrian(timeline: Timeline, rates: ScenarioRates) -> None:
     # The pedestrian steps off the kerb as the ego starts braking and clears its lane before it goes.
     clear = (SIDEWALK + 0.3) / pace
     wait = max(clear - braking, 1.0) + 0.5
-    _, rest, _ = stop_and_go(timeline, CROSSING_PEDESTRIAN, wait=wait)
+    _, rest, go = stop_and_go(timeline, CROSSING_PEDESTRIAN, wait=wait)
     samples = np.arange(timeline.samples + round(8.0 / DT))
     side = rng.choice([-1.0, 1.0])
     walked = np.clip((samples - begin) * DT * pace, 0.0, 2 * SIDEWALK)
@@ -173,6 +189,7 @@ def crossing_pedestrian(timeline: Timeline, rates: ScenarioRates) -> None:
             stop=len(samples),
         )
     )
+    timeline.describe_subject(begin, reaction_end(go), side=side_index(-side))
     timeline.crossings.append(rest + 4.0)
 
 
@@ -190,7 +207,9 @@ def swerve_around(timeline: Timeline, parked_offset: float, label: int) -> int:
     timeline.segment(10.0 / passing_speed)
     timeline.segment(2.5, speed=timeline.cruise_speed, offset=-LANE)
     timeline.relabel(begin, timeline.samples, label)
-    timeline.objects.append(SceneObject("car", car_at, parked_offset, color=car_color(rng)))
+    color, paint = car_paint(rng)
+    timeline.objects.append(SceneObject("car", car_at, parked_offset, color=color))
+    timeline.describe_subject(begin, timeline.samples, color=paint)
     return begin
 
 

@@ -19,3 +19,12 @@ BLINKERS = ("none", "left", "right")
 """Blinker states, coded as HDD's 0 = none, 1 = left turn, 2 = right turn."""
 
 NO_BLINKER, LEFT_BLINKER, RIGHT_BLINKER = range(3)
+
+CAR_COLOR_NAMES = ("white", "black", "blue", "yellow", "green", "grey")
+"""The names of the cars' paints, in the order of `.timeline.CAR_COLORS`."""
+
+SIDES = ("left", "right")
+"""Where a crossing road user comes from, as the ego sees it."""
+
+NO_DETAIL = -1
+"""A frame's subject colour or side when its cause has no subject, or the subject none of them."""

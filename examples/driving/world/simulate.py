@@ -65,6 +65,10 @@ class Drive:
     """``(n,)`` float32 ego heading in the world, radians, unwrapped (counter-clockwise, so left is up)."""
     positions: np.ndarray
     """``(n, 2)`` float32 ego position in the world, metres."""
+    subject_colors: np.ndarray
+    """``(n,)`` int64: the paint (`.labels.CAR_COLOR_NAMES`) of the car a reaction is about, else -1."""
+    subject_sides: np.ndarray
+    """``(n,)`` int64: the side (`.labels.SIDES`) a crossing road user comes from, else -1."""
 
 
 def ego_poses(route: Route, distance: np.ndarray, offset: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -148,4 +152,6 @@ def simulate_drive(config: WorldConfig, seed: int | np.random.SeedSequence) -> D
         speeds=ground_speed(positions)[samples].astype(np.float32),
         headings=np.unwrap(headings[samples]).astype(np.float32),
         positions=positions[samples].astype(np.float32),
+        subject_colors=script["subject_color"][samples],
+        subject_sides=script["subject_side"][samples],
     )

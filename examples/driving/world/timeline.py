@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .labels import BACKGROUND, NO_BLINKER
+from .labels import BACKGROUND, NO_BLINKER, NO_DETAIL
 
 DT = 1 / 30
 """Seconds between two samples of the fine timeline (a 3 Hz frame every 10 samples)."""
@@ -55,6 +55,8 @@ class Timeline:
     objects: list[SceneObject] = field(default_factory=list)
     turns: list[tuple[float, int]] = field(default_factory=list)
     crossings: list[float] = field(default_factory=list)
+    subjects: list[tuple[int, int, int, int]] = field(default_factory=list)
+    """``(start, stop, colour, side)``: the road user a reaction is about, over samples ``[start, stop)``."""
     samples: int = 0
     distance: float = 0.0
     current_speed: float = 0.0
@@ -97,12 +99,23 @@ class Timeline:
         blinkers[max(start, 0) : stop] = state
         self.blinker = [blinkers]
 
+    def describe_subject(self, start: int, stop: int, color: int = NO_DETAIL, side: int = NO_DETAIL) -> None:
+        """Record what the reaction over samples ``[start, stop)`` is about: the paint of the car
+        (`.labels.CAR_COLOR_NAMES`) and the side a crossing road user comes from (`.labels.SIDES`)."""
+        self.subjects.append((start, stop, color, side))
+
     def arrays(self) -> dict[str, np.ndarray]:
+        colors = np.full(self.samples, NO_DETAIL, np.int64)
+        sides = np.full(self.samples, NO_DETAIL, np.int64)
+        for start, stop, color, side in self.subjects:
+            colors[start:stop], sides[start:stop] = color, side
         return {
             "speed": np.concatenate(self.speed),
             "offset": np.concatenate(self.offset),
             "label": np.concatenate(self.label),
             "blinker": np.concatenate(self.blinker),
+            "subject_color": colors,
+            "subject_side": sides,
         }
 
     def distances(self) -> np.ndarray:
@@ -143,8 +156,15 @@ CAR_COLORS = np.array(
 
 
 def car_color(rng: np.random.Generator) -> tuple[float, float, float]:
-    r, g, b = CAR_COLORS[rng.integers(len(CAR_COLORS))] * rng.uniform(0.85, 1.1)
-    return (float(r), float(g), float(b))
+    return car_paint(rng)[0]
+
+
+def car_paint(rng: np.random.Generator) -> tuple[tuple[float, float, float], int]:
+    """A car's colour and the index of its paint's name in `.labels.CAR_COLOR_NAMES` (the same draws as
+    `car_color`, so recording the name changes no drive)."""
+    index = int(rng.integers(len(CAR_COLORS)))
+    r, g, b = CAR_COLORS[index] * rng.uniform(0.85, 1.1)
+    return (float(r), float(g), float(b)), index
 
 
 def clothes(rng: np.random.Generator) -> tuple[float, float, float]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 
 import pytest
 
@@ -36,7 +37,9 @@ def test_train_writes_a_checkpoint_scores_and_samples(trained):
     assert (out / "caption.pt").is_file()
     results = json.loads((out / "caption-train.json").read_text())
     assert results["config"] == "beef[block]"
-    assert set(results["test"]) == {"bleu4", "cider", "course_mae", "acceleration_mae"}
+    parts = {"grammatical", "reason", "color", "side"}  # the synthetic world's justifications read back
+    assert set(results["test"]) == {"bleu4", "cider", "course_mae", "acceleration_mae", *parts}
+    assert all(math.isnan(results["test"][part]) or 0 <= results["test"][part] <= 100 for part in parts)
     assert results["segments"]["train"] > 10
     assert len(results["samples"]) == 2
     assert set(results["samples"][0]) >= {"human", "T=0", "T=0.3 (a)"}
@@ -52,7 +55,7 @@ def test_evaluate_reproduces_the_scores_of_train(trained, capsys):
     )
     scores = json.loads((out / "caption-evaluate-test.json").read_text())["scores"]
     trained_scores = json.loads((out / "caption-train.json").read_text())["test"]
-    assert scores == pytest.approx(trained_scores)
+    assert scores == pytest.approx(trained_scores, nan_ok=True)
     assert "BLEU-4" in capsys.readouterr().out
 
 

@@ -11,11 +11,20 @@ from examples.driving.captions.grammar import (
     MAX_WORDS,
     SUBJECTS,
     action_sentence,
+    details_of,
     justification_sentence,
 )
 from examples.driving.captions.segments import AFTER_REASONS, CAUSE_REASONS, action_kind, cut_drive
 from examples.driving.captions.vocabulary import END, NULL, START, TOKENS, UNK, Vocabulary, tokenize
-from examples.driving.world.labels import BACKGROUND, LEFT_BLINKER, NO_BLINKER, PARKED_VEHICLE, RED_LIGHT
+from examples.driving.world.labels import (
+    BACKGROUND,
+    CAR_COLOR_NAMES,
+    LEFT_BLINKER,
+    NO_BLINKER,
+    PARKED_VEHICLE,
+    RED_LIGHT,
+    SIDES,
+)
 from examples.driving.world.simulate import WorldConfig, simulate_drive
 
 
@@ -24,7 +33,11 @@ def test_every_event_has_several_wordings_within_the_word_limit():
         for kind, phrasings in table.items():
             assert len(set(phrasings)) >= 3, kind
     longest_action = max(len(p.split()) for phrasings in ACTIONS.values() for p in phrasings)
-    longest_reason = max(len(p.split()) for phrasings in JUSTIFICATIONS.values() for p in phrasings)
+    longest_reason = max(
+        len(p.format(color="yellow", side="right").split())
+        for phrasings in JUSTIFICATIONS.values()
+        for p in phrasings
+    )
     assert max(len(s.split()) for s in SUBJECTS) + longest_action + longest_reason <= MAX_WORDS
     assert set(CAUSE_REASONS.values()) | set(AFTER_REASONS.values()) <= set(JUSTIFICATIONS)
 
@@ -117,8 +130,9 @@ def test_a_turn_announced_by_the_blinker():
 def test_segments_of_a_rendered_drive_agree_with_its_labels():
     drive = simulate_drive(WorldConfig(drive_seconds=90.0), np.random.SeedSequence(11))
     segments = cut_drive(
-        drive.causes, drive.blinkers, drive.speeds, drive.headings, 3.0, np.random.default_rng(3)
-    )
+        drive.causes, drive.blinkers, drive.speeds, drive.headings, 3.0, np.random.default_rng(3),
+        drive.subject_colors, drive.subject_sides,
+    )  # fmt: skip
     assert len(segments) >= 8
     for segment in segments:
         labels = set(drive.causes[segment.start : segment.stop].tolist())
@@ -126,6 +140,46 @@ def test_segments_of_a_rendered_drive_agree_with_its_labels():
         (label,) = labels
         if label != BACKGROUND:
             assert segment.reason == CAUSE_REASONS[label]
+        # The paint and side it names are the ones recorded on its frames, and its words say them.
+        recorded_color = set(drive.subject_colors[segment.start : segment.stop].tolist())
+        recorded_side = set(drive.subject_sides[segment.start : segment.stop].tolist())
+        if segment.color is not None:
+            assert recorded_color == {CAR_COLOR_NAMES.index(segment.color)}
+            assert f" {segment.color} " in segment.justification
+        if segment.side is not None:
+            assert recorded_side == {SIDES.index(segment.side)}
+            assert segment.justification.endswith(f"from the {segment.side}")
+        if label == BACKGROUND:
+            assert segment.color is None
+            assert segment.side is None
         assert len(f"{segment.action_text} {segment.justification}".split()) <= MAX_WORDS
         if segment.action.startswith("turn"):
             assert (drive.blinkers[max(segment.start - 9, 0) : segment.stop] != NO_BLINKER).any()
+
+
+def test_a_justification_names_its_subject_and_needs_it():
+    sentence = justification_sentence("crossing_vehicle", np.random.default_rng(0), color="blue", side="left")
+    assert " blue " in sentence
+    assert sentence.endswith("from the left")
+    assert details_of("crossing_vehicle") == ("color", "side")
+    assert details_of("crossing_pedestrian") == ("side",)
+    assert details_of("red_light") == ()
+    with pytest.raises(ValueError, match="'congestion' names the subject's color, and none was given"):
+        justification_sentence("congestion", np.random.default_rng(0))
+
+
+def test_an_event_without_its_recorded_subject_is_refused():
+    fps, causes = 3.0, np.array([BACKGROUND] * 12 + [PARKED_VEHICLE] * 12 + [BACKGROUND] * 12)
+    speeds, headings, blinkers = np.full(36, 8.0), np.zeros(36), np.full(36, NO_BLINKER)
+    with pytest.raises(
+        ValueError, match="'parked_vehicle' segment \\(frames 12 to 24\\) has no recorded color"
+    ):
+        cut_drive(causes, blinkers, speeds, headings, fps, np.random.default_rng(0))
+    colors = np.where(causes == PARKED_VEHICLE, CAR_COLOR_NAMES.index("green"), -1)
+    (parked,) = [
+        s
+        for s in cut_drive(causes, blinkers, speeds, headings, fps, np.random.default_rng(0), colors, None)
+        if s.reason == "parked_vehicle"
+    ]
+    assert parked.color == "green"
+    assert " green " in parked.justification

@@ -1,0 +1,139 @@
+"""The main job's second phase: explainers fitted on the jointly trained driver, and the paper's claim.
+
+After joint training (the paper's recipe), the driver is frozen and its outputs are computed once on the
+train and test splits. BEEF's explainer and the two baselines the paper sets it against -- Multi-head
+(a linear head on the driver's last feature) and an MLP on the fused layer alone -- are each fitted
+from scratch on those outputs, with the same steps, batch and seed: the same driver and the same budget
+for each. BEEF's fitted explainer becomes the main job's model (``--method`` may name a baseline instead: then
+it comes first, and BEEF beside it).
+
+Nine hundred joint steps leave the explainer short of training (it sees 14,400 samples), and where the
+last steps leave it varies with the seed; fitted for 3,000 steps of 64 on frozen outputs it converges,
+and the main job's test mAP then holds across seeds (docs/driving.md has the measurements).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..data.samples import DrivingData
+from ..evaluation.metrics import (
+    FOREGROUND,
+    average_precisions,
+    chance_average_precisions,
+    mean_average_precision,
+)
+from ..model.backbone import BackboneSpec
+from ..model.driving import DrivingModel, Explainer, ModelConfig
+from .features import Features, explainer_probabilities, extract_features, train_explainer
+
+EXPLAINER_STEPS = 3000
+EXPLAINER_BATCH = 64
+
+
+@dataclass(frozen=True)
+class Fitted:
+    """One explainer fitted on the frozen driver, and its test scores."""
+
+    config: ModelConfig
+    explainer: Explainer
+    probabilities: np.ndarray
+    ap: dict[str, float]
+    map: float
+
+
+@dataclass(frozen=True)
+class Headline:
+    """The second phase's results: each method fitted, the chance level and the joint model's mAP."""
+
+    fitted: list[Fitted]
+    chance_map: float
+    joint_map: float
+    test_features: Features
+    steps: int
+    batch_size: int
+
+    @property
+    def main(self) -> Fitted:
+        """The main job's explainer (BEEF unless ``--method`` chose another)."""
+        return self.fitted[0]
+
+
+def headline_configs(config: ModelConfig) -> list[ModelConfig]:
+    """The main job's explainer first, then those of BEEF (with its fusion, on its layer), Multi-head and
+    the MLP on that layer that it is not: the paper's headline comparison."""
+    trio = [
+        ModelConfig(method="beef", fusion=config.fusion, layer=config.layer),
+        ModelConfig(method="multihead"),
+        ModelConfig(method="layer", layer=config.layer),
+    ]
+    return [config, *(other for other in trio if other.label != config.label)]
+
+
+def fit_on_frozen_driver(
+    model: DrivingModel,
+    spec: BackboneSpec,
+    train_data: DrivingData,
+    test_data: DrivingData,
+    *,
+    seed: int,
+    steps: int = EXPLAINER_STEPS,
+    batch_size: int = EXPLAINER_BATCH,
+    log: Callable[[str], None] = print,
+) -> Headline:
+    """Freeze ``model``'s driver, fit each of `headline_configs` on its outputs, score them on the test split."""
+    if model.explainer is None:
+        raise ValueError(f"method {model.config.method!r} has no explainer to fit on the frozen driver")
+    log(f"explainer phase: the driver frozen, each explainer fitted for {steps} steps of {batch_size}")
+    train_features, test_features = extract_features(model, train_data), extract_features(model, test_data)
+    chance = mean_average_precision(chance_average_precisions(test_data.causes))
+    joint = _scored(model.config, model.explainer, test_data, test_features)
+    fitted = []
+    for config in headline_configs(model.config):
+        explainer = train_explainer(
+            config, spec, train_features, seed=seed, steps=steps, batch_size=batch_size
+        )
+        fitted.append(_scored(config, explainer, test_data, test_features))
+    return Headline(fitted, chance, joint.map, test_features, steps, batch_size)
+
+
+def _scored(config: ModelConfig, explainer: Any, test_data: DrivingData, test_features: Features) -> Fitted:
+    probabilities = explainer_probabilities(explainer, test_features)
+    ap = average_precisions(test_data.causes, probabilities)
+    return Fitted(config, explainer, probabilities, ap, mean_average_precision(ap))
+
+
+DESCRIPTIONS = {
+    "beef": "BEEF: {fusion} of the predicted trajectory and {layer}",
+    "multihead": "Multi-head: a linear head on the driver's last feature",
+    "multihead_blinker": "Multi-head on the driver's last feature and the blinker",
+    "layer": "{layer} alone (an MLP)",
+}
+
+
+def describe(config: ModelConfig) -> str:
+    return DESCRIPTIONS[config.method].format(fusion=config.fusion.upper(), layer=config.layer)
+
+
+def headline_table(headline: Headline) -> str:
+    """The side-by-side table the main job prints: each method's test mAP and AP per cause, and chance."""
+    width = max(len(describe(item.config)) for item in headline.fitted) + 2
+    short = [cause[:10] for cause in FOREGROUND]
+    lines = [
+        f"the paper's claim on this driver (frozen after joint training; each explainer fitted from scratch "
+        f"for {headline.steps} steps of {headline.batch_size}, same seed):",
+        f"  {'method':<{width}}{'mAP':>7}  " + " ".join(f"{name:>10}" for name in short),
+    ]
+    for item in headline.fitted:
+        cells = " ".join(f"{_cell(item.ap[cause]):>10}" for cause in FOREGROUND)
+        lines.append(f"  {describe(item.config):<{width}}{_cell(item.map):>7}  {cells}")
+    lines.append(f"  {'chance':<{width}}{_cell(headline.chance_map):>7}")
+    return "\n".join(lines)
+
+
+def _cell(value: float) -> str:
+    return "n/a" if np.isnan(value) else f"{value:.2f}"
