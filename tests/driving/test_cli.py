@@ -43,9 +43,9 @@ def test_demo_trains_evaluates_and_explains(tmp_path, capsys):
     assert "mAP" in printed
     assert "driver error" in printed
     assert "annotated:" in printed
-    assert "each explainer fitted from scratch for 3 steps of 64" in printed
+    assert "for 3 steps of 64 on its outputs (the same driver, budget and seed)" in printed
     table = printed[printed.index("the paper's claim") :].splitlines()
-    assert [line.split("  ")[1] for line in table[2:6]] == [
+    assert [line.split("  ")[1] for line in table[3:7]] == [
         "BEEF: BLOCK of the predicted trajectory and layer3",
         "Multi-head: a linear head on the driver's last feature",
         "layer3 alone (an MLP)",

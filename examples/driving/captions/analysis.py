@@ -5,6 +5,10 @@ paint and side filled in (`.grammar`). A generated justification that is one of 
 read back the same way, and compared with the reference part by part: did the model give the right
 reason, the right paint, the right side? BLEU and CIDEr blur these together; this tells which part of
 a justification the decision features, or the scene features, carry.
+
+`probe_accuracies` asks the features themselves: can a linear probe read the reason, the paint or the
+side from a frozen feature of a segment's attended frames? A part no probe can read is not there for a
+caption model to say.
 """
 
 from __future__ import annotations
@@ -14,9 +18,19 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cache
 
+import numpy as np
+
+from .data import CaptionSegments
 from .grammar import JUSTIFICATIONS
 
-__all__ = ["Reading", "part_accuracies", "read_justification"]
+__all__ = [
+    "PROBED",
+    "Reading",
+    "part_accuracies",
+    "probe_accuracies",
+    "read_justification",
+    "segment_vectors",
+]
 
 
 @dataclass(frozen=True)
@@ -81,3 +95,56 @@ def part_accuracies(
 
 def _percent(hits: Sequence[bool]) -> float:
     return 100.0 * sum(hits) / len(hits) if hits else float("nan")
+
+
+PROBED = ("reason", "color", "side")
+
+
+def segment_vectors(per_frame: np.ndarray, segments: CaptionSegments) -> np.ndarray:
+    """One vector per segment from a per-frame feature ``(n, d)``: its mean over the attended slots and
+    the change from their first half to their second (where a crossing road user moves), ``(m, 2 d)``."""
+    slots, mask = per_frame[segments.slots], segments.mask[..., None]  # (m, s, d), (m, s, 1)
+    half = slots.shape[1] // 2
+
+    def mean(part: slice) -> np.ndarray:
+        return (slots[:, part] * mask[:, part]).sum(1) / np.maximum(mask[:, part].sum(1), 1.0)
+
+    return np.concatenate([mean(slice(None)), mean(slice(half, None)) - mean(slice(None, half))], axis=1)
+
+
+def probe_accuracies(
+    train_features: np.ndarray,
+    train_segments: CaptionSegments,
+    test_features: np.ndarray,
+    test_segments: CaptionSegments,
+) -> dict[str, tuple[float, float]]:
+    """How much of each part of a justification a frozen feature holds: for the reason, the paint and
+    the side (`PROBED`), the test accuracy (%) of a logistic-regression probe trained on the training
+    segments' `segment_vectors`, and the accuracy of always answering the training split's most common
+    value. Each over the segments whose reference names that part."""
+    from sklearn.linear_model import LogisticRegression
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    train_x, test_x = (
+        segment_vectors(train_features, train_segments),
+        segment_vectors(test_features, test_segments),
+    )
+    result = {}
+    for part in PROBED:
+        train_y, test_y = (
+            np.array(getattr(s, f"{part}s"), dtype=object) for s in (train_segments, test_segments)
+        )
+        train_kept = np.array([y is not None for y in train_y])
+        test_kept = np.array([y is not None for y in test_y])
+        if not train_kept.any() or not test_kept.any() or len(set(train_y[train_kept])) < 2:
+            result[part] = (float("nan"), float("nan"))
+            continue
+        probe = make_pipeline(StandardScaler(), LogisticRegression(max_iter=2000))
+        probe.fit(train_x[train_kept], train_y[train_kept].astype(str))
+        predicted = probe.predict(test_x[test_kept])
+        values, counts = np.unique(train_y[train_kept].astype(str), return_counts=True)
+        majority = values[counts.argmax()]
+        truth = test_y[test_kept].astype(str)
+        result[part] = (100.0 * float((predicted == truth).mean()), 100.0 * float((truth == majority).mean()))
+    return result

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from ..captions.analysis import PROBED, probe_accuracies
 from ..captions.metrics import require_java
 from ..captions.model import METHODS, CaptionConfig, CaptionNet
 from ..captions.pipeline import (
@@ -191,6 +192,7 @@ def caption_compare(args: argparse.Namespace) -> None:
     check_record_owner(args.out / "caption-compare.json", identity, overwrite=args.overwrite)
     run = _run(args)
     prepared = prepare(run, ("train", "test"), cache=args.cache, progress=not args.no_progress)
+    probes = _probes(prepared, args.layer)
     table: dict[str, list[dict[str, float]]] = {}
     for method in METHODS:
         config = _config(args, method)
@@ -206,7 +208,20 @@ def caption_compare(args: argparse.Namespace) -> None:
         }
         for label, runs in table.items()
     }
-    _write_table(args.out, summary, args.seeds, time.perf_counter() - start, identity)
+    _write_table(args.out, summary, args.seeds, time.perf_counter() - start, identity, probes)
+
+
+def _probes(prepared: Prepared, layer: str) -> dict[str, dict[str, tuple[float, float]]]:
+    """`probe_accuracies` of the fused layer and of the decision features (the synthetic world only)."""
+    train, test = prepared.splits["train"], prepared.splits["test"]
+    if not train.segments.reasons:
+        return {}
+    return {
+        name: probe_accuracies(
+            train.features.layers[key], train.segments, test.features.layers[key], test.segments
+        )
+        for name, key in ((layer, layer), ("decision", "output"))
+    }
 
 
 def _write_table(
@@ -215,6 +230,7 @@ def _write_table(
     seeds: int,
     seconds: float,
     identity: dict[str, Any],
+    probes: dict[str, dict[str, tuple[float, float]]],
 ) -> None:
     present = [(key, name) for key, name in METRICS if key in next(iter(summary.values()))]
     lines = [
@@ -235,8 +251,18 @@ def _write_table(
             "|---|" + "---|" * len(parts),
         ]
         lines += [
-            f"| {label} | " + " | ".join(f"{values[k][0]:.1f} ± {values[k][1]:.1f}" for k, _ in parts) + " |"
+            f"| {label} | " + " | ".join(_mean_std(*values[k]) for k, _ in parts) + " |"
             for label, values in summary.items()
+        ]
+    if probes:
+        lines += [
+            "",
+            "| frozen feature (linear probe) | reason | paint | side |",
+            "|---|---|---|---|",
+            *(
+                f"| {name} | " + " | ".join(_probe_cell(*accuracy[part]) for part in PROBED) + " |"
+                for name, accuracy in probes.items()
+            ),
         ]
     text = "\n".join(lines) + "\n"
     out.mkdir(parents=True, exist_ok=True)
@@ -248,9 +274,19 @@ def _write_table(
             writer.writerow([label, *(f"{v:.4f}" for k, _ in present for v in values[k])])
     write_json(
         out / "caption-compare.json",
-        {"run": identity, "seeds": seeds, "seconds": round(seconds, 1), "summary": summary},
+        {"run": identity, "seeds": seeds, "seconds": round(seconds, 1), "summary": summary, "probes": probes},
     )
     print(f"test segments, mean ± std over {seeds} seeds:\n{text}done in {seconds:.0f} s; tables in {out}")
+
+
+def _probe_cell(accuracy: float, majority: float) -> str:
+    """A probe's test accuracy and, in brackets, that of always giving the most common answer."""
+    return "n/a" if np.isnan(accuracy) else f"{accuracy:.1f} ({majority:.1f})"
+
+
+def _mean_std(mean: float, std: float) -> str:
+    """``mean ± std`` to one decimal; ``n/a`` where no test segment has the part (a world without it)."""
+    return "n/a" if np.isnan(mean) else f"{mean:.1f} ± {std:.1f}"
 
 
 HANDLERS = {

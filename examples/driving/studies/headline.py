@@ -22,7 +22,6 @@ import numpy as np
 
 from ..data.samples import DrivingData
 from ..evaluation.metrics import (
-    FOREGROUND,
     average_precisions,
     chance_average_precisions,
     mean_average_precision,
@@ -120,18 +119,16 @@ def describe(config: ModelConfig) -> str:
 
 
 def headline_table(headline: Headline) -> str:
-    """The side-by-side table the main job prints: each method's test mAP and AP per cause, and chance."""
+    """The side-by-side table the main job prints: each method's test mAP, and chance (the AP of each
+    cause is in ``results.json``)."""
     width = max(len(describe(item.config)) for item in headline.fitted) + 2
-    short = [cause[:10] for cause in FOREGROUND]
     lines = [
-        f"the paper's claim on this driver (frozen after joint training; each explainer fitted from scratch "
-        f"for {headline.steps} steps of {headline.batch_size}, same seed):",
-        f"  {'method':<{width}}{'mAP':>7}  " + " ".join(f"{name:>10}" for name in short),
+        "the paper's claim, on this driver: frozen after joint training, each explainer fitted from scratch",
+        f"for {headline.steps} steps of {headline.batch_size} on its outputs (the same driver, budget and seed):",
+        f"  {'method':<{width}}{'test mAP':>9}",
     ]
-    for item in headline.fitted:
-        cells = " ".join(f"{_cell(item.ap[cause]):>10}" for cause in FOREGROUND)
-        lines.append(f"  {describe(item.config):<{width}}{_cell(item.map):>7}  {cells}")
-    lines.append(f"  {'chance':<{width}}{_cell(headline.chance_map):>7}")
+    lines += [f"  {describe(item.config):<{width}}{_cell(item.map):>9}" for item in headline.fitted]
+    lines.append(f"  {'chance':<{width}}{_cell(headline.chance_map):>9}")
     return "\n".join(lines)
 
 

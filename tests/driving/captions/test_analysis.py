@@ -5,9 +5,17 @@ from __future__ import annotations
 import itertools
 import math
 
+import numpy as np
 import pytest
 
-from examples.driving.captions.analysis import Reading, part_accuracies, read_justification
+from examples.driving.captions.analysis import (
+    Reading,
+    part_accuracies,
+    probe_accuracies,
+    read_justification,
+    segment_vectors,
+)
+from examples.driving.captions.data import SLOTS, CaptionSegments
 from examples.driving.captions.grammar import JUSTIFICATIONS
 from examples.driving.world.labels import CAR_COLOR_NAMES, SIDES
 
@@ -56,3 +64,46 @@ def test_part_accuracies_count_each_part_against_the_reference():
     assert math.isnan(none_named["side"])
     with pytest.raises(ValueError, match="2 reasons, 1 colours, 1 sides and 1 hypotheses"):
         part_accuracies(["red_light", "clear"], [None], [None], ["x"])
+
+
+def _segments(colors, sides, frames_per_segment=4):
+    """Segments of consecutive frames, each attending its own frames in all 20 slots (the first masked)."""
+    count = len(colors)
+    slots = np.repeat(np.arange(count)[:, None] * frames_per_segment, SLOTS, axis=1)
+    slots = slots + np.tile(np.arange(SLOTS) * frames_per_segment // SLOTS, (count, 1))
+    mask = np.ones((count, SLOTS), np.float32)
+    mask[:, 0] = 0.0
+    return CaptionSegments(
+        drive=np.zeros(count, np.int64), start=slots[:, 0], stop=slots[:, -1] + 1, slots=slots, mask=mask,
+        actions=("",) * count, justifications=("",) * count, reasons=("crossing_vehicle",) * count,
+        colors=tuple(colors), sides=tuple(sides),
+    )  # fmt: skip
+
+
+def test_segment_vectors_are_the_masked_mean_and_the_change_across_the_slots():
+    segments = _segments(["blue"], ["left"])
+    per_frame = np.random.default_rng(0).normal(size=(4, 3))
+    vector = segment_vectors(per_frame, segments)
+    rows = per_frame[segments.slots[0]]
+    kept = rows[1:]  # slot 0 is masked
+    np.testing.assert_allclose(vector[0, :3], kept.mean(0))
+    np.testing.assert_allclose(vector[0, 3:], rows[10:].mean(0) - rows[1:10].mean(0))
+
+
+def test_a_probe_reads_a_part_the_features_hold_and_not_one_they_lack():
+    rng = np.random.default_rng(0)
+
+    def split(count):
+        colors = rng.choice(CAR_COLOR_NAMES, count).tolist()
+        sides = rng.choice(SIDES, count).tolist()
+        segments = _segments(colors, sides)
+        per_frame = rng.normal(size=(4 * count, 8))
+        for index, color in enumerate(colors):  # the paint written into the first channels, the side nowhere
+            per_frame[4 * index : 4 * index + 4, CAR_COLOR_NAMES.index(color)] += 4.0
+        return per_frame, segments
+
+    accuracies = probe_accuracies(*split(300), *split(200))
+    assert accuracies["color"][0] > 95.0
+    assert accuracies["side"][0] < 65.0  # the side is noise: near chance (50)
+    assert 40.0 < accuracies["side"][1] < 60.0
+    assert math.isnan(accuracies["reason"][0])  # one reason only: nothing to tell apart
