@@ -36,10 +36,10 @@ from ..training.loop import CHECKPOINT, RunConfig, load_model, store_model, trai
 from ..training.run_folder import check_checkpoint_owner, check_record_owner, run_identity
 from ..world.labels import CAUSES
 
-# The main job's schedule (docs/driving.md, "The main job's recipe"): over seeds 0, 1 and 2 a constant
-# rate left the jointly trained explainer wherever its last steps happened to leave it, and the explainer
-# fitted after it too (81.21 to 91.32); warmed up and decayed to 0, the fitted explainer's test mAP held
-# within a point. The studies keep the preset's constant rate, which their tables were measured with.
+# The main job's schedule (docs/driving.md, "The main job's recipe"): over seeds 0, 1 and 2, with a
+# constant rate the explainer fitted after joint training reached 81.38, 88.23 and 76.12; warmed up and
+# decayed to 0, 83.08, 84.27 and 79.44. The other commands keep the preset's constant rate, which their
+# tables were measured with.
 MAIN_JOB_SCHEDULE = {"warmup_steps": 50, "schedule": "cosine"}
 
 
