@@ -202,9 +202,7 @@ class Fusion(nn.Module):
     # so a swapped or quantised layer is the one that runs), the projections' container is not called
     # (its linears are, hooks and all), and an activation runs as the torch function its module names.
     def input_stage(self, inputs: Sequence[Tensor]) -> list[Tensor]:
-        """``projections -> activ_input -> dropout_input``, each where the fusion has it, input by input
-        (each activation on the projection just written, still in cache: stage by stage cost a few
-        microseconds a call more at BEEF's sizes, batch 1)."""
+        """``projections -> activ_input -> dropout_input``, each where the fusion has it."""
         modules: dict[str, Any] = self._modules
         projections = modules.get("projections")
         if projections is None:
@@ -336,12 +334,7 @@ class Fusion(nn.Module):
         ``(*, n_inputs)`` (False: that input is absent from that sample); see `fuse_absent`.
         """
         if present is None and not self.missing_inputs:
-            # checked_inputs inline: a function call is a microsecond at batch 1 once the weights have
-            # pushed the interpreter's state out of the cache.
-            if len(inputs) == 1 and isinstance(inputs[0], (list, tuple)):
-                inputs = tuple(inputs[0])
-            self.check_inputs(inputs)
-            return self.fusion_forward(*inputs)  # type: ignore[arg-type]
+            return self.fusion_forward(*self.checked_inputs(inputs))
         filled, mask = self.checked_presence(inputs, present, drop=self.training)
         return self.fusion_forward(*filled) if mask is None else self.fuse_absent(filled, mask)
 

@@ -16,7 +16,7 @@ from .. import options
 from .._base import Fusion
 from .._registry import register
 from ..analytics import linear_flops, linear_parameters, projection_parameters
-from ..functional import bilinear, rank_pool
+from ..functional import bilinear, hadamard, rank_pool
 from ..layers import InputProjections
 from ..plain import copy_bilinear, copy_linear, copy_linears, reference_power_normalize
 
@@ -81,12 +81,8 @@ class Mutan(_TuckerFusion):
 
     def merge(self, projected: list[Tensor]) -> Tensor:
         merges = [self.merges[0]] * len(projected) if self.shared else list(self.merges)
-        # Each expansion (*, r * m) multiplied in as soon as it is made, not all made first: one fewer
-        # live (r * m)-wide tensor, a few microseconds a call at BEEF's sizes, batch 1.
-        product = merges[0](projected[0])
-        for merge, x in zip(merges[1:], projected[1:]):
-            product = product * merge(x)
-        return rank_pool(product, self.rank)
+        expanded = [merge(x) for merge, x in zip(merges, projected)]  # (*, r * m) each
+        return rank_pool(hadamard(expanded), self.rank)
 
     @classmethod
     def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:

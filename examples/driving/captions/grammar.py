@@ -136,6 +136,6 @@ def justification_sentence(
 
 
 def details_of(reason: str) -> tuple[str, ...]:
-    """The details (``color``, ``side``) that the phrasings of ``reason`` name."""
-    phrasing = JUSTIFICATIONS[reason][0]
-    return tuple(slot for slot in ("color", "side") if "{" + slot + "}" in phrasing)
+    """The details (``color``, ``side``) that any phrasing of ``reason`` names."""
+    phrasings = JUSTIFICATIONS[reason]
+    return tuple(slot for slot in ("color", "side") if any("{" + slot + "}" in p for p in phrasings))

@@ -20,6 +20,7 @@ import torch
 from ..data.errors import DatasetError
 from ..model.backbone import LAYER_NAMES
 from ..model.driving import METHODS
+from ..studies.features import EXPLAINER_STEPS
 from ..training.checkpoint import CheckpointError
 from ..training.config import PRESETS, SCHEDULES
 from ..training.run_folder import RunFolderError
@@ -108,7 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
         "demo", parents=[common], help="the main job: train BEEF with BLOCK, test, explain"
     )
     demo.add_argument(
-        "--explainer-steps", type=positive_int, default=3000,
+        "--explainer-steps", type=positive_int, default=EXPLAINER_STEPS,
         help="steps of each explainer fitted on the frozen driver after joint training",
     )  # fmt: skip
     train_parser = commands.add_parser("train", parents=[common], help="train a model (resumes from --out)")
@@ -128,7 +129,10 @@ def build_parser() -> argparse.ArgumentParser:
             "--frozen-backbone", action="store_true", help="train one driver, then explainers only"
         )
         study.add_argument(
-            "--explainer-steps", type=positive_int, default=3000, help="steps per explainer when frozen"
+            "--explainer-steps",
+            type=positive_int,
+            default=EXPLAINER_STEPS,
+            help="steps per explainer when frozen",
         )
         if name == "compare":
             study.add_argument("--fusions", nargs="+", help="fusions to compare (default: all registered)")
@@ -136,7 +140,9 @@ def build_parser() -> argparse.ArgumentParser:
         "missing", parents=[common], help="BEEF's mAP with the mid-level feature absent from test frames"
     )
     missing.add_argument("--seeds", type=positive_int, default=3, help="training seeds per method")
-    missing.add_argument("--explainer-steps", type=positive_int, default=3000, help="steps per explainer")
+    missing.add_argument(
+        "--explainer-steps", type=positive_int, default=EXPLAINER_STEPS, help="steps per explainer"
+    )
     missing.add_argument(
         "--fractions", type=float, nargs="+", default=[0.0, 0.25, 0.5, 0.75, 1.0],
         help="fractions of the test frames without the feature",

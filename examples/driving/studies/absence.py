@@ -30,11 +30,11 @@ import numpy as np
 import torch
 
 from ..data.samples import DrivingData
-from ..evaluation.metrics import average_precisions, mean_average_precision
+from ..evaluation.metrics import mean_average_precision
 from ..model.backbone import BackboneSpec
 from ..model.driving import FusionExplainer
 from ..training.loop import RunConfig
-from .features import Features, explainer_probabilities, fit_explainer, frozen_driver_features
+from .features import Features, explainer_precisions, fit_explainer, frozen_driver_features
 
 __all__ = ["AbsenceStudy", "run_absence_study", "write_absence_outputs"]
 
@@ -100,9 +100,7 @@ def run_absence_study(
             for fraction in study.fractions:
                 absent = absent_frames(len(test_features), fraction, seed)
                 features = with_absent_feature(test_features, study.layer, absent, marked=bool(options))
-                precisions = average_precisions(
-                    test_data.causes, explainer_probabilities(explainer, features)
-                )
+                _, precisions = explainer_precisions(explainer, features)
                 rows.append(
                     {
                         "method": method,

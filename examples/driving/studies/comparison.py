@@ -18,12 +18,12 @@ from typing import Any
 import numpy as np
 
 from ..data.samples import DrivingData
-from ..evaluation.metrics import FOREGROUND, average_precisions, driver_error, mean_average_precision
+from ..evaluation.metrics import FOREGROUND, driver_error, mean_average_precision
 from ..evaluation.scoring import predict, score
 from ..model.backbone import LAYER_NAMES
 from ..model.driving import BASELINES, ModelConfig
 from ..training.loop import RunConfig, train
-from .features import explainer_probabilities, frozen_driver_features, train_explainer
+from .features import EXPLAINER_STEPS, explainer_precisions, frozen_driver_features, train_explainer
 
 
 @dataclass(frozen=True)
@@ -34,7 +34,7 @@ class Study:
     configs: list[ModelConfig]
     seeds: Sequence[int]
     frozen: bool
-    explainer_steps: int = 3000
+    explainer_steps: int = EXPLAINER_STEPS
 
 
 def run_study(
@@ -59,8 +59,8 @@ def run_study(
                 explainer = train_explainer(
                     config, base.preset.backbone, train_features, seed=seed, steps=study.explainer_steps
                 )
-                probabilities = explainer_probabilities(explainer, test_features)
-                rows.append(row(config, seed, average_precisions(test_data.causes, probabilities), error))
+                _, precisions = explainer_precisions(explainer, test_features)
+                rows.append(row(config, seed, precisions, error))
                 log(f"{config.label:<20} {config.layer:<7} seed {seed}: mAP {rows[-1]['map']:.2f}")
     else:
         for config in study.configs:

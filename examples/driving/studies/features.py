@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from ..data.samples import DrivingData
+from ..evaluation.metrics import average_precisions
 from ..model.backbone import BackboneSpec
 from ..model.driving import DrivingModel, Explainer, ModelConfig, build_explainer
 from ..training.loop import RunConfig
@@ -23,6 +24,9 @@ from ..training.losses import class_weights, explanation_loss
 from ..world.labels import CAUSES
 
 ExplainerT = TypeVar("ExplainerT", bound=torch.nn.Module)
+EXPLAINER_STEPS = 3000
+EXPLAINER_BATCH = 64
+"""The budget of an explainer fitted on frozen features, in every study and the main job's phase."""
 
 
 @dataclass(frozen=True)
@@ -85,8 +89,8 @@ def fit_explainer(
     train: Features,
     *,
     seed: int,
-    steps: int = 3000,
-    batch_size: int = 64,
+    steps: int = EXPLAINER_STEPS,
+    batch_size: int = EXPLAINER_BATCH,
     learning_rate: float = 1e-3,
 ) -> ExplainerT:
     """Fit a built explainer on frozen features (Adam, class-weighted loss, batches drawn from ``seed``);
@@ -108,3 +112,12 @@ def fit_explainer(
 @torch.no_grad()
 def explainer_probabilities(explainer: torch.nn.Module, features: Features) -> np.ndarray:
     return explainer(features.outputs).softmax(-1).numpy()
+
+
+def explainer_precisions(
+    explainer: torch.nn.Module, features: Features
+) -> tuple[np.ndarray, dict[str, float]]:
+    """The explainer's softmax scores on a split's features ``(n, 7)``, and its AP per cause against the
+    split's labels."""
+    probabilities = explainer_probabilities(explainer, features)
+    return probabilities, average_precisions(features.causes.numpy(), probabilities)

@@ -16,22 +16,21 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
 from ..data.samples import DrivingData
-from ..evaluation.metrics import (
-    average_precisions,
-    chance_average_precisions,
-    mean_average_precision,
-)
+from ..evaluation.metrics import chance_average_precisions, mean_average_precision
 from ..model.backbone import BackboneSpec
 from ..model.driving import DrivingModel, Explainer, ModelConfig
-from .features import Features, explainer_probabilities, extract_features, train_explainer
-
-EXPLAINER_STEPS = 3000
-EXPLAINER_BATCH = 64
+from .features import (
+    EXPLAINER_BATCH,
+    EXPLAINER_STEPS,
+    Features,
+    explainer_precisions,
+    extract_features,
+    train_explainer,
+)
 
 
 @dataclass(frozen=True)
@@ -90,19 +89,18 @@ def fit_on_frozen_driver(
     log(f"explainer phase: the driver frozen, each explainer fitted for {steps} steps of {batch_size}")
     train_features, test_features = extract_features(model, train_data), extract_features(model, test_data)
     chance = mean_average_precision(chance_average_precisions(test_data.causes))
-    joint = _scored(model.config, model.explainer, test_data, test_features)
+    joint = _scored(model.config, model.explainer, test_features)
     fitted = []
     for config in headline_configs(model.config):
         explainer = train_explainer(
             config, spec, train_features, seed=seed, steps=steps, batch_size=batch_size
         )
-        fitted.append(_scored(config, explainer, test_data, test_features))
+        fitted.append(_scored(config, explainer, test_features))
     return Headline(fitted, chance, joint.map, test_features, steps, batch_size)
 
 
-def _scored(config: ModelConfig, explainer: Any, test_data: DrivingData, test_features: Features) -> Fitted:
-    probabilities = explainer_probabilities(explainer, test_features)
-    ap = average_precisions(test_data.causes, probabilities)
+def _scored(config: ModelConfig, explainer: Explainer, test_features: Features) -> Fitted:
+    probabilities, ap = explainer_precisions(explainer, test_features)
     return Fitted(config, explainer, probabilities, ap, mean_average_precision(ap))
 
 
@@ -114,20 +112,20 @@ DESCRIPTIONS = {
 }
 
 
-def describe(config: ModelConfig) -> str:
+def method_description(config: ModelConfig) -> str:
     return DESCRIPTIONS[config.method].format(fusion=config.fusion.upper(), layer=config.layer)
 
 
 def headline_table(headline: Headline) -> str:
     """The side-by-side table the main job prints: each method's test mAP, and chance (the AP of each
     cause is in ``results.json``)."""
-    width = max(len(describe(item.config)) for item in headline.fitted) + 2
+    width = max(len(method_description(item.config)) for item in headline.fitted) + 2
     lines = [
         "the paper's claim, on this driver: frozen after joint training, each explainer fitted from scratch",
         f"for {headline.steps} steps of {headline.batch_size} on its outputs (the same driver, budget and seed):",
         f"  {'method':<{width}}{'test mAP':>9}",
     ]
-    lines += [f"  {describe(item.config):<{width}}{_cell(item.map):>9}" for item in headline.fitted]
+    lines += [f"  {method_description(item.config):<{width}}{_cell(item.map):>9}" for item in headline.fitted]
     lines.append(f"  {'chance':<{width}}{_cell(headline.chance_map):>9}")
     return "\n".join(lines)
 
