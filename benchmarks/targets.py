@@ -22,12 +22,15 @@ docs/benchmarks.md includes) into ``--out``.
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import bounds  # benchmarks/bounds.py, beside this script
 import torch
+from bounds import case_for as case
 
 from fusionlib import create
 from fusionlib.bench import Case, Report, describe_machine, gemm_peak, get_preset, has_amx
@@ -58,14 +61,6 @@ PEAK_FRACTION = 0.70
 SKIPPED = {("tucker", "vqa", 512, FORWARD_BACKWARD): "nn.Bilinear's backward takes ~16 s a call"}
 
 
-def case(fusion: str, preset: str, batch: int, pass_name: str, dtype: str = "float32") -> Case:
-    settings = get_preset(preset)
-    return Case(
-        fusion, settings.input_dims, settings.output_dim_for(fusion), settings.hyperparameters(fusion),
-        batch, dtype, pass_name, "auto", 1, preset,
-    )  # fmt: skip
-
-
 def measure(
     cases: list[Case], peaks: dict[tuple[str, int], float], min_run_time: float, naive: bool = True
 ) -> list[dict[str, Any]]:
@@ -88,6 +83,8 @@ class Section:
     rows: list[dict[str, Any]]
     missed: list[dict[str, Any]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    bounds: list[dict[str, Any]] = field(default_factory=list)
+    """Measurements of what bounds the target's cases (`benchmarks/bounds.py`), where the run takes them."""
 
     @property
     def verdict(self) -> str:
@@ -170,6 +167,11 @@ def main() -> None:
         [r for r in overhead if (r["median_ms"] - r["naive_median_ms"]) * 1e3 > OVERHEAD_US],
     )
 
+    print("1b. Resolution: each plain formulation against a copy of itself, timed as a case (A/A)")
+    for row in overhead:
+        row["noise_floor_us"] = bounds.noise_floor(case(row["fusion"], "beef", 1, "forward"), min_run_time)
+        print(f"  {row['fusion']:<12} {row['noise_floor_us']:+.1f} us", flush=True)
+
     print(f"2. Block against the per-chunk formulation (target: >= {BLOCK_SMALL_BATCH}x training at batch <= 16, >= 1.0x to 512)")  # fmt: skip
     block_rows = measure([case("block", p, b, s) for p in ("beef", "vqa") for b in block_batches for s in PASSES if chosen(["block"])], peaks, min_run_time)  # fmt: skip
 
@@ -182,8 +184,31 @@ def main() -> None:
         [r for r in block_rows if r["speedup"] < block_goal(r)],
     )
 
+    print("2b. What bounds BLOCK's training step at batch 1 and 16: compiled, profiled, allocator kept")
+    block_limits = []
+    for row in block_rows:
+        if row["pass"] == FORWARD_BACKWARD and row["batch"] in (1, 16):
+            item = case("block", row["preset"], row["batch"], FORWARD_BACKWARD)
+            fusion, plain = bounds.built(item)
+            limit = {"preset": row["preset"], "batch": row["batch"], "speedup": row["speedup"]}
+            limit.update(bounds.step_profile(fusion, item, row["gflop"] * 1e9))
+            plain_profile = bounds.step_profile(plain, item, None)
+            limit["plain_page_faults_per_step"] = plain_profile["page_faults_per_step"]
+            limit.update(bounds.compiled_against_plain(item, min_run_time))
+            limit["allocator_kept"] = bounds.allocator_kept(item, min_run_time)
+            block_limits.append(limit)
+            kept = limit["allocator_kept"]
+            print(f"  {row['preset']:<5} b={row['batch']:<3} eager {row['speedup']:.2f}x, compiled "
+                  f"{limit['compiled_speedup']:.2f}x, GEMM share {limit['gemm_share']:.0%}, "
+                  f"{limit['page_faults_per_step']:.0f} faults/step; allocator kept: {kept['speedup']:.2f}x", flush=True)  # fmt: skip
+    block.bounds = block_limits
+
     print(f"3. Training step at vqa batch 512, fraction of the GEMM peak (target >= {PEAK_FRACTION:.0%})")
     peak_rows = measure([case(f, "vqa", 512, FORWARD_BACKWARD) for f in chosen(MATMUL_FUSIONS)], peaks, min_run_time, naive=False)  # fmt: skip
+    for row in peak_rows:
+        item = case(row["fusion"], "vqa", 512, FORWARD_BACKWARD)
+        row.update(bounds.step_profile(bounds.built(item)[0], item, row["gflop"] * 1e9, steps=2))
+        row["gemm_peak_fraction"] = row["gemm_gflops_per_s"] / peaks[("float32", 1)]
     peak = Section(
         f"3. Training step at `vqa` batch 512, fraction of the GEMM peak (target >= {PEAK_FRACTION:.0%}; FLOPs: 3x the forward's closed form)",
         peak_rows,
@@ -218,7 +243,7 @@ def main() -> None:
     run = {"script": "benchmarks/targets.py", "quick": args.quick, "min_run_time": min_run_time, "minutes": (time.perf_counter() - started) / 60}  # fmt: skip
     report = Report(describe_machine(), {f"{d}@{t}t": v for (d, t), v in peaks.items()},
                     [r for s in [*sections[:4], bf16] for r in s.rows], run=run)  # fmt: skip
-    report.write_json(outputs[0])
+    outputs[0].write_text(json.dumps({**report.to_dict(), "block_bounds": block.bounds}, indent=2) + "\n")
     report.write_csv(outputs[1])
     text = markdown(sections, report, args)
     outputs[2].write_text(text)
@@ -234,6 +259,26 @@ def ratio_table(rows: list[dict[str, Any]], missed: list[dict[str, Any]]) -> lis
         flag = " **missed**" if r in missed else ""
         lines.append(f"| {r['fusion']} | {r['preset']} | {r['batch']} | {pass_label(r)} | {r['median_ms']:.3f} | "
                      f"{r['naive_median_ms']:.3f} | {r['speedup']:.2f}x{flag} |")  # fmt: skip
+    return lines
+
+
+def bounds_table(limits: list[dict[str, Any]]) -> list[str]:
+    """Target 2's bounds: what the training step gains compiled, where its time goes, what the allocator costs."""
+    lines = [
+        "What bounds BLOCK's training step (`benchmarks/bounds.py`): *compiled* is fusionlib under",
+        "`torch.compile` against the plain formulation in eager mode (Python and dispatch gone, elementwise",
+        "work fused); *GEMM share* is the step's CPU time in matrix-multiply kernels; *faults* are minor page",
+        "faults per step (freshly allocated gradients, zero-filled on first touch); *allocator kept* re-times",
+        "both in a process whose allocator keeps freed memory, so that no step faults.",
+        "",
+        "| preset | batch | eager ratio | compiled ratio | GEMM share | faults per step, fusionlib / plain | allocator kept: fusionlib ms / plain ms | ratio | faults |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in limits:
+        kept = r["allocator_kept"]
+        lines.append(f"| {r['preset']} | {r['batch']} | {r['speedup']:.2f}x | {r['compiled_speedup']:.2f}x | {r['gemm_share']:.0%} | "
+                     f"{r['page_faults_per_step']:.0f} / {r['plain_page_faults_per_step']:.0f} | {kept['ms']:.3f} / {kept['plain_ms']:.3f} | "
+                     f"{kept['speedup']:.2f}x | {kept['page_faults_per_step']:.0f} / {kept['plain_page_faults_per_step']:.0f} |")  # fmt: skip
     return lines
 
 
@@ -257,21 +302,31 @@ def markdown(sections: list[Section], report: Report, args: argparse.Namespace) 
     lines += [
         f"#### {overhead.title}: {overhead.verdict}",
         "",
-        "| fusion | fusionlib us | plain us | overhead us |",
-        "|---|---|---|---|",
+        "A/A: the plain formulation against an exact copy of itself, timed the same way; what two identical",
+        "modules differ by is the resolution of the overhead column.",
+        "",
+        "| fusion | fusionlib us | plain us | overhead us | A/A us |",
+        "|---|---|---|---|---|",
     ]
     for r in overhead.rows:
         lines.append(f"| {r['fusion']} | {r['median_ms'] * 1e3:.1f} | {r['naive_median_ms'] * 1e3:.1f} | "
-                     f"{(r['median_ms'] - r['naive_median_ms']) * 1e3:+.1f}{' **missed**' if r in overhead.missed else ''} |")  # fmt: skip
+                     f"{(r['median_ms'] - r['naive_median_ms']) * 1e3:+.1f}{' **missed**' if r in overhead.missed else ''} | "
+                     f"{r['noise_floor_us']:+.1f} |")  # fmt: skip
     lines += ["", f"#### {block.title}: {block.verdict}", "", *ratio_table(block.rows, block.missed), ""]
+    lines += [*bounds_table(block.bounds), ""] if block.bounds else []
     lines += [
         f"#### {peak.title}: {peak.verdict}",
         "",
-        "| fusion | ms | GFLOP/s | of peak |",
-        "|---|---|---|---|",
+        "GEMM share: the step's CPU time in matrix-multiply kernels (torch.profiler); GEMM kernels' rate: the",
+        "step's FLOPs over that time, of the peak. A step whose kernels run near the peak while the step does",
+        "not is bound by its other work.",
+        "",
+        "| fusion | ms | GFLOP/s | of peak | GEMM share | GEMM kernels' rate, of peak |",
+        "|---|---|---|---|---|---|",
     ]
     for r in peak.rows:
-        lines.append(f"| {r['fusion']} | {r['median_ms']:.1f} | {r['gflops_per_s']:.0f} | {r['peak_fraction']:.0%}{' **missed**' if r in peak.missed else ''} |")  # fmt: skip
+        lines.append(f"| {r['fusion']} | {r['median_ms']:.1f} | {r['gflops_per_s']:.0f} | {r['peak_fraction']:.0%}{' **missed**' if r in peak.missed else ''} | "
+                     f"{r['gemm_share']:.0%} | {r['gemm_peak_fraction']:.0%} |")  # fmt: skip
     lines += ["", f"#### {full_cores.title}: {full_cores.verdict}", "", *ratio_table(full_cores.rows, full_cores.missed), ""]  # fmt: skip
     lines += [f"#### {bf16.title}: {bf16.verdict}", "", "| fusion | float32 ms | bfloat16 ms | speed-up | error |", "|---|---|---|---|---|"]  # fmt: skip
     for r in bf16.rows:
