@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from torch import nn
 
 import fusionlib as fl
 
@@ -116,3 +117,54 @@ def test_bad_inputs_raise_value_errors_naming_the_input(inputs, message):
 def test_non_tensor_inputs_are_type_errors():
     with pytest.raises(TypeError, match="MLB: input 1 must be a Tensor, got list"):
         fl.MLB((3, 4), 2, mm_dim=4)(torch.randn(3), [0.0] * 4)
+
+
+TWO_INPUT_CALLS = [
+    (torch.randn(2, 3), torch.randn(2, 4)),
+    (torch.randn(3), torch.randn(4)),
+    (torch.randn(5, 1, 3), torch.randn(2, 4)),
+    (torch.randn(2, 3), torch.randn(3, 4)),
+    (torch.randn(2, 4), torch.randn(2, 4)),
+    (torch.randn(2, 3), torch.randn(2, 3)),
+    (torch.tensor(1.0), torch.randn(4)),
+    (torch.randn(2, 3), torch.tensor(1.0)),
+    (torch.randn(0, 3), torch.randn(0, 4)),
+    (torch.randn(2, 3), None),
+    (torch.randn(2, 3), [0.0] * 4),
+    (nn.Parameter(torch.randn(2, 3)), torch.randn(2, 4)),
+]
+
+
+@pytest.mark.parametrize(("x", "y"), TWO_INPUT_CALLS)
+def test_the_two_input_fast_path_agrees_with_the_full_check(x, y):
+    # forward checks a call of two tensors with the same leading dims in one expression; what it accepts
+    # and refuses, and with which message, must be exactly what check_inputs does.
+    fusion = fl.MLB((3, 4), 2, mm_dim=4)
+    assert fusion._two_input_checks
+    try:
+        fusion.check_inputs((x, y))
+    except (TypeError, ValueError) as expected:
+        with pytest.raises(type(expected)) as raised:
+            fusion(x, y)
+        assert str(raised.value) == str(expected)
+    else:
+        torch.testing.assert_close(fusion(x, y), fusion.fusion_forward(x, y), rtol=0, atol=0)
+
+
+def test_a_fusion_that_checks_more_keeps_its_checks_on_the_fast_path():
+    class Picky(fl.MLB):
+        def check_inputs(self, inputs):
+            super().check_inputs(inputs)
+            if inputs[0].shape[0] > 1:
+                raise ValueError("Picky: one row at a time")
+
+    fusion = Picky((3, 4), 2, mm_dim=4)
+    assert not fusion._two_input_checks
+    assert fusion(torch.randn(1, 3), torch.randn(1, 4)).shape == (1, 2)
+    with pytest.raises(ValueError, match="one row at a time"):
+        fusion(torch.randn(2, 3), torch.randn(2, 4))
+    # The library's fusions that add checks (MCB's sketch sizes, FiLM's channel layout) keep them too.
+    for name in ("mcb", "film"):
+        cls = fl.get_fusion_class(name)
+        assert cls.check_inputs is not fl.Fusion.check_inputs
+        assert not fl.create(name, **cls.small_config)._two_input_checks
