@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 import torch
 from torch import nn
@@ -141,14 +143,21 @@ def test_the_two_input_fast_path_agrees_with_the_full_check(x, y):
     # and refuses, and with which message, must be exactly what check_inputs does.
     fusion = fl.MLB((3, 4), 2, mm_dim=4)
     assert fusion._two_input_checks
-    try:
-        fusion.check_inputs((x, y))
-    except (TypeError, ValueError) as expected:
-        with pytest.raises(type(expected)) as raised:
-            fusion(x, y)
-        assert str(raised.value) == str(expected)
-    else:
+    expected = _refusal(lambda: fusion.check_inputs((x, y)))
+    if expected is None:
         torch.testing.assert_close(fusion(x, y), fusion.fusion_forward(x, y), rtol=0, atol=0)
+    else:
+        with pytest.raises(type(expected), match=re.escape(str(expected))):
+            fusion(x, y)
+
+
+def _refusal(call):
+    """The TypeError or ValueError ``call()`` raises, else None."""
+    try:
+        call()
+    except (TypeError, ValueError) as error:
+        return error
+    return None
 
 
 def test_a_fusion_that_checks_more_keeps_its_checks_on_the_fast_path():

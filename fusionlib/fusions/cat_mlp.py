@@ -61,7 +61,7 @@ class ConcatMLP(Fusion):
         self.hidden_activation = layers.activation(self.activation)
         self.hidden_dropout = layers.dropout(self.dropout)
 
-    def _first_layer(self, first: nn.Linear, inputs: Sequence[Tensor]) -> Tensor:
+    def _first_layer(self, first: nn.Linear, inputs: list[Tensor]) -> Tensor:
         leading = inputs[0].shape[:-1]
         # A loop, not all() over a generator: the generator alone is 1 us of a 17 us call at batch 1.
         for x in inputs[1:]:
