@@ -5,7 +5,7 @@
 - `noise_floor`: the plain formulation against an exact copy of itself, timed as a case is. Two
   identical modules differ only by the machine's noise, so this is the resolution of the per-call
   overhead column (target 1b).
-- `step_profile`: a step's share of CPU time in matrix-multiply kernels and the rate those kernels
+- `page_faults_per_step` and `step_profile`: a step's share of CPU time in matrix-multiply kernels and the rate those kernels
   reach (torch.profiler), and its minor page faults (fresh memory the kernel zero-fills on first touch:
   what freeing and re-allocating each step's gradients costs). A step whose matrix multiplies run
   near the GEMM peak while it is far from the peak overall is bound by its other work (target 3).
@@ -59,43 +59,48 @@ def case_for(fusion: str, preset: str, batch: int, pass_name: str, dtype: str = 
     )  # fmt: skip
 
 
-def built(item: Case) -> tuple[nn.Module, nn.Module]:
-    """The fusion of a case, seeded as `fusionlib.bench.runner.run_case` seeds it, and its plain formulation."""
+def fusion_for(item: Case) -> nn.Module:
+    """The fusion of a case, seeded as `fusionlib.bench.runner.run_case` seeds it."""
     torch.manual_seed(0)
-    fusion = create(item.fusion, item.input_dims, item.output_dim, **item.hyperparameters)
-    return fusion, reference_for(fusion)
+    return create(item.fusion, item.input_dims, item.output_dim, **item.hyperparameters)
 
 
 def noise_floor(item: Case, min_run_time: float) -> float:
     """Microseconds between the plain formulation and a copy of itself, timed side by side as a case is
     (alternating rounds, each one's median round): what two identical modules differ by on this machine."""
-    _, plain = built(item)
+    plain = reference_for(fusion_for(item))
     first, second = measure_side_by_side(plain, copy.deepcopy(plain), item, min_run_time)
     return (first["median_ms"] - second["median_ms"]) * 1e3
 
 
-def step_profile(module: nn.Module, item: Case, flops: float | None, steps: int = 3) -> dict[str, Any]:
-    """A step's share of CPU time in `GEMM_KERNELS`, their rate (GFLOP/s, from the closed-form
-    ``flops`` of one step) and the minor page faults per step."""
-    from torch.profiler import ProfilerActivity, profile
-
+def page_faults_per_step(module: nn.Module, item: Case, steps: int = 3) -> float:
+    """Minor page faults per step of a case, after one step that warms the allocator up."""
     step, _ = prepare(module, item)
     with _threads(item.threads):  # as the timer runs a case: torch.utils.benchmark sets them only there
         step()
         before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
         for _ in range(steps):
             step()
-        faults = (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / steps
-        with _native_stderr_silenced(), profile(activities=[ProfilerActivity.CPU]) as profiled:
-            for _ in range(steps):
-                step()
+    return (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / steps
+
+
+def step_profile(module: nn.Module, item: Case, flops: float, steps: int = 3) -> dict[str, Any]:
+    """A step's share of CPU time in `GEMM_KERNELS`, their rate (GFLOP/s, from the closed-form
+    ``flops`` of one step) and the minor page faults per step."""
+    from torch.profiler import ProfilerActivity, profile
+
+    faults = page_faults_per_step(module, item, steps)
+    step, _ = prepare(module, item)
+    with _threads(item.threads), _native_stderr_silenced(), profile(activities=[ProfilerActivity.CPU]) as profiled:  # fmt: skip
+        for _ in range(steps):
+            step()
     events = profiled.key_averages()
     total = sum(event.self_cpu_time_total for event in events)
     gemm = sum(event.self_cpu_time_total for event in events if event.key in GEMM_KERNELS)
     gemm_seconds = gemm / 1e6 / steps
     return {
         "gemm_share": gemm / total if total else 0.0,
-        "gemm_gflops_per_s": flops / gemm_seconds / 1e9 if flops and gemm_seconds else None,
+        "gemm_gflops_per_s": flops / gemm_seconds / 1e9 if gemm_seconds else None,
         "page_faults_per_step": faults,
     }
 
@@ -128,7 +133,8 @@ def _native_stderr_silenced() -> Iterator[None]:
 def compiled_against_plain(item: Case, min_run_time: float, rounds: int = 3) -> dict[str, float]:
     """The fusion compiled (inductor, one shape) against the plain formulation in eager mode."""
     torch._dynamo.reset()
-    fusion, plain = built(item)
+    fusion = fusion_for(item)
+    plain = reference_for(fusion)
     compiled = torch.compile(fusion, dynamic=False)
     steps = [prepare(compiled, item)[0], prepare(plain, item)[0]]  # the first call compiles
     times: list[list[float]] = [[], []]
@@ -160,14 +166,15 @@ def allocator_kept(item: Case, min_run_time: float) -> dict[str, float]:
 
 def side_by_side(item: Case, min_run_time: float) -> dict[str, float]:
     """fusionlib and the plain formulation timed side by side, with each one's page faults per step."""
-    fusion, plain = built(item)
+    fusion = fusion_for(item)
+    plain = reference_for(fusion)
     ours, theirs = measure_side_by_side(fusion, plain, item, min_run_time)
     return {
         "ms": ours["median_ms"],
         "plain_ms": theirs["median_ms"],
         "speedup": theirs["median_ms"] / ours["median_ms"],
-        "page_faults_per_step": step_profile(fusion, item, None, steps=2)["page_faults_per_step"],
-        "plain_page_faults_per_step": step_profile(plain, item, None, steps=2)["page_faults_per_step"],
+        "page_faults_per_step": page_faults_per_step(fusion, item, steps=2),
+        "plain_page_faults_per_step": page_faults_per_step(plain, item, steps=2),
     }
 
 

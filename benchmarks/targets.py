@@ -15,7 +15,7 @@ backward against the plain formulation's. Prints each target with its cases and 
 writes ``targets.json`` (with the machine), ``targets.csv`` and ``targets.md`` (the tables that
 docs/benchmarks.md includes) into ``--out``.
 
-    python benchmarks/targets.py --out DIR        # about 20 minutes on 2 cores
+    python benchmarks/targets.py --out DIR        # about 14 minutes on 2 cores
     python benchmarks/targets.py --quick --out DIR  # fewer batches, shorter timings: about 5 minutes
 """
 
@@ -34,6 +34,7 @@ from bounds import case_for as case
 
 from fusionlib import create
 from fusionlib.bench import Case, Report, describe_machine, gemm_peak, get_preset, has_amx
+from fusionlib.bench.reference import reference_for
 from fusionlib.bench.runner import FORWARD_BACKWARD, run_case
 
 PASSES = ("forward", FORWARD_BACKWARD)
@@ -200,11 +201,10 @@ def main() -> None:
     for row in block_rows:
         if row["pass"] == FORWARD_BACKWARD and row["batch"] in (1, 16):
             item = case("block", row["preset"], row["batch"], FORWARD_BACKWARD)
-            fusion, plain = bounds.built(item)
+            fusion = bounds.fusion_for(item)
             limit = {"preset": row["preset"], "batch": row["batch"], "speedup": row["speedup"]}
             limit.update(bounds.step_profile(fusion, item, row["gflop"] * 1e9))
-            plain_profile = bounds.step_profile(plain, item, None)
-            limit["plain_page_faults_per_step"] = plain_profile["page_faults_per_step"]
+            limit["plain_page_faults_per_step"] = bounds.page_faults_per_step(reference_for(fusion), item)
             limit.update(bounds.compiled_against_plain(item, min_run_time))
             limit["allocator_kept"] = bounds.allocator_kept(item, min_run_time)
             block_limits.append(limit)
@@ -218,7 +218,7 @@ def main() -> None:
     peak_rows = measure([case(f, "vqa", 512, FORWARD_BACKWARD) for f in chosen(MATMUL_FUSIONS)], peaks, min_run_time, naive=False)  # fmt: skip
     for row in peak_rows:
         item = case(row["fusion"], "vqa", 512, FORWARD_BACKWARD)
-        row.update(bounds.step_profile(bounds.built(item)[0], item, row["gflop"] * 1e9, steps=2))
+        row.update(bounds.step_profile(bounds.fusion_for(item), item, row["gflop"] * 1e9, steps=2))
         row["gemm_peak_fraction"] = row["gemm_gflops_per_s"] / peaks[("float32", 1)]
     peak = Section(
         f"3. Training step at `vqa` batch 512, fraction of the GEMM peak (target >= {PEAK_FRACTION:.0%}; FLOPs: 3x the forward's closed form)",

@@ -78,10 +78,6 @@ class Fusion(nn.Module):
     small_config: ClassVar[dict[str, Any]] = {"input_dims": (6, 9), "output_dim": 5}
     benchmark_settings: ClassVar[dict[str, dict[str, Any] | str]] = {}
 
-    _two_input_checks: bool = False
-    """Whether `forward` may check a call of two tensors by its one-expression fast path: a fusion of two
-    inputs whose class keeps `check_inputs` as it is (set per instance at construction)."""
-
     # The skeleton's stages; a fusion without one has None there (its subclasses narrow the types).
     projections: InputProjections | None
     linear_out: nn.Linear | None
@@ -130,7 +126,6 @@ class Fusion(nn.Module):
         self.output_dim: int = check_positive_int(owner, "output_dim", output_dim)
         self.missing_inputs: bool = check_bool(owner, "missing_inputs", missing_inputs)
         self.modality_dropout: float = check_probability(owner, "modality_dropout", modality_dropout)
-        self._two_input_checks = len(self.input_dims) == 2 and cls.check_inputs is Fusion.check_inputs
         if self.modality_dropout and not self.missing_inputs:
             raise ValueError(
                 f"{owner}: modality_dropout={self.modality_dropout} drops whole inputs, which needs "
@@ -284,6 +279,20 @@ class Fusion(nn.Module):
     def check_inputs(self, inputs: Sequence[Any]) -> None:
         """Raise ``ValueError``/``TypeError`` unless ``inputs`` match ``input_dims``."""
         dims = self.input_dims
+        if len(inputs) == 2 == len(dims):
+            # The commonest call, two tensors with the same leading dims, in one expression: half the
+            # cost of the loop in `check_each`, on every call. Anything else, valid or not, goes there.
+            first, second = inputs
+            if isinstance(first, Tensor) and isinstance(second, Tensor):
+                a, b = first.shape, second.shape
+                if a and b and a[-1] == dims[0] and b[-1] == dims[1] and a[:-1] == b[:-1]:
+                    return
+        self.check_each(inputs)
+
+    def check_each(self, inputs: Sequence[Any]) -> None:
+        """`check_inputs` input by input: the count, each input's type and last dimension, then whether
+        the leading dims broadcast; each refusal names the input, the expected and the received value."""
+        dims = self.input_dims
         if len(inputs) != len(dims):
             raise ValueError(
                 f"{type(self).__name__}: expected {len(dims)} inputs (input_dims={list(dims)}), got {len(inputs)}"
@@ -339,15 +348,6 @@ class Fusion(nn.Module):
         ``(*, n_inputs)`` (False: that input is absent from that sample); see `fuse_absent`.
         """
         if present is None and not self.missing_inputs:
-            if self._two_input_checks and len(inputs) == 2:
-                # The commonest call, two tensors with the same leading dims, checked in one expression
-                # (half the cost of check_inputs' loop); anything else takes the full check.
-                first, second = inputs
-                if isinstance(first, Tensor) and isinstance(second, Tensor):
-                    a, b = first.shape, second.shape
-                    dims = self.input_dims
-                    if a and b and a[-1] == dims[0] and b[-1] == dims[1] and a[:-1] == b[:-1]:
-                        return self.fusion_forward(first, second)
             return self.fusion_forward(*self.checked_inputs(inputs))
         filled, mask = self.checked_presence(inputs, present, drop=self.training)
         return self.fusion_forward(*filled) if mask is None else self.fuse_absent(filled, mask)

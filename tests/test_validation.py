@@ -139,16 +139,17 @@ TWO_INPUT_CALLS = [
 
 @pytest.mark.parametrize(("x", "y"), TWO_INPUT_CALLS)
 def test_the_two_input_fast_path_agrees_with_the_full_check(x, y):
-    # forward checks a call of two tensors with the same leading dims in one expression; what it accepts
-    # and refuses, and with which message, must be exactly what check_inputs does.
+    # check_inputs checks a call of two tensors with the same leading dims in one expression; what it
+    # accepts and refuses, and with which message, must be exactly what the input-by-input check does.
     fusion = fl.MLB((3, 4), 2, mm_dim=4)
-    assert fusion._two_input_checks
-    expected = _refusal(lambda: fusion.check_inputs((x, y)))
+    expected = _refusal(lambda: fusion.check_each((x, y)))
     if expected is None:
+        fusion.check_inputs((x, y))
         torch.testing.assert_close(fusion(x, y), fusion.fusion_forward(x, y), rtol=0, atol=0)
     else:
-        with pytest.raises(type(expected), match=re.escape(str(expected))):
-            fusion(x, y)
+        for call in (lambda: fusion.check_inputs((x, y)), lambda: fusion(x, y)):
+            with pytest.raises(type(expected), match=re.escape(str(expected))):
+                call()
 
 
 def _refusal(call):
@@ -168,12 +169,11 @@ def test_a_fusion_that_checks_more_keeps_its_checks_on_the_fast_path():
                 raise ValueError("Picky: one row at a time")
 
     fusion = Picky((3, 4), 2, mm_dim=4)
-    assert not fusion._two_input_checks
     assert fusion(torch.randn(1, 3), torch.randn(1, 4)).shape == (1, 2)
     with pytest.raises(ValueError, match="one row at a time"):
         fusion(torch.randn(2, 3), torch.randn(2, 4))
-    # The library's fusions that add checks (MCB's sketch sizes, FiLM's channel layout) keep them too.
-    for name in ("mcb", "film"):
-        cls = fl.get_fusion_class(name)
-        assert cls.check_inputs is not fl.Fusion.check_inputs
-        assert not fl.create(name, **cls.small_config)._two_input_checks
+    # MCB adds a dtype check to shapes that the fast path accepts.
+    mcb = fl.create("mcb", **fl.get_fusion_class("mcb").small_config)
+    x, y = (torch.randn(2, dim, dtype=torch.float64) for dim in mcb.input_dims)
+    with pytest.raises(TypeError, match=r"MCB: input 0 has dtype torch\.float64"):
+        mcb(x, y)

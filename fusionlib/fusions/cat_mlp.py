@@ -63,7 +63,7 @@ class ConcatMLP(Fusion):
 
     def _first_layer(self, first: nn.Linear, inputs: list[Tensor]) -> Tensor:
         leading = inputs[0].shape[:-1]
-        # A loop, not all() over a generator: the generator alone is 1 us of a 17 us call at batch 1.
+        # A loop, not all() over a generator, which costs 0.26 us more on every call (0.90 against 0.64 us).
         for x in inputs[1:]:
             if x.shape[:-1] != leading:
                 return self._sliced_first_layer(first, inputs)
