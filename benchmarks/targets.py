@@ -15,7 +15,7 @@ backward against the plain formulation's. Prints each target with its cases and 
 writes ``targets.json`` (with the machine), ``targets.csv`` and ``targets.md`` (the tables that
 docs/benchmarks.md includes) into ``--out``.
 
-    python benchmarks/targets.py --out DIR        # about 14 minutes on 2 cores
+    python benchmarks/targets.py --out DIR        # 14-15 minutes on 2 cores
     python benchmarks/targets.py --quick --out DIR  # fewer batches, shorter timings: about 5 minutes
 """
 
