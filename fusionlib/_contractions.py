@@ -12,6 +12,7 @@ Axis legend: ``b`` batch (flattened leading dims), ``g`` chunks, ``o`` outputs, 
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from typing import Any
 
@@ -79,6 +80,11 @@ class GroupedBilinear(torch.autograd.Function):
     @staticmethod
     def backward(ctx: Any, grad: Tensor) -> tuple[Tensor | None, Tensor | None, Tensor | None]:
         x, y, weight = ctx.saved_tensors
+        # Under autocast the forward multiplied in bfloat16 and the saved tensors keep their own dtypes
+        # (float32 weights, bfloat16 projections): the backward runs in their common, widest dtype, and
+        # autograd casts each gradient back to its input's dtype.
+        common = functools.reduce(torch.promote_types, (grad.dtype, x.dtype, y.dtype, weight.dtype))
+        grad, x, y, weight = (t if t.dtype == common else t.to(common) for t in (grad, x, y, weight))
         groups, out, left, right = weight.shape
         need_x, need_y, need_w = ctx.needs_input_grad
         flat_weight = weight.reshape(groups, out * left, right)

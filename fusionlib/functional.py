@@ -16,6 +16,7 @@ import torch
 from torch import Tensor
 
 from ._contractions import chunk_tiles, grouped_bilinear_contraction
+from ._sketches import circular_convolution, count_sketch
 
 __all__ = [
     "bilinear",
@@ -74,8 +75,9 @@ def l2_normalize(z: Tensor, eps: float = 1e-12) -> Tensor:
 
     Scale-robust: where the squares of ``z`` overflow (float32 values beyond about $10^{19}$), the norm is
     taken of $z / \max_j |z_j|$ instead, so the result at any magnitude equals the result at a moderate
-    one. Eager CPU calls check the plain norm first and take the scaled path only when it overflowed
-    (the scaled one reads the tensor twice more); compiled, exported and accelerator code always takes
+    one. Eager CPU calls check the plain norm first and take the scaled path only for the rows whose norm
+    overflowed (the scaled one reads the tensor twice more), so each row is rounded as if it were alone;
+    compiled, exported and accelerator code always takes
     the scaled path, which has no data-dependent branch and no host synchronisation.
 
     Shape: ``(*, d) -> (*, d)``.
@@ -86,8 +88,12 @@ def l2_normalize(z: Tensor, eps: float = 1e-12) -> Tensor:
         # One number to read back: the sum of the norms is finite only if every norm is (1.5 us; 0.2 us
         # for a single row, against 5 us for isfinite().all()).
         total = norm.item() if norm.numel() == 1 else norm.sum().item()
+        plain = work / norm.clamp_min(eps)
         if math.isfinite(total):
-            return _cast(work / norm.clamp_min(eps), z.dtype)
+            return _cast(plain, z.dtype)
+        # Only the rows whose norm overflowed take the scaled path: a NaN or a huge value in one row
+        # must not change how the others are rounded.
+        return _cast(torch.where(torch.isfinite(norm), plain, _scaled_l2_normalize(work, eps)), z.dtype)
     return _cast(_scaled_l2_normalize(work, eps), z.dtype)
 
 
@@ -259,32 +265,6 @@ def grouped_bilinear(x: Tensor, y: Tensor, weight: Tensor, bias: Tensor | None =
     """
     out = grouped_bilinear_contraction(x, y, weight)
     return out if bias is None else out + bias
-
-
-def count_sketch(x: Tensor, hashes: Tensor, signs: Tensor, sketch_dim: int) -> Tensor:
-    r"""Count sketch $\psi(x)_k = \sum_{j : h_j = k} s_j x_j$ (Charikar et al., 2002).
-
-    Shape: ``x (*, d)``, ``hashes (d,)`` integer in ``[0, sketch_dim)``, ``signs (d,)`` of +-1
-    -> ``(*, sketch_dim)``.
-    """
-    signed = x * signs.to(x.dtype)
-    out = signed.new_zeros((*x.shape[:-1], sketch_dim))
-    return out.index_add(-1, hashes, signed)
-
-
-def circular_convolution(sketches: Sequence[Tensor]) -> Tensor:
-    r"""Circular convolution $\psi_1 * \dots * \psi_n$ of same-length signals, through the real FFT.
-
-    Runs in float32 for half-precision inputs (CPU FFTs have no half-precision kernels) and returns
-    the inputs' dtype. Shape: each ``(*, m)``, broadcast -> ``(*, m)``.
-    """
-    dtype = sketches[0].dtype
-    length = sketches[0].shape[-1]
-    if any(s.numel() == 0 for s in sketches):
-        # MKL's FFT refuses an empty batch; the convolution of no rows is no rows, of the broadcast shape.
-        return hadamard(sketches)
-    spectra = [torch.fft.rfft(s.to(_accumulation_dtype(dtype)), dim=-1) for s in sketches]
-    return torch.fft.irfft(hadamard(spectra), n=length, dim=-1).to(dtype)
 
 
 def split_last(x: Tensor, groups: Sequence[tuple[int, int]]) -> list[Tensor]:

@@ -79,6 +79,27 @@ def test_padding_gets_exactly_zero_weight_and_its_values_change_nothing():
         assert torch.isfinite(parameter.grad).all()
 
 
+@pytest.mark.parametrize("fusion", ["block", "mlb", "mutan", "mcb", "linear_sum"])
+def test_nan_or_a_huge_token_in_one_sample_changes_no_other_sample_by_a_single_bit(fusion):
+    # A normalising scorer took its overflow-safe (differently rounded) path for the whole batch as soon
+    # as one row's norm was not finite: other samples moved by 4.5e-8.
+    options = (
+        {"mm_dim": 40, "chunks": 4, "rank": 3} if fusion == "block" else {"mm_dim": 40, "normalize": True}
+    )
+    pool = make_pool(fusion, **options).float().eval()
+    generator = torch.Generator().manual_seed(0)
+    query, tokens = torch.randn(6, QUERY, generator=generator), torch.randn(6, 9, TOKEN, generator=generator)
+    mask = torch.arange(9) < torch.tensor([9, 7, 5, 3, 1, 0])[:, None]
+    with torch.no_grad():
+        expected = pool(query, tokens, mask), pool.attention(query, tokens, mask)
+        for value in (float("nan"), 1e30):
+            hostile = tokens.clone()
+            hostile[0, 2] = value  # a real token of sample 0
+            out = pool(query, hostile, mask), pool.attention(query, hostile, mask)
+            for got, want in zip(out, expected):
+                assert torch.equal(got[1:], want[1:]), f"{value} in sample 0 changed the other samples"
+
+
 def test_a_row_without_valid_tokens_pools_to_zeros_with_finite_gradients():
     pool = make_pool()
     query = torch.randn(2, QUERY, dtype=torch.float64, requires_grad=True)

@@ -17,6 +17,7 @@ import fusionlib.bench as bench_runner
 from fusionlib.bench import PRESETS, Case, reference_for, run_benchmark
 from fusionlib.bench.cli import main
 from fusionlib.bench.memory import peak_step_memory, saved_for_backward
+from fusionlib.testing.tolerances import fusion_tolerance
 
 from .configs import SMALL
 
@@ -35,7 +36,7 @@ def test_each_reference_formulation_computes_the_same_function(name):
     fusion = fl.create(name, **SMALL[name]).double().eval()  # the references have no dropout
     reference = reference_for(fusion)
     inputs = [torch.randn(4, dim, dtype=torch.float64) for dim in fusion.input_dims]
-    torch.testing.assert_close(reference(*inputs), fusion(*inputs), rtol=1e-6, atol=1e-8)
+    fusion_tolerance(fusion, torch.float64).assert_close(reference(*inputs), fusion(*inputs), f"plain {name}")
 
 
 def test_rows_count_what_the_closed_forms_say():

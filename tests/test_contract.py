@@ -31,6 +31,15 @@ def test_contract_with_missing_inputs(name):
     )
 
 
+@pytest.mark.parametrize("name", fl.list_fusions())
+def test_contract_with_missing_inputs_and_no_dropout(name):
+    # Without modality dropout no input is absent unless the batch says so: the contract's gradient
+    # check must then mark some absent itself, or a learned placeholder looks untrained.
+    assert_fusion_contract(
+        functools.partial(fl.create, name, **SMALL[name], missing_inputs=True), skip=("compile",)
+    )
+
+
 @pytest.mark.parametrize("name", sorted(set(fl.list_fusions()) - BINARY))
 def test_contract_three_inputs(name):
     assert_fusion_contract(functools.partial(fl.create, name, **three_inputs(name)), skip=("compile",))

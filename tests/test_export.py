@@ -9,6 +9,7 @@ import torch
 
 import fusionlib as fl
 from fusionlib.testing import make_inputs
+from fusionlib.testing.tolerances import fusion_tolerance
 
 from .configs import SMALL
 from .conftest import REQUIRED_EXTRAS, import_extra
@@ -34,7 +35,9 @@ def test_inductor_compiles_block_to_the_eager_values():
     with torch.no_grad():
         for batch in (12, 3):
             inputs = make_inputs(fusion, (batch,))
-            torch.testing.assert_close(compiled(*inputs), fusion(*inputs), rtol=1e-4, atol=1e-5)
+            fusion_tolerance(fusion, torch.float32).assert_close(
+                compiled(*inputs), fusion(*inputs), "inductor"
+            )
     torch._dynamo.reset()
 
 
@@ -94,5 +97,8 @@ def test_onnx_export_matches_onnxruntime(name, tmp_path):
         feeds = {arg.name: x.numpy() for arg, x in zip(session.get_inputs(), inputs)}
         (out,) = session.run(None, feeds)
         with torch.no_grad():
-            # Another FFT and GEMM order: square roots near 0 (MCB, normalize=True) amplify float32 rounding.
-            torch.testing.assert_close(torch.from_numpy(out), fusion(*inputs), rtol=1e-3, atol=1e-4)
+            # onnxruntime's FFT and GEMM kernels: another rounding of the same formula.
+            expected = fusion(*inputs)
+            fusion_tolerance(fusion, torch.float32).assert_close(
+                torch.from_numpy(out), expected, "onnxruntime"
+            )

@@ -24,6 +24,7 @@ from fusionlib.bench.cli import main as bench_main
 from fusionlib.layers import InputProjections
 from fusionlib.plain import copy_linear, copy_linears
 from fusionlib.testing import assert_fusion_contract, fusion_configs, fusion_hyperparameters
+from fusionlib.testing.tolerances import fusion_tolerance
 
 ROOT = Path(__file__).resolve().parents[1]
 OLD_STATE_DICTS = Path(__file__).parent / "data" / "fusionlib-0.1-state-dicts.pt"
@@ -214,7 +215,9 @@ def test_state_dicts_saved_by_fusionlib_0_1_load_and_compute_the_same(name):
     fusion = fl.create(name, **saved["config"], dtype=torch.float64).eval()
     fusion.load_state_dict(saved["state_dict"])
     with torch.no_grad():
-        torch.testing.assert_close(fusion(*saved["inputs"]), saved["output"], rtol=1e-12, atol=1e-12)
+        # Saved on another machine: its kernels rounded differently (float64, this fusion's sums).
+        tolerance = fusion_tolerance(fusion, torch.float64)
+        tolerance.assert_close(fusion(*saved["inputs"]), saved["output"], f"{name} against its stored output")
 
 
 def test_an_old_state_dict_loads_inside_a_model():
@@ -223,7 +226,8 @@ def test_an_old_state_dict_loads_inside_a_model():
     model.add_module("head", fl.create("mfh", **saved["config"], dtype=torch.float64).eval())
     model.load_state_dict({f"head.{key}": value for key, value in saved["state_dict"].items()})
     with torch.no_grad():
-        torch.testing.assert_close(model.head(*saved["inputs"]), saved["output"], rtol=1e-12, atol=1e-12)
+        tolerance = fusion_tolerance(model.head, torch.float64)
+        tolerance.assert_close(model.head(*saved["inputs"]), saved["output"], "mfh against its stored output")
 
 
 def test_the_former_option_name_still_works_with_a_warning():

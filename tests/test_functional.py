@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from fusionlib import functional as F
+from fusionlib.testing.tolerances import rounding_tolerance
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16, torch.float64])
@@ -123,3 +124,50 @@ def test_circular_convolution_against_the_definition(length):
     torch.testing.assert_close(F.circular_convolution([a, b]), ab)
     torch.testing.assert_close(F.circular_convolution([a, b, c]), abc)
     assert F.circular_convolution([a.bfloat16(), b.bfloat16()]).dtype == torch.bfloat16
+
+
+def _convolution_by_definition(a, b):
+    """Circular convolution in float64 by its sum, row by row: the independent reference."""
+    length = a.shape[-1]
+    a, b = a.double(), b.double()
+    return torch.stack(
+        [sum(a[..., j] * b[..., (k - j) % length] for j in range(length)) for k in range(length)], -1
+    )
+
+
+@pytest.mark.parametrize("scale", [1e-30, 1e-3, 1.0, 1e12, 1e18])
+def test_circular_convolution_is_finite_and_right_wherever_the_result_is_finite(scale):
+    # At 1e18 the float32 spectra multiply past 3.4e38 inside the inverse FFT although the convolution
+    # (about 1e37) is finite: the plain FFT gave NaN with AVX2 kernels. Scaled by powers of two, it cannot.
+    length = 600
+    generator = torch.Generator().manual_seed(0)
+    a, b = (torch.randn(3, length, generator=generator) * scale for _ in range(2))
+    a[1] = 0.0  # a row of zeros stays zero
+    expected = _convolution_by_definition(a, b)
+    assert torch.isfinite(expected.float()).all()
+    out = F.circular_convolution([a, b])
+    assert torch.isfinite(out).all()
+    assert torch.equal(out[1], torch.zeros(length))
+    rounding_tolerance(torch.float32, terms=length).assert_close(
+        out.double(), expected, f"at scale {scale:g}"
+    )
+
+
+def test_circular_convolution_rounds_as_the_plain_fft_does_in_range():
+    # Powers of two are exact: where the plain FFT neither overflows nor underflows, the same bits.
+    generator = torch.Generator().manual_seed(1)
+    for dtype in (torch.float32, torch.float64):
+        a, b, c = (torch.randn(4, 64, generator=generator, dtype=dtype) * 3 for _ in range(3))
+        plain = torch.fft.irfft(torch.fft.rfft(a) * torch.fft.rfft(b) * torch.fft.rfft(c), n=64)
+        assert torch.equal(F.circular_convolution([a, b, c]), plain)
+
+
+def test_a_huge_and_a_tiny_input_convolve_without_an_intermediate_overflow():
+    # 1e30 * 1e-30: each scale alone is far from float32's limits, their product is 1; the powers of two
+    # are applied in steps of one sign, so no partial product leaves the range.
+    generator = torch.Generator().manual_seed(2)
+    a, b = torch.randn(2, 32, generator=generator) * 1e30, torch.randn(2, 32, generator=generator) * 1e-30
+    expected = _convolution_by_definition(a, b)
+    rounding_tolerance(torch.float32, terms=32).assert_close(
+        F.circular_convolution([a, b]).double(), expected, "huge with tiny"
+    )

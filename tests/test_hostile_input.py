@@ -12,6 +12,7 @@ import torch
 import fusionlib as fl
 from fusionlib import _memory
 from fusionlib import functional as F
+from fusionlib.testing.tolerances import fusion_tolerance
 
 from .configs import SMALL
 
@@ -57,7 +58,9 @@ def test_mcb_still_runs_under_autocast_and_in_float64():
         assert fusion(x.bfloat16(), y.bfloat16()).dtype == torch.bfloat16
     double = fl.MCB((6, 9), 5, mm_dim=32, dtype=torch.float64)
     double.load_state_dict(fusion.state_dict())
-    torch.testing.assert_close(double(x.double(), y.double()).float(), fusion(x, y), rtol=1e-5, atol=1e-6)
+    fusion_tolerance(fusion, torch.float32).assert_close(
+        fusion(x, y).double(), double(x.double(), y.double()), "float32 MCB"
+    )
 
 
 # ----------------------------------------------------------------------------------------- numpy scalars
@@ -163,7 +166,10 @@ def test_normalised_fusions_are_scale_robust(name):
         huge = fusion(*(x * scale for x in inputs))
         smaller = fusion(*(x * (scale / 30) for x in inputs))
     assert torch.isfinite(huge).all()
-    torch.testing.assert_close(huge, smaller, rtol=1e-4, atol=1e-5)
+    # Scaled by 30, not a power of two: the same formula, rounded differently.
+    fusion_tolerance(fusion, torch.float32).assert_close(
+        huge, smaller, f"{name} at {scale:g} against {scale / 30:g}"
+    )
 
 
 def test_l2_normalize_matches_the_float64_reference_at_every_magnitude():

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 import fusionlib as fl
+from fusionlib.testing.tolerances import fusion_tolerance, rounding_tolerance
 
 from .configs import BINARY, SMALL, three_inputs
 from .conftest import import_extra
@@ -141,6 +142,42 @@ def test_gmu_mixes_with_its_gates_renormalised_over_the_present_inputs():
     torch.testing.assert_close(three(a, None, c), expected[:, 0] * hidden[0] + expected[:, 1] * hidden[1])
 
 
+@pytest.mark.parametrize(
+    ("dtype", "autocast", "logit"),
+    [(torch.float32, False, 120.0), (torch.float64, False, 800.0), (torch.float32, True, 120.0)],
+)
+@pytest.mark.parametrize("absent", [0, 1])
+def test_gmu_keeps_the_present_input_where_its_gate_saturates(dtype, autocast, logit, absent):
+    # The present input's gate sigmoid(l) or 1 - sigmoid(l) rounds to 0 at these logits; renormalising
+    # that product gave 0 / 0 and a zero output instead of the present input's projection.
+    torch.manual_seed(0)
+    fusion = fl.create("gmu", (6, 9), 5, missing_inputs=True, bias=True, dtype=dtype).eval()
+    with torch.no_grad():
+        fusion.gate.weight.zero_()
+        fusion.gate.bias.fill_(logit if absent == 0 else -logit)  # the present input's gate rounds to 0
+    inputs = [torch.randn(4, 6, dtype=dtype), torch.randn(4, 9, dtype=dtype)]
+    kept = 1 - absent
+    expected = torch.tanh(fusion.projections.linears[kept](inputs[kept]).double())
+    present = torch.tensor([absent == 1, absent == 0])
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
+        out = fusion(*inputs, present=present)
+        gates = fusion.gates(*inputs, present=present)
+    computed_in = torch.bfloat16 if autocast else dtype
+    rounding_tolerance(computed_in, terms=9, roundings=4).assert_close(out.double(), expected, "GMU output")
+    assert torch.equal(gates[:, kept].double(), torch.ones(4, 5, dtype=torch.float64))
+    assert torch.equal(gates[:, absent].double(), torch.zeros(4, 5, dtype=torch.float64))
+
+
+def test_gmu_gradients_stay_finite_with_no_input_present():
+    fusion = fl.create("gmu", (6, 9), 5, missing_inputs=True)
+    x, y = torch.randn(3, 6, requires_grad=True), torch.randn(3, 9, requires_grad=True)
+    out = fusion(x, y, present=torch.tensor([[False, False], [True, False], [True, True]]))
+    assert torch.equal(out[0], torch.zeros(5))
+    out.sum().backward()
+    for parameter in fusion.parameters():
+        assert torch.isfinite(parameter.grad).all()
+
+
 @pytest.mark.parametrize("name", ["tfn", "lmf"])
 def test_tfn_and_lmf_drop_an_absent_input_from_the_outer_product(name):
     fusion = build({"name": name, **SMALL[name]})
@@ -252,7 +289,10 @@ def test_compiles_with_fullgraph_with_the_mask_as_an_input(name):
     x, y = (t.float() for t in inputs_for(fusion, 8))
     compiled = torch.compile(fusion, backend="aot_eager", fullgraph=True)
     present = TWO
-    torch.testing.assert_close(compiled(x, y, present=present), fusion(x, y, present=present))
+    expected = fusion(x, y, present=present)
+    fusion_tolerance(fusion, torch.float32).assert_close(
+        compiled(x, y, present=present), expected, "compiled"
+    )
     torch._dynamo.reset()
 
 
@@ -291,7 +331,8 @@ def test_onnx_with_the_mask_as_an_input_matches_onnxruntime(name, tmp_path):
     feeds = {arg.name: value.numpy() for arg, value in zip(session.get_inputs(), (*inputs, mask))}
     (out,) = session.run(None, feeds)
     # As test_export's ONNX check: another FFT and GEMM order (MCB) moves float32 rounding.
-    torch.testing.assert_close(torch.from_numpy(out), fusion(*inputs, present=mask), rtol=1e-3, atol=1e-4)
+    expected = fusion(*inputs, present=mask)
+    fusion_tolerance(fusion, torch.float32).assert_close(torch.from_numpy(out), expected, "onnxruntime")
 
 
 class ReadsAbsentValues(fl.Fusion):

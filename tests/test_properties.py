@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 import fusionlib as fl
 from fusionlib import functional as F
 from fusionlib.testing import broadcastable_shapes, fusion_configs, fusion_inputs, make_inputs
+from fusionlib.testing.tolerances import fusion_tolerance
 
 
 @given(st.data(), fusion_configs())
@@ -31,7 +32,8 @@ def test_batch_consistency_in_eval_mode(config, batch):
     with torch.no_grad():
         out = fusion(*inputs)
         for row in range(batch):
-            torch.testing.assert_close(out[row], fusion(*(x[row] for x in inputs)))
+            tolerance = fusion_tolerance(fusion, torch.float64)
+            tolerance.assert_close(fusion(*(x[row] for x in inputs)), out[row], f"row {row} alone")
 
 
 @given(fusion_configs())
@@ -40,7 +42,10 @@ def test_permuting_the_batch_commutes_with_the_fusion(config):
     inputs = make_inputs(fusion, (6,), dtype=torch.float64)
     permutation = torch.randperm(6)
     with torch.no_grad():
-        torch.testing.assert_close(fusion(*(x[permutation] for x in inputs)), fusion(*inputs)[permutation])
+        permuted = fusion(*(x[permutation] for x in inputs))
+        fusion_tolerance(fusion, torch.float64).assert_close(
+            permuted, fusion(*inputs)[permutation], "permuted"
+        )
 
 
 @given(fusion_configs())
@@ -97,4 +102,4 @@ def test_broadcasting_equals_explicit_expansion(data, config):
     leading = torch.broadcast_shapes(*(x.shape[:-1] for x in inputs))
     expanded = [x.expand(*leading, x.shape[-1]) for x in inputs]
     with torch.no_grad():
-        torch.testing.assert_close(fusion(*inputs), fusion(*expanded))
+        fusion_tolerance(fusion, torch.float64).assert_close(fusion(*inputs), fusion(*expanded), "broadcast")

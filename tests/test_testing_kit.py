@@ -187,3 +187,42 @@ def test_strategies_show_their_public_signature(strategy):
     parameters = inspect.signature(strategy).parameters
     assert "draw" not in parameters
     assert strategy.__doc__
+
+
+class MasksAfterProjecting(fl.LinearSum):
+    """Absent inputs projected as they are (NaN included), then masked: the forward is right and the
+    inputs' gradients are zero where absent, but the projection's weight gradient is NaN * 0."""
+
+    def fuse_absent(self, inputs, present):
+        projected = self.input_stage(list(inputs))
+        kept = [torch.where(present[..., index : index + 1], x, 0.0) for index, x in enumerate(projected)]
+        return self.output_stage(self.merge(kept))
+
+
+def test_the_absent_inputs_check_fails_a_fusion_that_puts_nan_into_its_weight_gradients():
+    factory = functools.partial(
+        MasksAfterProjecting, (6, 9), 5, mm_dim=8, normalize=False, activ_input=None, missing_inputs=True
+    )
+    fusion = factory()
+    inputs = [torch.randn(4, 6), torch.randn(4, 9).fill_(float("nan"))]
+    fusion(*inputs, present=torch.tensor([True, False])).sum().backward()
+    assert torch.isnan(fusion.projections.linears[1].weight.grad).all()  # the defect the check must see
+    with pytest.raises(AssertionError, match=r"NaN in absent inputs reached the gradient of projections"):
+        CHECKS["absent_inputs"](factory)
+
+
+def test_the_gradient_check_trains_placeholders_where_nothing_is_absent_by_chance():
+    # MLB with missing_inputs=True and no modality dropout: its placeholders only learn from absent inputs.
+    CHECKS["gradients"](functools.partial(fl.MLB, (6, 9), 5, mm_dim=8, missing_inputs=True))
+
+
+def test_the_autocast_check_runs_a_training_step():
+    class ForwardOnlyUnderAutocast(Unregistered):
+        def fusion_forward(self, x, y):
+            out = super().fusion_forward(x, y)
+            if torch.is_autocast_enabled("cpu") and torch.is_grad_enabled():
+                return out.detach() + 0 * x.sum(-1, keepdim=True)  # the weights get no gradient
+            return out
+
+    with pytest.raises(AssertionError, match=r"received no gradient in an autocast training step"):
+        CHECKS["autocast"](ForwardOnlyUnderAutocast)

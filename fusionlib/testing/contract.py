@@ -17,6 +17,7 @@ from torch import Tensor
 from .. import Fusion, create, registered_name
 from ..analytics import count_parameters
 from ._inputs import make_inputs
+from .tolerances import fusion_tolerance
 
 __all__ = ["CHECKS", "assert_fusion_contract"]
 
@@ -24,9 +25,24 @@ __all__ = ["CHECKS", "assert_fusion_contract"]
 Factory = Callable[..., Any]
 
 
-def _close(actual: Tensor, expected: Tensor, what: str, *, rtol: float = 1e-4, atol: float = 1e-5) -> None:
+def _close(
+    fusion: Any, actual: Tensor, expected: Tensor, what: str, *, computed_in: torch.dtype | None = None
+) -> None:
+    """Two roundings of the fusion's formula (another batch shape, compiled code, another dtype) agree
+    within the bound that the less precise side's dtype (or ``computed_in``, autocast's) and the fusion's
+    sizes give (`fusionlib.testing.tolerances`)."""
     __tracebackhide__ = True
-    torch.testing.assert_close(actual, expected, rtol=rtol, atol=atol, msg=lambda m: f"{what}: {m}")
+    dtype = (
+        actual.dtype if torch.finfo(actual.dtype).eps > torch.finfo(expected.dtype).eps else expected.dtype
+    )
+    dtype = computed_in or dtype
+    fusion_tolerance(fusion, dtype).assert_close(actual.to(expected.dtype), expected, what)
+
+
+def _same(actual: Tensor, expected: Tensor, what: str) -> None:
+    """The same computation repeated (a round trip, the same call twice): bit for bit."""
+    __tracebackhide__ = True
+    assert torch.equal(actual, expected), f"{what}: the outputs differ (they must be the same bit for bit)"
 
 
 def _eval(module: Any) -> Any:
@@ -75,35 +91,41 @@ def check_attributes(factory: Factory) -> None:
 
 
 def check_shapes_and_broadcasting(factory: Factory) -> None:
-    """Output shapes for 0-3 leading dims, broadcasting against explicit expansion, batch consistency."""
-    fusion = _eval(factory())
+    """Output shapes for 0-3 leading dims, broadcasting against explicit expansion, batch consistency.
+
+    Computed in float64: a batch and its rows run other kernels, whose roundings differ, and float64 keeps
+    that far below any broadcasting mistake (float32's rounding is the 'dtypes' check's concern)."""
+    fusion = _eval(build(factory, dtype=torch.float64))
     n, out_dim = len(fusion.input_dims), fusion.output_dim
+
+    def inputs_of(shapes: Any, seed: int) -> list[Tensor]:
+        return make_inputs(fusion, shapes, seed=seed, dtype=torch.float64)
+
     with torch.no_grad():
         for leading in [(), (5,), (2, 3), (2, 1, 3)]:
-            inputs = make_inputs(fusion, leading, seed=len(leading))
+            inputs = inputs_of(leading, len(leading))
             originals = [x.clone() for x in inputs]
             out = fusion(*inputs)
             assert out.shape == (*leading, out_dim), f"leading {leading}: got output shape {tuple(out.shape)}"
             for x, original in zip(inputs, originals):
                 assert torch.equal(x, original), "the fusion modified its input in place"
         # (B, N, d_0) with (B, 1, d_i) broadcasts to (B, N, output_dim), as if expanded.
-        shapes = [(2, 4)] + [(2, 1)] * (n - 1)
-        inputs = make_inputs(fusion, shapes, seed=7)
+        inputs = inputs_of([(2, 4)] + [(2, 1)] * (n - 1), 7)
         out = fusion(*inputs)
         assert out.shape == (2, 4, out_dim), f"broadcast (2, 4) with (2, 1): got {tuple(out.shape)}"
         expanded = [x.expand(2, 4, x.shape[-1]) for x in inputs]
-        _close(out, fusion(*expanded), "broadcast output differs from the expanded inputs' output")
+        _close(fusion, out, fusion(*expanded), "broadcast output differs from the expanded inputs' output")
         # An unbatched input beside batched ones broadcasts too.
-        mixed = make_inputs(fusion, [(3,)] + [()] * (n - 1), seed=8)
+        mixed = inputs_of([(3,)] + [()] * (n - 1), 8)
         out = fusion(*mixed)
         assert out.shape == (3, out_dim), f"(3, d_0) with unbatched others: got {tuple(out.shape)}"
         for row in range(3):
-            _close(out[row], fusion(mixed[0][row], *mixed[1:]), f"row {row} of a broadcast batch")
+            _close(fusion, out[row], fusion(mixed[0][row], *mixed[1:]), f"row {row} of a broadcast batch")
         # Batch consistency: each row alone gives the same values as in the batch.
-        batch = make_inputs(fusion, (4,), seed=9)
+        batch = inputs_of((4,), 9)
         out = fusion(*batch)
         for row in range(4):
-            _close(out[row], fusion(*(x[row] for x in batch)), f"batch row {row} computed alone")
+            _close(fusion, out[row], fusion(*(x[row] for x in batch)), f"batch row {row} computed alone")
 
 
 def check_input_errors(factory: Factory) -> None:
@@ -171,8 +193,7 @@ def check_dtypes(factory: Factory) -> None:
     inputs = make_inputs(reference, (3,))
     with torch.no_grad():
         expected = reference(*inputs)
-        # float32 is the less precise side here; square roots near 0 amplify its rounding.
-        for dtype, rtol, atol in [(torch.float64, 1e-3, 1e-4), (torch.bfloat16, 0.1, 0.1)]:
+        for dtype in (torch.float64, torch.bfloat16):
             fusion = _eval(build(factory, dtype=dtype))
             for name, tensor in [*fusion.named_parameters(), *fusion.named_buffers()]:
                 if tensor.is_floating_point():
@@ -180,8 +201,7 @@ def check_dtypes(factory: Factory) -> None:
             fusion.load_state_dict(reference.state_dict())
             out = fusion(*(x.to(dtype) for x in inputs))
             assert out.dtype == dtype, f"output is {out.dtype} for a {dtype} fusion"
-            scale = max(1.0, float(expected.abs().max()))
-            _close(out.float(), expected, f"{dtype} output against float32", rtol=rtol, atol=atol * scale)
+            _close(fusion, out, expected, f"{dtype} output against float32")
 
 
 def check_meta_device(factory: Factory) -> None:
@@ -210,7 +230,7 @@ def check_serialization(factory: Factory) -> None:
     inputs = make_inputs(fusion, (3,))
     with torch.no_grad():
         expected = fusion(*inputs)
-        _close(_eval(pickle.loads(pickle.dumps(fusion)))(*inputs), expected, "after a pickle round trip")
+        _same(_eval(pickle.loads(pickle.dumps(fusion)))(*inputs), expected, "after a pickle round trip")
         buffer = io.BytesIO()
         torch.save(fusion.state_dict(), buffer)
         buffer.seek(0)
@@ -218,7 +238,7 @@ def check_serialization(factory: Factory) -> None:
             torch.manual_seed(12345)
             other = _eval(factory())
         other.load_state_dict(torch.load(buffer, weights_only=True))
-        _close(other(*inputs), expected, "after a state_dict round trip into a new fusion")
+        _same(other(*inputs), expected, "after a state_dict round trip into a new fusion")
         if hasattr(fusion, "config"):
             if isinstance(fusion, Fusion):
                 try:
@@ -231,14 +251,16 @@ def check_serialization(factory: Factory) -> None:
             config = json.loads(json.dumps(fusion.config()))
             rebuilt = _eval(create(**config))
             rebuilt.load_state_dict(fusion.state_dict())
-            _close(rebuilt(*inputs), expected, "after a config() round trip through fusionlib.create")
+            _same(rebuilt(*inputs), expected, "after a config() round trip through fusionlib.create")
 
 
 def check_gradients(factory: Factory) -> None:
-    """Every trainable parameter and every input receive a finite, non-zero gradient."""
+    """Every trainable parameter and every input receive a finite, non-zero gradient. A fusion built with
+    ``missing_inputs=True`` gets a batch where each input is absent from some samples, so that what
+    stands in for an absent input (a learned placeholder) is trained too."""
     fusion = factory().train()
     inputs = make_inputs(fusion, (32,), requires_grad=True)
-    out = fusion(*inputs)
+    out = _training_call(fusion, inputs)
     weights = torch.randn(out.shape, generator=torch.Generator().manual_seed(1))
     (out * weights).sum().backward()
     for name, parameter in fusion.named_parameters():
@@ -248,6 +270,18 @@ def check_gradients(factory: Factory) -> None:
             assert parameter.grad.abs().sum() > 0, f"parameter {name} received an all-zero gradient"
     for index, x in enumerate(inputs):
         assert x.grad is not None and torch.isfinite(x.grad).all(), f"input {index} has no finite gradient"
+
+
+def _training_call(fusion: Any, inputs: Sequence[Tensor]) -> Any:
+    """``fusion(*inputs)``; for a fusion built with ``missing_inputs=True``, with each input absent from
+    some samples (its first 4 + 4 i), so that what stands in for an absent input is trained too."""
+    if not getattr(fusion, "missing_inputs", False):
+        return fusion(*inputs)
+    rows = inputs[0].shape[0]
+    present = torch.ones(rows, len(inputs), dtype=torch.bool)
+    for index in range(len(inputs)):
+        present[4 * index : 4 * index + 4, index] = False
+    return fusion(*inputs, present=present)
 
 
 def check_determinism(factory: Factory) -> None:
@@ -283,7 +317,9 @@ def check_determinism(factory: Factory) -> None:
 
 
 def check_autocast(factory: Factory) -> None:
-    """The fusion runs under ``torch.autocast("cpu", dtype=torch.bfloat16)`` with finite outputs."""
+    """Under ``torch.autocast("cpu", dtype=torch.bfloat16)`` the forward is finite and close to float32's,
+    and a training step's backward runs, giving every trainable parameter a finite gradient of its own
+    dtype (autocast trains float32 weights)."""
     fusion = _eval(factory())
     inputs = make_inputs(fusion, (3,))
     with torch.no_grad():
@@ -292,8 +328,21 @@ def check_autocast(factory: Factory) -> None:
             out = fusion(*inputs)
     assert out.shape == expected.shape, f"autocast output shape {tuple(out.shape)}"
     assert torch.isfinite(out).all(), "autocast output is not finite"
-    scale = max(1.0, float(expected.abs().max()))
-    _close(out.float(), expected, "autocast output against float32", rtol=0.1, atol=0.1 * scale)
+    _close(fusion, out, expected, "autocast output against float32", computed_in=torch.bfloat16)
+    fusion.train()
+    inputs = make_inputs(fusion, (16,), requires_grad=True)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        loss = _training_call(fusion, inputs).float().square().mean()
+    loss.backward()
+    for name, parameter in fusion.named_parameters():
+        if not parameter.requires_grad:
+            continue
+        grad = parameter.grad
+        assert grad is not None, f"parameter {name} received no gradient in an autocast training step"
+        assert grad.dtype == parameter.dtype, (
+            f"parameter {name} ({parameter.dtype}) got a {grad.dtype} gradient"
+        )
+        assert torch.isfinite(grad).all(), f"parameter {name} has a non-finite gradient under autocast"
 
 
 def _calling(fusion: Any) -> Callable[..., Any]:
@@ -324,7 +373,9 @@ def check_compile(factory: Factory) -> None:
         with torch.no_grad():
             for leading in [(3,), (2, 5)]:
                 inputs = make_inputs(fusion, leading)
-                _close(compiled(*inputs), fusion(*inputs), f"compiled output for leading dims {leading}")
+                _close(
+                    fusion, compiled(*inputs), fusion(*inputs), f"compiled output for leading dims {leading}"
+                )
         lenient = torch.compile(_calling(fusion), backend="aot_eager")
         wrong = make_inputs(fusion, (2,))
         wrong[0] = torch.randn(2, fusion.input_dims[0] + 1)
@@ -379,18 +430,34 @@ def check_absent_inputs(factory: Factory) -> None:
         grad = x.grad
         assert grad is not None and torch.isfinite(grad).all(), f"input {index}'s gradient is not finite"
         assert torch.all(grad[~present[:, index]] == 0), f"absent values of input {index} got a gradient"
+    # Masking after a projection lets NaN into the projection's weight gradient (0 * NaN): the weights'
+    # gradients must be finite too, and the same as without the NaN.
+    clean = [x.detach().clone().requires_grad_(True) for x in inputs]
+    fusion.zero_grad()
+    fusion(*clean, present=present).sum().backward()
+    expected_grads = {n: p.grad.clone() for n, p in fusion.named_parameters() if p.grad is not None}
+    fusion.zero_grad()
+    fusion(*poisoned, present=present).sum().backward()
+    for name, parameter in fusion.named_parameters():
+        if parameter.grad is None:
+            continue
+        assert torch.isfinite(parameter.grad).all(), f"NaN in absent inputs reached the gradient of {name}"
+        _same(parameter.grad, expected_grads[name], f"the gradient of {name} with NaN in absent inputs")
     absent_second = torch.ones(count, dtype=torch.bool)
     absent_second[1] = False
-    _close(fusion(inputs[0], None, *inputs[2:]), fusion(*inputs, present=absent_second), "a None input")
+    # None stands in as one unbatched placeholder, which takes other kernels than a batch of them.
+    _close(
+        fusion, fusion(inputs[0], None, *inputs[2:]), fusion(*inputs, present=absent_second), "a None input"
+    )
 
 
 CHECKS: dict[str, Callable[[Factory], None]] = {
     "attributes": check_attributes,
+    "dtypes": check_dtypes,  # before 'shapes', which computes in float64
     "shapes": check_shapes_and_broadcasting,
     "input_errors": check_input_errors,
     "empty_batch": check_empty_batch,
     "input_dtypes": check_input_dtypes,
-    "dtypes": check_dtypes,
     "meta": check_meta_device,
     "repr": check_repr,
     "serialization": check_serialization,

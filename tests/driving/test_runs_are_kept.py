@@ -212,3 +212,84 @@ def test_caption_commands_refuse_another_runs_folder(tmp_path, capsys):
     (other / "caption.pt").write_bytes(b"a model of a run that left no record")
     assert main(["caption", "train", "--no-meteor", "--out", str(other)]) == 2
     assert "holds a caption model whose run left no caption-train.json" in capsys.readouterr().err
+
+
+def _train(out, cache, *extra):
+    return main(["train", "--steps", "3", "--out", str(out), "--cache", str(cache), *TINY, *extra])
+
+
+def test_no_resume_does_not_replace_another_runs_checkpoint(three_step_run, cache, capsys):
+    capsys.readouterr()
+    before = {name: (three_step_run / name).read_bytes() for name in (CHECKPOINT, "train.json")}
+    assert _train(three_step_run, cache, "--fusion", "mlb") == 2
+    error = capsys.readouterr().err
+    assert "holds another run's checkpoint" in error and "--overwrite" in error
+    assert "--no-resume" not in error  # it would have replaced the run
+    assert _train(three_step_run, cache, "--fusion", "mlb", "--no-resume") == 2
+    assert "holds another run's checkpoint" in capsys.readouterr().err
+    assert {name: (three_step_run / name).read_bytes() for name in before} == before
+    assert _train(three_step_run, cache, "--no-resume") == 0  # the same run, started over on purpose
+    assert _train(three_step_run, cache, "--fusion", "mlb", "--overwrite") == 0
+    assert _step_and_fusion(three_step_run) == (3, "mlb")
+
+
+def test_a_second_command_into_a_locked_folder_is_refused(tmp_path, cache, capsys):
+    from examples.driving.training.files import run_lock
+
+    out = tmp_path / "run"
+    with run_lock(out):  # another run is writing there (its lock is the operating system's)
+        assert _train(out, cache) == 2
+        assert "is writing to" in capsys.readouterr().err
+        assert not (out / CHECKPOINT).exists()
+    assert _train(out, cache) == 0  # released when that run ends, or dies
+
+
+def test_two_runs_started_at_once_into_one_folder_do_not_both_succeed(tmp_path, cache):
+    import subprocess
+    import sys
+
+    out = tmp_path / "run"
+    command = [sys.executable, "-m", "examples.driving", "train", "--steps", "3", "--out", str(out)]
+    command += ["--cache", str(cache), "--no-progress", *TINY]
+    runs = [subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    results = [(run.wait(timeout=600), run.stderr.read()) for run in runs]
+    codes = sorted(code for code, _ in results)
+    # One run trains; the other is refused at once, or (if the first had already finished) resumes it.
+    assert codes[0] == 0, results
+    refused = [error for code, error in results if code != 0]
+    assert all("is writing to" in error for error in refused), results
+    assert _step_and_fusion(out) == (3, "block")
+
+
+def test_a_planted_temporary_link_is_never_followed(three_step_run, cache, tmp_path):
+    victim = tmp_path / "victim.bin"
+    victim.write_bytes(b"precious")
+    for name in ("checkpoint.pt.tmp", ".checkpoint.pt.tmp", "train.json.tmp"):
+        (three_step_run / name).symlink_to(victim)
+    assert _train(three_step_run, cache, "--no-resume") == 0
+    assert victim.read_bytes() == b"precious"
+    assert not [p for p in three_step_run.iterdir() if p.name.endswith(".tmp") and not p.is_symlink()]
+
+
+def test_an_out_that_is_a_file_is_named(tmp_path, cache, capsys):
+    out = tmp_path / "results"
+    out.write_text("not a folder")
+    assert _train(out, cache) == 2
+    assert f"--out {out} is a file, not a folder" in capsys.readouterr().err
+    assert out.read_text() == "not a folder"
+
+
+def test_a_checkpoint_that_is_a_folder_is_named_before_training(tmp_path, cache, capsys, monkeypatch):
+    import examples.driving.cli.commands as commands
+
+    out = tmp_path / "run"
+    (out / CHECKPOINT).mkdir(parents=True)
+    (out / CHECKPOINT / "kept.txt").write_text("a folder of the user's")
+    trained = []
+    monkeypatch.setattr(commands, "train", lambda *args, **kwargs: trained.append(1))
+    for extra in ((), ("--overwrite",)):
+        assert _train(out, cache, *extra) == 2
+        error = capsys.readouterr().err
+        assert f"{out / CHECKPOINT} is not a file (a folder?)" in error
+    assert not trained  # refused before any training, not after it
+    assert (out / CHECKPOINT / "kept.txt").read_text() == "a folder of the user's"

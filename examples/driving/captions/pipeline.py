@@ -22,6 +22,7 @@ import torch
 from ..data.samples import DrivingData, generate_split
 from ..training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from ..training.config import Preset, get_preset
+from ..training.files import write_text_atomically
 from .analysis import part_accuracies
 from .controls import Controls, ControlStatistics, drive_controls
 from .data import CaptionInputs, CaptionSegments, caption_inputs, caption_segments
@@ -252,5 +253,4 @@ def load_captioner(
 
 
 def write_json(path: Path, values: dict[str, Any]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(values, indent=2, sort_keys=True))
+    write_text_atomically(path, json.dumps(values, indent=2, sort_keys=True))

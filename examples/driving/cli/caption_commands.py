@@ -24,6 +24,7 @@ from ..captions.pipeline import (
     train_captioner,
     write_json,
 )
+from ..training.files import write_text_atomically
 from ..training.run_folder import RunFolderError, check_record_owner, run_identity
 
 __all__ = ["command_caption"]
@@ -266,7 +267,7 @@ def _write_table(
         ]
     text = "\n".join(lines) + "\n"
     out.mkdir(parents=True, exist_ok=True)
-    (out / "caption-compare.md").write_text(text)
+    write_text_atomically(out / "caption-compare.md", text)
     with open(out / "caption-compare.csv", "w", newline="") as handle:
         writer = csv.writer(handle)
         writer.writerow(["model", *(f"{k}_{stat}" for k, _ in present for stat in ("mean", "std"))])

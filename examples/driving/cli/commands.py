@@ -32,7 +32,8 @@ from ..studies.comparison import (
 from ..studies.headline import fit_on_frozen_driver, headline_table
 from ..training.config import Preset, get_preset
 from ..training.distributed import Process, barrier, init_process, shutdown
-from ..training.loop import CHECKPOINT, RunConfig, load_model, store_model, train
+from ..training.files import write_text_atomically
+from ..training.loop import CHECKPOINT, RunConfig, load_model, store_model, train, without_steps
 from ..training.run_folder import check_checkpoint_owner, check_record_owner, run_identity
 from ..world.labels import CAUSES
 
@@ -195,6 +196,11 @@ def command_train(args: argparse.Namespace) -> None:
             torch.set_num_threads(1)
         preset = resolve_preset(args)
         run = RunConfig(preset=preset, model=model_config(args), seed=args.seed)
+        if process.is_main:
+            # --no-resume starts this run over; another run's files are replaced only with --overwrite.
+            checkpoint, identity = args.out / CHECKPOINT, without_steps(run.to_dict())
+            check_checkpoint_owner(checkpoint, run.to_dict(), overwrite=args.overwrite, same_run=without_steps)
+            check_record_owner(args.out / "train.json", identity, overwrite=args.overwrite)
         data = load_split(preset, "train", args, process)
         log = print if process.is_main else (lambda message: None)
         log(describe(data, "train"))
@@ -213,6 +219,7 @@ def command_train(args: argparse.Namespace) -> None:
             result = score(validation, predict(trained.model, validation))
             print_scores(result, f"validation drives ({result['frames']} frames)")
             summary = {
+                "run": without_steps(run.to_dict()),
                 "config": run.to_dict(),
                 "processes": process.world_size,
                 "final_losses": trained.losses[-1] if trained.losses else None,
@@ -332,5 +339,4 @@ def command_explain(args: argparse.Namespace) -> None:
 
 
 def write_json(path: Path, values: dict[str, Any]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(values, indent=2, default=float))
+    write_text_atomically(path, json.dumps(values, indent=2, default=float))

@@ -10,6 +10,8 @@ train``, ``evaluate``, ``compare``, ``samples``). ``train`` runs on several proc
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -23,6 +25,8 @@ from ..model.driving import METHODS
 from ..studies.features import EXPLAINER_STEPS
 from ..training.checkpoint import CheckpointError
 from ..training.config import PRESETS, SCHEDULES
+from ..training.files import check_output_folder, run_lock
+from ..training.loop import CHECKPOINT
 from ..training.run_folder import RunFolderError
 from .caption_commands import command_caption
 from .caption_parser import add_caption_parser
@@ -177,6 +181,16 @@ HANDLERS = {
 }
 
 
+def output_lock(args: argparse.Namespace) -> contextlib.AbstractContextManager[None]:
+    """The lock of ``--out`` for the command's run, after checking that ``--out`` can hold it; none for a
+    process of a distributed run other than the first (they share the first's folder and lock)."""
+    out = getattr(args, "out", None)
+    if out is None or int(os.environ.get("RANK", "0")) != 0:
+        return contextlib.nullcontext()
+    check_output_folder(out, (CHECKPOINT,))
+    return run_lock(out)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] not in (*COMMANDS, "-h", "--help"):
@@ -188,7 +202,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     try:
-        HANDLERS[args.command](args)
+        with output_lock(args):
+            HANDLERS[args.command](args)
     except (ValueError, CheckpointError, DatasetError, RunFolderError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

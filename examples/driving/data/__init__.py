@@ -1,2 +1,2 @@
 """Samples cut from drives (`.samples`: clips, blinker, trajectory, cause) and the loader of the real HDD
-(`.hdd`, with `.frames`, `.safe_pickle` and `.errors`). Imports only `..world`."""
+(`.hdd`, with `.frames`, `.pickle_reader`, `.pickled_frame` and `.errors`). Imports only `..world`."""

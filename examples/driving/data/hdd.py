@@ -33,7 +33,7 @@ import numpy as np
 
 from .errors import DatasetError, require_columns
 from .frames import extract_frames, read_frame
-from .safe_pickle import load_restricted_pickle
+from .pickled_frame import read_pickled_index
 from .samples import DrivingData
 
 __all__ = ["CAUSE_EVENT_IDS", "HDDSession", "ego_trajectories", "load_hdd", "read_split", "subsample_step"]
@@ -90,25 +90,49 @@ def read_events(root: Path) -> dict[str, np.ndarray]:
     path = root / "EAF_parsing" / "saved_index.pkl"
     if not path.is_file():
         raise DatasetError(path, "annotation index not found")
-    import pandas as pd
-
-    index = load_restricted_pickle(path)  # a pandas DataFrame in a dict; nothing else may be named
-    if not isinstance(index, dict) or "events_pd" not in index:
-        raise DatasetError(path, "expected a dict with the key 'events_pd'")
-    events = index["events_pd"]
-    if not isinstance(events, pd.DataFrame):
-        raise DatasetError(path, f"'events_pd' must be a pandas DataFrame, got {type(events).__name__}")
-    require_columns(
-        path, [str(c) for c in events.columns], ["layer", "event_type", "session_id", "start", "end"]
-    )
-    layers = index.get("inv_layer_ix", {"cause": 1})
-    cause = events[events["layer"].astype(str).isin({"cause", "Cause", str(layers.get("cause", 1))})]
+    frame, others = read_pickled_index(path)  # read without running the pickle: nothing is built
+    names = [str(name) for name in frame.names]
+    require_columns(path, names, ["layer", "event_type", "session_id", "start", "end"])
+    columns = {str(name): values for name, values in frame.columns.items()}
+    layers = others.get("inv_layer_ix", {"cause": 1})
+    if not isinstance(layers, dict):
+        raise DatasetError(
+            path, f"'inv_layer_ix' must be a dict of layer name to id, got {type(layers).__name__}"
+        )
+    cause_names = {"cause", "Cause", str(layers.get("cause", 1))}
+    cause = np.array([str(layer) in cause_names for layer in columns["layer"].tolist()], dtype=bool)
     return {
-        "session_id": cause["session_id"].astype(str).to_numpy(),
-        "event_type": cause["event_type"].astype(np.int64).to_numpy(),
-        "start": cause["start"].astype(np.float64).to_numpy(),
-        "end": cause["end"].astype(np.float64).to_numpy(),
+        "session_id": np.array([str(v) for v in columns["session_id"][cause].tolist()]),
+        "event_type": _event_column(path, "event_type", columns["event_type"][cause], np.int64),
+        "start": _event_column(path, "start", columns["start"][cause], np.float64),
+        "end": _event_column(path, "end", columns["end"][cause], np.float64),
     }
+
+
+def _event_column(path: Path, name: str, values: np.ndarray, dtype: type) -> np.ndarray:
+    """An event column as numbers; a value that is not one is named with its row among the cause events."""
+    try:
+        converted = np.array([float(v) for v in values.tolist()], dtype=np.float64)
+    except (TypeError, ValueError):
+        bad = next(i for i, v in enumerate(values.tolist()) if not _is_number(v))
+        raise DatasetError(
+            path, f"'events_pd' column {name!r} must be numeric, cause event {bad} holds {values[bad]!r}"
+        ) from None
+    if not np.isfinite(converted).all() or (dtype is np.int64 and (converted != np.round(converted)).any()):
+        bad = int(np.flatnonzero(~np.isfinite(converted) | (converted != np.round(converted)))[0])
+        kind = "finite" if dtype is np.float64 else "whole numbers"
+        raise DatasetError(
+            path, f"'events_pd' column {name!r} must be {kind}, cause event {bad} holds {values[bad]!r}"
+        )
+    return converted.astype(dtype)
+
+
+def _is_number(value: object) -> bool:
+    try:
+        float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return False
+    return True
 
 
 def _read_csv(path: Path, columns: list[str]) -> dict[str, np.ndarray]:

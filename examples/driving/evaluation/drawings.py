@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from ..data.samples import DrivingData
+from ..training.files import write_atomically
 from ..world.labels import BLINKERS, CAUSES
 
 CAUSE_PHRASES = (
@@ -97,7 +98,7 @@ def explanation_strip(
     for column, index in enumerate(indices):
         draw_panel(axes[:, column], data, int(index), predictions)
     figure.tight_layout()
-    figure.savefig(path, dpi=110)
+    write_atomically(path, lambda handle: figure.savefig(handle, format="png", dpi=110))
     plt.close(figure)
 
 
@@ -120,4 +121,9 @@ def explanation_gif(
         canvas.draw()
         images.append(Image.fromarray(np.asarray(canvas.buffer_rgba())[..., :3]))
         plt.close(figure)
-    images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
+    write_atomically(
+        path,
+        lambda handle: images[0].save(
+            handle, format="GIF", save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0
+        ),
+    )

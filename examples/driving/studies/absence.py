@@ -33,6 +33,7 @@ from ..data.samples import DrivingData
 from ..evaluation.metrics import mean_average_precision
 from ..model.backbone import BackboneSpec
 from ..model.driving import FusionExplainer
+from ..training.files import write_atomically, write_text_atomically
 from ..training.loop import RunConfig
 from .features import Features, explainer_precisions, fit_explainer, frozen_driver_features
 
@@ -139,8 +140,8 @@ def write_absence_outputs(
         writer.writeheader()
         writer.writerows(rows)
     table = summary_table(rows, fractions)
-    (out / "missing.md").write_text(f"{note}\n\n{table}\n")
-    (out / "missing.json").write_text(json.dumps({"run": run, "runs": rows}, indent=2))
+    write_text_atomically(out / "missing.md", f"{note}\n\n{table}\n")
+    write_text_atomically(out / "missing.json", json.dumps({"run": run, "runs": rows}, indent=2))
     plot_absence(rows, fractions, out / "missing.png")
     return table
 
@@ -164,5 +165,5 @@ def plot_absence(rows: list[dict[str, Any]], fractions: Sequence[float], path: P
     axis.grid(alpha=0.3)
     axis.legend()
     figure.tight_layout()
-    figure.savefig(path, dpi=120)
+    write_atomically(path, lambda handle: figure.savefig(handle, format="png", dpi=120))
     plt.close(figure)

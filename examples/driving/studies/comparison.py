@@ -22,6 +22,7 @@ from ..evaluation.metrics import FOREGROUND, driver_error, mean_average_precisio
 from ..evaluation.scoring import predict, score
 from ..model.backbone import LAYER_NAMES
 from ..model.driving import BASELINES, ModelConfig
+from ..training.files import write_atomically, write_text_atomically
 from ..training.loop import RunConfig, train
 from .features import EXPLAINER_STEPS, explainer_precisions, frozen_driver_features, train_explainer
 
@@ -134,8 +135,10 @@ def write_outputs(
         writer.writerows(rows)
     summary = summarize(rows, key)
     table = markdown_table(summary, key)
-    (out / f"{name}.md").write_text((note + "\n\n" if note else "") + table + "\n")
-    (out / f"{name}.json").write_text(json.dumps({"run": run, "runs": rows, "summary": summary}, indent=2))
+    write_text_atomically(out / f"{name}.md", (note + "\n\n" if note else "") + table + "\n")
+    write_text_atomically(
+        out / f"{name}.json", json.dumps({"run": run, "runs": rows, "summary": summary}, indent=2)
+    )
     return table
 
 
@@ -153,7 +156,7 @@ def plot_methods(summary: list[dict[str, Any]], path: Path, title: str) -> None:
     axis.set_xlabel("mAP (6 causes, %)")
     axis.set_title(title)
     figure.tight_layout()
-    figure.savefig(path, dpi=120)
+    write_atomically(path, lambda handle: figure.savefig(handle, format="png", dpi=120))
     plt.close(figure)
 
 
@@ -177,7 +180,7 @@ def plot_layers(
     axis.set_title(title)
     axis.legend()
     figure.tight_layout()
-    figure.savefig(path, dpi=120)
+    write_atomically(path, lambda handle: figure.savefig(handle, format="png", dpi=120))
     plt.close(figure)
 
 

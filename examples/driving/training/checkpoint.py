@@ -10,6 +10,8 @@ from typing import Any
 
 import torch
 
+from .files import write_atomically
+
 FORMAT = "fusionlib-driving/1"
 
 
@@ -18,19 +20,17 @@ class CheckpointError(ValueError):
 
 
 def save_checkpoint(path: Path, *, config: dict[str, Any], step: int, state: dict[str, Any]) -> None:
-    """Write atomically (a crash mid-write leaves the previous checkpoint intact)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_suffix(path.suffix + ".tmp")
-    torch.save(
-        {"format": FORMAT, "config": json.dumps(config, sort_keys=True), "step": step, **state}, temporary
-    )
-    temporary.replace(path)
+    """Write atomically through an exclusive, uniquely named temporary (`.files.write_atomically`): a crash
+    mid-write leaves the previous checkpoint intact, and a planted link is never followed."""
+    contents = {"format": FORMAT, "config": json.dumps(config, sort_keys=True), "step": step, **state}
+    write_atomically(Path(path), lambda handle: torch.save(contents, handle))
 
 
 def load_checkpoint(path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
     """Return ``(config, contents)``; raise `CheckpointError` naming the file and the reason."""
     path = Path(path)
+    if path.exists() and not path.is_file():
+        raise CheckpointError(f"checkpoint {path} is not a file (a folder?)")
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} does not exist")
     try:

@@ -208,7 +208,7 @@ def restore(
         changed = sorted(key for key in wanted if without_steps(saved).get(key) != wanted[key])
         raise CheckpointError(
             f"checkpoint {path} was trained with another configuration (differs in {changed}); "
-            "use another --out or --no-resume"
+            "choose another --out for this run, or pass --overwrite to replace that one"
         )
     step = int(contents["step"])
     if step > run.preset.steps:

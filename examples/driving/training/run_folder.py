@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -49,8 +50,17 @@ def _refuse(path: Path, what: str, changed: list[str]) -> RunFolderError:
     )
 
 
-def check_checkpoint_owner(path: Path, config: dict[str, Any], *, overwrite: bool) -> None:
-    """Refuse to write a checkpoint of ``config`` over one of another configuration."""
+def check_checkpoint_owner(
+    path: Path,
+    config: dict[str, Any],
+    *,
+    overwrite: bool,
+    same_run: Callable[[dict[str, Any]], Any] = lambda config: config,
+) -> None:
+    """Refuse to write a checkpoint of ``config`` over one of another configuration (compared through
+    ``same_run``: training on to more steps is the same run)."""
+    if path.exists() and not path.is_file():
+        raise RunFolderError(f"{path} is not a file (a folder?); move it away or choose another --out")
     if overwrite or not path.exists():
         return
     try:
@@ -60,17 +70,20 @@ def check_checkpoint_owner(path: Path, config: dict[str, Any], *, overwrite: boo
             f"{path} holds a file that is not a readable checkpoint ({error}); choose another --out, or "
             "pass --overwrite to replace it"
         ) from None
-    if saved != config:
-        changed = differences(saved, config)
+    if same_run(saved) != same_run(config):
+        changed = differences(same_run(saved), same_run(config))
         raise _refuse(path, f"another run's checkpoint (step {int(contents['step'])})", changed)
 
 
-def check_record_owner(path: Path, identity: dict[str, Any], *, overwrite: bool) -> None:
-    """Refuse to write the JSON record ``path`` for ``identity`` over another run's."""
+def check_record_owner(path: Path, identity: dict[str, Any], *, overwrite: bool, key: str = "run") -> None:
+    """Refuse to write the JSON record ``path`` for ``identity`` over another run's (the record's
+    ``key`` says which run made it)."""
+    if path.exists() and not path.is_file():
+        raise RunFolderError(f"{path} is not a file (a folder?); move it away or choose another --out")
     if overwrite or not path.exists():
         return
     try:
-        recorded = json.loads(path.read_text()).get("run")
+        recorded = json.loads(path.read_text()).get(key)
     except (json.JSONDecodeError, OSError, AttributeError, UnicodeDecodeError):
         recorded = None
     if recorded is None:

@@ -140,7 +140,9 @@ def test_a_crafted_annotation_index_cannot_run_code(tmp_path):
     marker = tmp_path / "pwned"
     with open(root / "EAF_parsing" / "saved_index.pkl", "wb") as handle:
         pickle.dump({"events_pd": _Payload(marker)}, handle)
-    assert_error_names(_load, root, "saved_index.pkl", "refuses to unpickle posix.system")
+    assert_error_names(
+        _load, root, "saved_index.pkl", "must be a pandas DataFrame, got a call of posix.system"
+    )
     assert not marker.exists(), "the payload ran"
 
 
@@ -148,7 +150,7 @@ def test_the_annotation_index_must_hold_a_dataframe(tmp_path):
     root = write_hdd(tmp_path)
     with open(root / "EAF_parsing" / "saved_index.pkl", "wb") as handle:
         pickle.dump({"events_pd": [[1, 18, 0.0, 1.0]]}, handle)
-    assert_error_names(_load, root, "saved_index.pkl", "'events_pd' must be a pandas DataFrame, got list")
+    assert_error_names(_load, root, "saved_index.pkl", "'events_pd' must be a pandas DataFrame, got a list")
 
 
 def _set_cell(path, row, column, value):
