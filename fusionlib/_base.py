@@ -21,7 +21,8 @@ from torch import Tensor, nn
 
 from ._memory import check_fits
 from ._missing import column, drop_inputs, presence
-from ._validation import check_bool, check_input_dims, check_positive_int, check_probability
+from ._validation import check_bool, check_dtype, check_input_dims, check_positive_int, check_probability
+from ._warnings import warn_at_user_code
 from .functional import power_normalize
 from .layers import InputProjections, activation, dropout
 from .options import Option
@@ -122,6 +123,7 @@ class Fusion(nn.Module):
         super().__init__()
         cls = type(self)
         owner = cls.__name__
+        dtype = check_dtype(owner, dtype)
         self.input_dims: tuple[int, ...] = check_input_dims(owner, input_dims, self.max_inputs)
         self.output_dim: int = check_positive_int(owner, "output_dim", output_dim)
         self.missing_inputs: bool = check_bool(owner, "missing_inputs", missing_inputs)
@@ -544,10 +546,9 @@ def _declared_values(cls: type[Fusion], given: Mapping[str, Any]) -> dict[str, A
                 continue
             if name in values:
                 raise TypeError(f"{owner}: {old!r} is the former name of {name!r}; give only {name!r}")
-            warnings.warn(
+            warn_at_user_code(
                 f"{owner}: the option {old!r} is now called {name!r}; the old name will be removed",
                 DeprecationWarning,
-                stacklevel=4,
             )
             values[name] = values.pop(old)
     return {

@@ -7,6 +7,7 @@ the size beforehand, so the fusion can say which hyperparameter makes it too lar
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Callable
 from typing import Any
@@ -76,16 +77,21 @@ def _halved_variants(
 def _largest_contributor(
     count: Callable[..., int], input_dims: tuple[int, ...], output_dim: int, hp: dict[str, Any], total: int
 ) -> tuple[str, int, float] | None:
-    """The size whose halving shrinks the parameter count most: ``(name, value, factor)``."""
+    """The size the parameter count grows fastest with: ``(name, value, factor)``, ``factor`` what halving
+    it divides the count by. Sizes are compared by the count's degree in them, ``log factor / log(v /
+    (v // 2))`` (halving 5 gives 2, a ratio of 2.5, which is no reason to blame it over a size that
+    halves exactly), and among equal degrees the largest size is named."""
     best: tuple[str, int, float] | None = None
+    best_key = (0.0, 0)
     for name, value, (dims, out, options) in _halved_variants(input_dims, output_dim, hp):
         try:
             smaller = count(dims, out, **options)
         except (TypeError, ValueError):  # halving broke a constraint (chunks > mm_dim, say)
             continue
         factor = total / max(smaller, 1)
-        if best is None or factor > best[2]:
-            best = (name, value, factor)
+        degree = round(math.log(max(factor, 1.0)) / math.log(value / (value // 2)), 6)
+        if best is None or (degree, value) > best_key:
+            best, best_key = (name, value, factor), (degree, value)
     return best
 
 

@@ -44,7 +44,24 @@ def presence(
         raise ValueError(
             f"{owner}: present must have shape (*, {count}), one column per input, got {tuple(present.shape)}"
         )
+    _check_broadcast(owner, present, given)
     return filled, present & columns
+
+
+def _check_broadcast(owner: str, present: Tensor, given: Sequence[Tensor]) -> None:
+    """``present``'s leading dims broadcast with the inputs' (when theirs do: if not, the input check names
+    them); torch's own error would name neither."""
+    try:
+        leading = torch.broadcast_shapes(*(x.shape[:-1] for x in given))
+    except RuntimeError:
+        return
+    try:
+        torch.broadcast_shapes(present.shape[:-1], leading)
+    except RuntimeError:
+        raise ValueError(
+            f"{owner}: present of shape {tuple(present.shape)} does not broadcast with the inputs: its leading "
+            f"dims {tuple(present.shape[:-1])} against the inputs' {tuple(leading)}"
+        ) from None
 
 
 def drop_inputs(mask: Tensor, batch_shape: Sequence[int], probability: float) -> Tensor:

@@ -12,11 +12,14 @@ import operator
 from collections.abc import Sequence
 from typing import Any
 
+import torch
+
 __all__ = [
     "check_activation",
     "check_bool",
     "check_choice",
     "check_dims",
+    "check_dtype",
     "check_input_dims",
     "check_positive_int",
     "check_probability",
@@ -119,3 +122,16 @@ def _n_ary_fusions() -> list[str]:
     from ._registry import registered_classes  # the registry imports the base, which imports this
 
     return [cls.__name__ for cls in registered_classes() if cls.max_inputs is None]
+
+
+def check_dtype(owner: str, dtype: Any) -> torch.dtype | None:
+    """``None`` or a floating-point ``torch.dtype`` (as torch's modules take); a string or a numpy dtype
+    is refused with the torch spelling of what was meant."""
+    if dtype is None or (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
+        return dtype
+    if isinstance(dtype, torch.dtype):
+        raise TypeError(f"{owner}: dtype must be a floating-point torch.dtype, got {dtype}")
+    name = getattr(dtype, "name", None) or getattr(dtype, "__name__", None) or str(dtype)
+    meant = getattr(torch, str(name), None)
+    hint = f" (torch.{name})" if isinstance(meant, torch.dtype) else " such as torch.float32"
+    raise TypeError(f"{owner}: dtype must be a torch.dtype{hint}, got {_describe(dtype)}")

@@ -135,6 +135,20 @@ class AttentionPool(nn.Module):
                 f"{owner}: mask must have shape (*, T) with T={tokens.shape[-2]} tokens, got "
                 f"{tuple(mask.shape)}"
             )
+        try:
+            leading = torch.broadcast_shapes(query.shape[:-1], tokens.shape[:-2])
+        except RuntimeError:
+            raise ValueError(
+                f"{owner}: the leading dims of query {tuple(query.shape[:-1])} and tokens "
+                f"{tuple(tokens.shape[:-2])} do not broadcast"
+            ) from None
+        try:
+            torch.broadcast_shapes(mask.shape[:-1], leading)
+        except RuntimeError:
+            raise ValueError(
+                f"{owner}: mask of shape {tuple(mask.shape)} does not broadcast with the query and tokens: "
+                f"its leading dims {tuple(mask.shape[:-1])} against their {tuple(leading)}"
+            ) from None
 
     def extra_repr(self) -> str:
         return f"query_dim={self.query_dim}, token_dim={self.token_dim}, glimpses={self.glimpses}"

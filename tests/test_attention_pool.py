@@ -7,6 +7,7 @@ import torch
 
 import fusionlib as fl
 from fusionlib.attention import masked_softmax
+from fusionlib.testing.tolerances import fusion_tolerance
 
 QUERY, TOKEN, TOKENS, GLIMPSES = 5, 7, 6, 3
 
@@ -166,3 +167,33 @@ def test_errors_name_the_argument_the_expected_and_the_received():
         fl.AttentionPool(QUERY, TOKEN, glimpses=2, fusion="film")
     with pytest.raises(ValueError, match=r"unknown fusion"):
         fl.AttentionPool(QUERY, TOKEN, fusion="nope")
+
+
+@pytest.mark.parametrize("fusion", ["bilinear", "tucker", "block_tucker", "block"])
+def test_an_autocast_training_step_gives_the_float32_gradients_within_bfloat16_rounding(fusion):
+    # Bilinear, Tucker and BlockTucker scorers failed in backward under bf16 autocast ("expected scalar
+    # type BFloat16 but found Float" in the bilinear contraction).
+    options = {"mm_dim": 8} if fusion in ("tucker", "block_tucker") else {}
+    if fusion in ("block", "block_tucker"):
+        options.update(chunks=2)
+    pool = make_pool(fusion, **options).float().train()
+    query, tokens, mask = padded_batch()
+    query, tokens = query.float(), tokens.float()
+
+    def gradients(autocast):
+        pool.zero_grad()
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast):
+            loss = pool(query, tokens, mask).float().square().sum()
+        loss.backward()
+        return {name: p.grad.clone() for name, p in pool.named_parameters()}
+
+    torch.manual_seed(0)
+    expected = gradients(False)
+    torch.manual_seed(0)
+    got = gradients(True)
+    for name, grad in got.items():
+        assert grad.dtype == torch.float32 and torch.isfinite(grad).all(), name
+    # Compared as one vector: a bias's gradient sums softmax gradients that cancel to near 0, so its own
+    # magnitude is no scale for their rounding; every parameter's gradient is made of the same terms.
+    flat = [torch.cat([g.flatten() for g in grads.values()]) for grads in (got, expected)]
+    fusion_tolerance(pool.scorer, torch.bfloat16).assert_close(*flat, "the gradients under autocast")

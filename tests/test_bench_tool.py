@@ -146,3 +146,84 @@ def test_the_sweep_plot_has_a_legend_for_the_parameters(tmp_path, monkeypatch):
     _, size = sweep_figure.axes
     assert [text.get_text() for text in size.get_legend().get_texts()] == ["mlb", "mutan"]
     assert [list(line.get_xdata()) for line in size.get_lines()] == [[8, 16], [8, 16]]
+
+
+# --------------------------------------------- every bad option refused before measuring, not after it
+@pytest.fixture
+def nothing_measured(monkeypatch):
+    """Fails the test if a case is measured: the checks must come first."""
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a case was measured before the options were checked")
+
+    monkeypatch.setattr(cli, "run_benchmark", refuse)
+
+
+@pytest.mark.parametrize("seconds", ["nan", "inf", "-1", "0", "soon"])
+def test_a_min_run_time_that_is_not_a_positive_finite_number_is_refused(seconds, capsys, nothing_measured):
+    # nan and inf hung with no output; -1 was accepted.
+    with pytest.raises(SystemExit) as caught:
+        main(["mlb", "--min-run-time", seconds, "--no-peak"])
+    assert caught.value.code == 2
+    assert "--min-run-time" in capsys.readouterr().err
+
+
+def test_an_empty_sweep_is_refused(capsys, nothing_measured):
+    with pytest.raises(SystemExit):
+        main(["mlb", "--sweep", "mm_dim=[]", *QUICK])
+    assert "--sweep mm_dim needs at least one value" in capsys.readouterr().err
+
+
+def test_a_plot_of_a_sweep_of_lists_is_refused_before_measuring(tmp_path, capsys, nothing_measured):
+    args = ["cat_mlp", "--sweep", "dimensions=[[4],[8]]", f"--plot={tmp_path / 'plots'}", "--no-peak", *QUICK]
+    assert main(args) == 2
+    assert "--plot draws cost against --sweep dimensions, which needs numbers" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("flag", "make", "message"),
+    [
+        ("--json", lambda p: p.mkdir(), "is a folder; give a file name"),
+        ("--csv", lambda p: p.mkdir(), "is a folder; give a file name"),
+        ("--json", lambda p: p.write_text("{}"), "exists (another run's results?); choose another name or pass --overwrite"),
+        ("--plot", lambda p: p.write_text(""), "is a file; --plot takes a folder"),
+        ("--plot", lambda p: (p.mkdir(), (p / "latency_vs_batch.png").write_bytes(b"x")), "holds latency_vs_batch.png already"),
+    ],
+)  # fmt: skip
+def test_an_output_path_that_cannot_take_the_results_is_refused_before_measuring(
+    tmp_path, capsys, nothing_measured, flag, make, message
+):
+    path = tmp_path / "out"
+    make(path)
+    assert main(["mlb", f"{flag}={path}", "--no-peak", *QUICK]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_results_go_into_a_missing_folder_and_replace_a_file_only_with_overwrite(tmp_path):
+    path = tmp_path / "new" / "folder" / "run.json"
+    args = ["mlb", "--pass", "forward", "--no-peak", f"--json={path}", *QUICK]
+    assert main(args) == 0
+    first = json.loads(path.read_text())
+    assert main(args) == 2 and json.loads(path.read_text()) == first
+    assert main([*args, "--overwrite"]) == 0
+
+
+def test_an_import_that_exits_is_named(tmp_path, monkeypatch, capsys):
+    (tmp_path / "exits_on_import.py").write_text("import sys\nsys.exit(3)\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert main(["--import", "exits_on_import", "mlb", "--no-peak", *QUICK]) == 2
+    assert "--import exits_on_import: SystemExit: 3" in capsys.readouterr().err
+
+
+def test_a_fusion_whose_output_has_the_wrong_shape_is_refused(capsys):
+    class Halved(fl.MLB):
+        def forward(self, *inputs, **kwargs):
+            return super().forward(*inputs, **kwargs)[..., :1]
+
+    fl.register("halved_for_test")(Halved)
+    try:
+        assert main(["halved_for_test", "--pass", "forward", "--no-peak", *QUICK]) == 2
+    finally:
+        fl.unregister("halved_for_test")
+    error = capsys.readouterr().err
+    assert "halved_for_test: a batch of 2 must give an output of shape (2, 7) ((batch, output_dim)), got (2, 1)" in error

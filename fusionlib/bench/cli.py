@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import math
 import os
 import sys
 from collections.abc import Sequence
@@ -57,7 +58,20 @@ def parse_sweep(text: str) -> tuple[str, list[Any]]:
     values = (
         raw if isinstance(raw, list) else [parse_hyperparameter(f"x={v}")[1] for v in str(raw).split(",")]
     )
+    if not values:
+        raise argparse.ArgumentTypeError(f"--sweep {name} needs at least one value, got {text!r}")
     return name, values
+
+
+def positive_seconds(text: str) -> float:
+    """A finite number of seconds above 0 (``nan`` and ``inf`` would time forever, 0 or less never)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a finite number of seconds above 0, got {text!r}")
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -122,12 +136,17 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="also time each fusion's plain formulation, check the outputs agree, print the ratio",
     )
-    parser.add_argument("--min-run-time", type=float, default=0.3, help="seconds of timing per case")
+    parser.add_argument(
+        "--min-run-time", type=positive_seconds, default=0.3, help="seconds of timing per case"
+    )
     parser.add_argument("--no-peak", action="store_true", help="skip the GEMM-peak measurement")
     parser.add_argument("--json", type=Path, help="write the results (with the machine description) as JSON")
     parser.add_argument("--csv", type=Path, help="write the results as CSV")
     parser.add_argument(
         "--plot", type=Path, help="folder for plots: latency vs batch (and vs the --sweep value)"
+    )
+    parser.add_argument(
+        "--overwrite", action="store_true", help="replace existing --json, --csv and --plot files"
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
@@ -138,6 +157,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         import_modules(args.imports)
         check_plotting(args)
+        check_outputs(args)  # before measuring: a bad path must not cost the whole run
         report = run_from_args(args)
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
@@ -166,7 +186,7 @@ def import_modules(names: Sequence[str]) -> None:
     for name in names:
         try:
             importlib.import_module(name)
-        except Exception as error:  # any error of the user's module: name it, with the module
+        except (Exception, SystemExit) as error:  # any error of the user's module, its exit() too
             raise ValueError(f"--import {name}: {type(error).__name__}: {error}") from None
 
 
@@ -180,6 +200,46 @@ def check_plotting(args: argparse.Namespace) -> None:
         raise ValueError(
             "--plot needs matplotlib: pip install 'torch-fusionlib[bench]' (or leave out --plot)"
         ) from None
+
+
+def check_outputs(args: argparse.Namespace) -> None:
+    """``--json`` and ``--csv`` are files whose folder exists (or is made now), ``--plot`` a folder; none
+    replaces an earlier run's file without ``--overwrite``; a ``--plot`` of a sweep needs numbers."""
+    for flag, path in (("--json", args.json), ("--csv", args.csv)):
+        if path is None:
+            continue
+        if path.is_dir():
+            raise ValueError(f"{flag} {path} is a folder; give a file name ({path / 'results'}{path.suffix})")
+        if path.exists() and not args.overwrite:
+            raise ValueError(f"{flag} {path} exists (another run's results?); choose another name or pass --overwrite")
+        _make_folder(flag, path.parent)
+    if args.plot is not None:
+        if args.plot.exists() and not args.plot.is_dir():
+            raise ValueError(f"--plot {args.plot} is a file; --plot takes a folder for the pictures")
+        from .plots import plot_names
+
+        existing = [args.plot / name for name in plot_names(args.sweep) if (args.plot / name).exists()]
+        if existing and not args.overwrite:
+            raise ValueError(f"--plot {args.plot} holds {existing[0].name} already; choose another folder or pass --overwrite")
+        _make_folder("--plot", args.plot)
+        if args.sweep and not all(_is_number(value) for value in args.sweep[1]):
+            raise ValueError(
+                f"--plot draws cost against --sweep {args.sweep[0]}, which needs numbers; got {args.sweep[1]} "
+                "(leave out --plot, or sweep a numeric option)"
+            )
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _make_folder(flag: str, folder: Path) -> None:
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        raise ValueError(f"{flag}: {folder} is not a folder") from None
+    except OSError as error:
+        raise ValueError(f"{flag}: cannot make the folder {folder} ({error.strerror})") from None
 
 
 def run_from_args(args: argparse.Namespace) -> Any:

@@ -42,6 +42,19 @@ def plot_report(
     return written
 
 
+LATENCY_PLOT = "latency_vs_batch.png"
+
+
+def sweep_plot(name: str) -> str:
+    return f"cost_vs_{name}.png"
+
+
+def plot_names(sweep: tuple[str, list[Any]] | None = None, against_batch: bool = True) -> list[str]:
+    """The files `plot_report` writes into its folder."""
+    names = [LATENCY_PLOT] if against_batch else []
+    return names + ([sweep_plot(sweep[0])] if sweep is not None else [])
+
+
 def _series_label(row: dict[str, Any], varying: set[str]) -> str:
     """The fusion, with the dtype, thread count and swept value where the report has several."""
     parts = [row["fusion"]]
@@ -96,7 +109,7 @@ def _plot_against_batch(report: Report, folder: Path, plt: Any, colors: Any) -> 
         axis.set_title(pass_name)
         axis.legend(fontsize=7)
     figure.tight_layout()
-    path = folder / "latency_vs_batch.png"
+    path = folder / LATENCY_PLOT
     figure.savefig(path, dpi=120)
     plt.close(figure)
     return path
@@ -145,7 +158,7 @@ def _plot_against_sweep(report: Report, folder: Path, name: str, plt: Any, color
     size.set_ylabel("parameters")
     size.legend(fontsize=7)
     figure.tight_layout()
-    path = folder / f"cost_vs_{name}.png"
+    path = folder / sweep_plot(name)
     figure.savefig(path, dpi=120)
     plt.close(figure)
     return path

@@ -20,6 +20,7 @@ from .. import create, get_fusion_class, list_fusions, registered_name
 from ..analytics import count_parameters
 from .memory import peak_step_memory, saved_for_backward
 from .presets import get_preset
+from ..testing.tolerances import fusion_tolerance
 from .reference import reference_for
 
 DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float64": torch.float64}
@@ -29,7 +30,6 @@ PASS_ALIASES = {"backward": FORWARD_BACKWARD}
 """Former pass names, still accepted: ``backward`` always meant a forward and a backward pass."""
 MODES = ("auto", "inference", "training")
 # Outputs of the two formulations must agree to this relative error (bfloat16 rounds at 2^-8).
-TOLERANCE = {torch.float32: 1e-4, torch.float64: 1e-10, torch.bfloat16: 3e-2}
 
 
 @dataclass(frozen=True)
@@ -139,13 +139,14 @@ def measure_side_by_side(
 
 
 def outputs_agree(module: nn.Module, reference: nn.Module, case: Case) -> tuple[float, bool]:
-    """Largest difference of the two formulations' outputs, relative to the output's scale."""
+    """Largest difference of the two formulations' outputs, relative to the output's scale, and whether it
+    is within the rounding bound of the fusion's dtype and sizes (`fusionlib.testing.tolerances`)."""
     inputs = make_inputs(case, requires_grad=False, seed=1)
     with torch.no_grad():
         ours, theirs = module.eval()(*inputs).float(), reference.eval()(*inputs).float()
     scale = theirs.abs().max().clamp_min(1e-30)
     error = float((ours - theirs).abs().max() / scale)
-    return error, error <= TOLERANCE[DTYPES[case.dtype]]
+    return error, error <= fusion_tolerance(module, DTYPES[case.dtype]).bound
 
 
 def run_case(
@@ -157,6 +158,7 @@ def run_case(
     module = create(case.fusion, case.input_dims, case.output_dim, **case.hyperparameters).to(
         DTYPES[case.dtype]
     )
+    check_output_shape(module, case)
     try:
         flops: int | None = cls.flops(
             case.input_dims, case.output_dim, batch=case.batch, **case.hyperparameters
@@ -195,6 +197,35 @@ def run_case(
         row["speedup"] = naive["median_ms"] / row["median_ms"]
         row["max_relative_difference"], row["outputs_match"] = error, agree
     return row
+
+
+def check_output_shape(module: nn.Module, case: Case, batch: int | None = None) -> None:
+    """``ValueError`` unless a forward of ``batch`` rows (the case's) gives ``(batch, output_dim)``: a
+    fusion whose output has another shape would be timed doing something else than fusing."""
+    rows = case.batch if batch is None else batch
+    device = next(iter(module.parameters()), torch.empty(0)).device
+    inputs = [torch.randn(rows, dim, dtype=DTYPES[case.dtype], device=device) for dim in case.input_dims]
+    with torch.no_grad():
+        out = module.eval()(*inputs)
+    shape = tuple(getattr(out, "shape", ()))
+    if shape != (rows, case.output_dim):
+        raise ValueError(
+            f"{case.fusion}: a batch of {rows} must give an output of shape {(rows, case.output_dim)} "
+            f"((batch, output_dim)), got {shape if isinstance(out, torch.Tensor) else type(out).__name__}"
+        )
+
+
+def _check_on_meta(case: Case) -> None:
+    """`check_output_shape` on the meta device, before any case runs (nothing is allocated); a fusion
+    that cannot be built there is checked when its case runs instead."""
+    try:
+        module = create(case.fusion, case.input_dims, case.output_dim, **case.hyperparameters, device="meta")
+    except (TypeError, ValueError, RuntimeError, NotImplementedError):
+        return
+    try:
+        check_output_shape(module, case, batch=2)
+    except (TypeError, RuntimeError, NotImplementedError):
+        return  # the fusion does not run on meta tensors
 
 
 def build_cases(
@@ -244,6 +275,7 @@ def build_cases(
             get_fusion_class(name).resolve_hyperparameters(dims, out, **hp)
         except (TypeError, ValueError) as error:
             raise ValueError(f"{name} with {hp or 'its defaults'}: {error}") from None
+        _check_on_meta(Case(name, dims, out, hp, 2, dtypes[0], passes[0], mode, 1, preset or "custom"))
         for batch in batches:
             for dtype in dtypes:
                 for pass_name in passes:

@@ -112,7 +112,9 @@ def spec_from_options(options: Mapping[str, Any], source: str = "block") -> Refe
             f"its options are {', '.join(ref.defaults)}"
         )
     dims = options["input_dims"]
-    if isinstance(dims, (str, bytes)) or not isinstance(dims, Sequence) or len(dims) != 2:
+    if not isinstance(dims, (str, bytes, Mapping)) and hasattr(dims, "__iter__"):
+        dims = list(dims)  # a tuple, a numpy array or a tensor of sizes, as fl.create takes them
+    if not isinstance(dims, list) or len(dims) != 2:
         raise InteropError(
             f"options['input_dims'] must list the 2 input sizes (the reference fusions are binary), got {dims!r}"
         )
@@ -211,6 +213,12 @@ def spec_from_fusion(fusion: nn.Module, source: str = "block") -> ReferenceSpec:
             f"fusionlib's {type(fusion).__name__} ({name!r}) has no counterpart in {found.title}"
         )
     ref = reference_type(source, name)
+    if fusion.missing_inputs:
+        raise InteropError(
+            f"this {type(fusion).__name__} was built with missing_inputs=True; {found.title} fusions have no "
+            "absent inputs, nor a place for the learned placeholders: convert a fusion built without it "
+            "(load this one's state dict into it, leaving out 'placeholders.*')"
+        )
     hp = fusion.hyperparameters()
     dims = tuple(fusion.input_dims)
     if len(dims) != 2:

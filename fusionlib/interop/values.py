@@ -6,6 +6,7 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+from .._validation import as_int
 from ..layers import ACTIVATIONS
 from .dialects import Dialect, ReferenceType
 from .errors import InteropError
@@ -19,10 +20,11 @@ def where(ref: ReferenceType, name: str) -> str:
 
 
 def positive_int(ref: ReferenceType, name: str, value: Any) -> int:
-    """A size: an int (not a bool) of at least 1."""
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+    """A size: an integer (a Python or numpy int, not a bool) of at least 1."""
+    number = as_int(value)
+    if number is None or number < 1:
         raise InteropError(f"{where(ref, name)} must be a positive int, got {value!r}")
-    return value
+    return number
 
 
 def flag(ref: ReferenceType, name: str, value: Any) -> bool:

@@ -100,16 +100,17 @@ def rounding_tolerance(
 
 
 def fusion_terms(fusion: nn.Module, input_dims: Sequence[int] | None = None) -> int:
-    r"""A bound on the terms summed along a fusion's longest chain: every parameter of shape
-    ``(o, ...)`` contracts at most ``numel / o`` terms per output, and the fused product of the inputs
-    (a full bilinear map, a convolution of sketches) at most $\prod_i d_i$.
+    r"""A bound on the terms summed along a fusion's longest chain: each input's features, and every
+    parameter of shape ``(o, ...)``, which contracts at most ``numel / o`` terms per output (a full
+    bilinear weight ``(o, i, j)`` its $i j$; a count sketch's convolution rounds as an FFT, a few
+    $\log_2 m$ operations deep, well inside its output layer's $m$).
 
     >>> import fusionlib as fl
     >>> fusion_terms(fl.MLB((6, 9), 5, mm_dim=16))
-    85
+    46
     """
     dims = tuple(input_dims if input_dims is not None else getattr(fusion, "input_dims", ()))
-    terms = math.prod(dims) if dims else 1
+    terms = max(sum(dims), 1)
     for parameter in fusion.parameters():
         if parameter.dim() >= 2:
             terms += parameter.numel() // parameter.shape[0]
