@@ -12,7 +12,6 @@ from __future__ import annotations
 import difflib
 import functools
 import inspect
-import warnings
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 

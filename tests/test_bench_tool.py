@@ -204,7 +204,8 @@ def test_results_go_into_a_missing_folder_and_replace_a_file_only_with_overwrite
     args = ["mlb", "--pass", "forward", "--no-peak", f"--json={path}", *QUICK]
     assert main(args) == 0
     first = json.loads(path.read_text())
-    assert main(args) == 2 and json.loads(path.read_text()) == first
+    assert main(args) == 2
+    assert json.loads(path.read_text()) == first
     assert main([*args, "--overwrite"]) == 0
 
 
@@ -226,4 +227,7 @@ def test_a_fusion_whose_output_has_the_wrong_shape_is_refused(capsys):
     finally:
         fl.unregister("halved_for_test")
     error = capsys.readouterr().err
-    assert "halved_for_test: a batch of 2 must give an output of shape (2, 7) ((batch, output_dim)), got (2, 1)" in error
+    assert (
+        "halved_for_test: a batch of 2 must give an output of shape (2, 7) ((batch, output_dim)), got (2, 1)"
+        in error
+    )

@@ -247,29 +247,40 @@ def test_a_fusion_too_large_blames_the_size_it_grows_with_not_a_rounding_of_halv
     # MCB's count is (mm_dim + 1) * output_dim: halving output_dim=5 gives 2 (a factor 2.5), which made
     # it the culprit of mm_dim=2**31.
     monkeypatch.setattr(_memory, "available_bytes", lambda device: 2**30)
-    with pytest.raises(ValueError, match=r"the size comes mostly from mm_dim=2147483648 \(halving it divides"):
+    with pytest.raises(
+        ValueError, match=r"the size comes mostly from mm_dim=2147483648 \(halving it divides"
+    ):
         fl.MCB((6, 9), 5, mm_dim=2**31)
 
 
 def test_a_present_mask_that_does_not_broadcast_is_named():
     fusion = fl.MLB((6, 9), 5, mm_dim=8, missing_inputs=True)
     with pytest.raises(
-        ValueError, match=r"^MLB: present of shape \(3, 2\) does not broadcast with the inputs: its leading dims \(3,\) against the inputs' \(4,\)"
+        ValueError,
+        match=r"^MLB: present of shape \(3, 2\) does not broadcast with the inputs: its leading dims \(3,\) against the inputs' \(4,\)",
     ):
         fusion(torch.randn(4, 6), torch.randn(4, 9), present=torch.ones(3, 2, dtype=torch.bool))
     # Broadcasting ones still work, both ways.
-    assert fusion(torch.randn(4, 6), torch.randn(4, 9), present=torch.ones(1, 2, dtype=torch.bool)).shape == (4, 5)
+    assert fusion(torch.randn(4, 6), torch.randn(4, 9), present=torch.ones(1, 2, dtype=torch.bool)).shape == (
+        4,
+        5,
+    )
 
 
 def test_an_attention_mask_that_does_not_broadcast_is_named():
     pool = fl.AttentionPool(5, 7, fusion="mlb", mm_dim=8)
-    with pytest.raises(ValueError, match=r"^AttentionPool: mask of shape \(3, 6\) does not broadcast with the query and tokens"):
+    with pytest.raises(
+        ValueError,
+        match=r"^AttentionPool: mask of shape \(3, 6\) does not broadcast with the query and tokens",
+    ):
         pool(torch.randn(4, 5), torch.randn(4, 6, 7), torch.ones(3, 6, dtype=torch.bool))
 
 
 def test_a_renamed_option_through_create_warns_at_the_users_line():
     # The warning pointed into _registry.py, where the default filters hide a DeprecationWarning.
-    with pytest.warns(DeprecationWarning, match=r"'dropout_pre_lin' is now called 'dropout_pre_norm'") as caught:
+    with pytest.warns(
+        DeprecationWarning, match=r"'dropout_pre_lin' is now called 'dropout_pre_norm'"
+    ) as caught:
         fl.create("mfh", (6, 9), 5, mm_dim=8, factor=2, dropout_pre_lin=0.1)
     assert [w.filename for w in caught] == [__file__]
 
@@ -279,6 +290,8 @@ def test_a_renamed_option_is_shown_by_the_default_filters_in_a_script(tmp_path):
     import sys
 
     script = tmp_path / "user_script.py"
-    script.write_text("import fusionlib as fl\nfl.create('mfh', (6, 9), 5, mm_dim=8, factor=2, dropout_pre_lin=0.1)\n")
+    script.write_text(
+        "import fusionlib as fl\nfl.create('mfh', (6, 9), 5, mm_dim=8, factor=2, dropout_pre_lin=0.1)\n"
+    )
     result = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, check=True)
     assert f"{script}:2: DeprecationWarning: MFH: the option 'dropout_pre_lin'" in result.stderr

@@ -211,7 +211,9 @@ def check_outputs(args: argparse.Namespace) -> None:
         if path.is_dir():
             raise ValueError(f"{flag} {path} is a folder; give a file name ({path / 'results'}{path.suffix})")
         if path.exists() and not args.overwrite:
-            raise ValueError(f"{flag} {path} exists (another run's results?); choose another name or pass --overwrite")
+            raise ValueError(
+                f"{flag} {path} exists (another run's results?); choose another name or pass --overwrite"
+            )
         _make_folder(flag, path.parent)
     if args.plot is not None:
         if args.plot.exists() and not args.plot.is_dir():
@@ -220,7 +222,9 @@ def check_outputs(args: argparse.Namespace) -> None:
 
         existing = [args.plot / name for name in plot_names(args.sweep) if (args.plot / name).exists()]
         if existing and not args.overwrite:
-            raise ValueError(f"--plot {args.plot} holds {existing[0].name} already; choose another folder or pass --overwrite")
+            raise ValueError(
+                f"--plot {args.plot} holds {existing[0].name} already; choose another folder or pass --overwrite"
+            )
         _make_folder("--plot", args.plot)
         if args.sweep and not all(_is_number(value) for value in args.sweep[1]):
             raise ValueError(

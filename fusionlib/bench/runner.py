@@ -18,9 +18,9 @@ from torch import nn
 
 from .. import create, get_fusion_class, list_fusions, registered_name
 from ..analytics import count_parameters
+from ..testing.tolerances import fusion_tolerance
 from .memory import peak_step_memory, saved_for_backward
 from .presets import get_preset
-from ..testing.tolerances import fusion_tolerance
 from .reference import reference_for
 
 DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float64": torch.float64}

@@ -223,7 +223,8 @@ def test_no_resume_does_not_replace_another_runs_checkpoint(three_step_run, cach
     before = {name: (three_step_run / name).read_bytes() for name in (CHECKPOINT, "train.json")}
     assert _train(three_step_run, cache, "--fusion", "mlb") == 2
     error = capsys.readouterr().err
-    assert "holds another run's checkpoint" in error and "--overwrite" in error
+    assert "holds another run's checkpoint" in error
+    assert "--overwrite" in error
     assert "--no-resume" not in error  # it would have replaced the run
     assert _train(three_step_run, cache, "--fusion", "mlb", "--no-resume") == 2
     assert "holds another run's checkpoint" in capsys.readouterr().err
@@ -251,7 +252,9 @@ def test_two_runs_started_at_once_into_one_folder_do_not_both_succeed(tmp_path, 
     out = tmp_path / "run"
     command = [sys.executable, "-m", "examples.driving", "train", "--steps", "3", "--out", str(out)]
     command += ["--cache", str(cache), "--no-progress", *TINY]
-    runs = [subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    runs = [
+        subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(2)
+    ]
     results = [(run.wait(timeout=600), run.stderr.read()) for run in runs]
     codes = sorted(code for code, _ in results)
     # One run trains; the other is refused at once, or (if the first had already finished) resumes it.

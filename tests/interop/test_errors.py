@@ -208,7 +208,10 @@ def test_writing_out_a_model_state_dict_needs_the_fusion_under_the_prefix() -> N
 
 def test_a_fusion_with_missing_inputs_names_the_option_not_the_placeholders():
     fusion = fl.MLB((6, 9), 5, mm_dim=8, missing_inputs=True)
-    with pytest.raises(InteropError, match=r"built with missing_inputs=True; block.bootstrap.pytorch fusions have no absent inputs"):
+    with pytest.raises(
+        InteropError,
+        match=r"built with missing_inputs=True; block.bootstrap.pytorch fusions have no absent inputs",
+    ):
         interop.to_reference(fusion)
 
 
@@ -218,4 +221,5 @@ def test_from_reference_takes_numpy_input_dims_as_fl_create_does():
     options = interop.reference_options(fl.MLB((6, 9), 5, mm_dim=8))
     for dims in (np.array([6, 9]), (np.int64(6), np.int64(9)), torch.tensor([6, 9])):
         fusion = interop.from_reference({**options, "input_dims": dims})
-        assert fusion.input_dims == (6, 9) and type(fusion.input_dims[0]) is int
+        assert fusion.input_dims == (6, 9)
+        assert type(fusion.input_dims[0]) is int

@@ -199,7 +199,9 @@ def command_train(args: argparse.Namespace) -> None:
         if process.is_main:
             # --no-resume starts this run over; another run's files are replaced only with --overwrite.
             checkpoint, identity = args.out / CHECKPOINT, without_steps(run.to_dict())
-            check_checkpoint_owner(checkpoint, run.to_dict(), overwrite=args.overwrite, same_run=without_steps)
+            check_checkpoint_owner(
+                checkpoint, run.to_dict(), overwrite=args.overwrite, same_run=without_steps
+            )
             check_record_owner(args.out / "train.json", identity, overwrite=args.overwrite)
         data = load_split(preset, "train", args, process)
         log = print if process.is_main else (lambda message: None)
