@@ -192,7 +192,8 @@ def test_an_autocast_training_step_gives_the_float32_gradients_within_bfloat16_r
     torch.manual_seed(0)
     got = gradients(True)
     for name, grad in got.items():
-        assert grad.dtype == torch.float32 and torch.isfinite(grad).all(), name
+        assert grad.dtype == torch.float32, name
+        assert torch.isfinite(grad).all(), name
     # Compared as one vector: a bias's gradient sums softmax gradients that cancel to near 0, so its own
     # magnitude is no scale for their rounding; every parameter's gradient is made of the same terms.
     flat = [torch.cat([g.flatten() for g in grads.values()]) for grads in (got, expected)]
