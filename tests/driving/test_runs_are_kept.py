@@ -256,11 +256,11 @@ def test_two_runs_started_at_once_into_one_folder_do_not_both_succeed(tmp_path, 
         subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(2)
     ]
     results = [(run.wait(timeout=600), run.stderr.read()) for run in runs]
-    codes = sorted(code for code, _ in results)
-    # One run trains; the other is refused at once, or (if the first had already finished) resumes it.
-    assert codes[0] == 0, results
-    refused = [error for code, error in results if code != 0]
-    assert all("is writing to" in error for error in refused), results
+    # Both started together (each takes seconds to train): one trains, the other is refused at once.
+    # Without a lock both exited 0, each reporting the checkpoint, one run's results gone.
+    assert sorted(code for code, _ in results) == [0, 2], results
+    refused = next(error for code, error in results if code == 2)
+    assert "is writing to" in refused, refused
     assert _step_and_fusion(out) == (3, "block")
 
 

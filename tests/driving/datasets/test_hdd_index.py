@@ -64,11 +64,23 @@ def _unpickle_block():
     return _unpickle_block
 
 
+def _first_block_placed_at(locations):
+    """A reducer placing the first block (layer, event_type) at ``locations``, the others as they are."""
+    seen = []
+
+    def reduce(block):
+        placement = np.array(locations) if not seen else block.mgr_locs.indexer
+        seen.append(block)
+        return _unpickle_block(), (block.values, placement, block.ndim)
+
+    return {_block_type(): reduce}
+
+
 def test_a_block_placed_past_the_columns_is_refused_not_written_out_of_bounds(tmp_path):
-    # [0, 10**8] in a 5-column frame made pandas write outside its buffer: SIGSEGV.
-    placed = {_block_type(): lambda b: (_unpickle_block(), (b.values, np.array([0, 10**8]), b.ndim))}
-    write_index(tmp_path, placed)
-    with pytest.raises(DatasetError, match=r"a block of shape \(2, 3\) does not fit|outside the 5 columns"):
+    # [0, 10**8] for the first block of a 5-column frame: still 5 distinct positions, so pandas' own
+    # count check passed and it wrote outside its buffer (SIGSEGV).
+    write_index(tmp_path, _first_block_placed_at([0, 10**8]))
+    with pytest.raises(DatasetError, match=r"a block places a column at 100000000, outside the 5 columns"):
         read_events(tmp_path)
 
 
