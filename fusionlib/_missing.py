@@ -16,6 +16,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from ._validation import check_mask_broadcasts
+
 __all__ = ["column", "drop_inputs", "presence", "zero_absent"]
 
 
@@ -50,18 +52,12 @@ def presence(
 
 def _check_broadcast(owner: str, present: Tensor, given: Sequence[Tensor]) -> None:
     """``present``'s leading dims broadcast with the inputs' (when theirs do: if not, the input check names
-    them); torch's own error would name neither."""
+    them)."""
     try:
         leading = torch.broadcast_shapes(*(x.shape[:-1] for x in given))
     except RuntimeError:
         return
-    try:
-        torch.broadcast_shapes(present.shape[:-1], leading)
-    except RuntimeError:
-        raise ValueError(
-            f"{owner}: present of shape {tuple(present.shape)} does not broadcast with the inputs: its leading "
-            f"dims {tuple(present.shape[:-1])} against the inputs' {tuple(leading)}"
-        ) from None
+    check_mask_broadcasts(owner, "present", present, leading, "the inputs")
 
 
 def drop_inputs(mask: Tensor, batch_shape: Sequence[int], probability: float) -> Tensor:

@@ -7,7 +7,9 @@ is finite. Whether the FFT library's intermediate sums overflow there depends on
 same input gave a finite output on one CPU and NaN on another. Each sketch is therefore scaled by a
 power of two that brings its largest entry below $1/m$ (so every spectrum entry is at most 1), and the
 powers are multiplied back into the result. Scaling by a power of two is exact: wherever the plain
-computation neither overflows nor underflows, the result is bit for bit the same.
+computation neither overflows nor underflows, the result is bit for bit the same. Eager CPU code
+convolves unscaled first and takes the scaled path only when the result is not finite (see
+`circular_convolution`), so the common case costs one sum more than the plain FFT.
 
 Axis legend: ``*`` broadcast leading dims, ``d`` input features, ``m`` sketch length.
 """
@@ -68,22 +70,40 @@ def circular_convolution(sketches: Sequence[Tensor]) -> Tensor:
     \mathrm{FFT}^{-1}\Big(\prod_i \mathrm{FFT}\big(2^{-t_i}\psi_i\big)\Big)$$
 
     with per-row powers of two $2^{t_i}$ that bring each signal's largest entry below $1/m$: every spectrum
-    entry is then at most 1 and the FFTs cannot overflow wherever the convolution is finite. Runs in float32
-    for half-precision inputs (CPU FFTs have no half-precision kernels) and returns the inputs' dtype.
-    Shape: each ``(*, m)``, broadcast -> ``(*, m)``.
+    entry is then at most 1 and the FFTs cannot overflow wherever the convolution is finite. Eager CPU calls
+    convolve unscaled first and rescale only if that overflowed (the result is the same, the check a sum).
+    Runs in float32 for half-precision inputs (CPU FFTs have no half-precision kernels) and returns the
+    inputs' dtype. Shape: each ``(*, m)``, broadcast -> ``(*, m)``.
     """
     dtype = sketches[0].dtype
     length = sketches[0].shape[-1]
     if any(s.numel() == 0 for s in sketches):
         # MKL's FFT refuses an empty batch; the convolution of no rows is no rows, of the broadcast shape.
-        return functools.reduce(operator.mul, sketches)
+        return _product(sketches)
     work = torch.float32 if dtype in _LOW_PRECISION else dtype
+    signals = [s if s.dtype == work else s.to(work) for s in sketches]
+    if signals[0].device.type == "cpu" and not torch.compiler.is_compiling():
+        # Eager CPU code convolves plainly and checks the result (one sum and a read: an overflow inside
+        # the FFTs leaves an inf or NaN in the output, which IEEE arithmetic never turns back into a
+        # finite number); only then is it convolved again, scaled. Compiled, exported and accelerator
+        # code always takes the scaled path, which has no data-dependent branch and no host sync.
+        convolved = torch.fft.irfft(_product([torch.fft.rfft(s, dim=-1) for s in signals]), n=length, dim=-1)
+        if math.isfinite(convolved.detach().sum()):
+            return convolved if convolved.dtype == dtype else convolved.to(dtype)
+    return _scaled_convolution(signals, length).to(dtype)
+
+
+def _scaled_convolution(signals: Sequence[Tensor], length: int) -> Tensor:
+    """The convolution with each signal scaled below ``2**-headroom``, the scales multiplied back."""
     headroom = math.ceil(math.log2(length)) if length > 1 else 0
     exponents, spectra = [], []
-    for sketch in sketches:
-        signal = sketch if sketch.dtype == work else sketch.to(work)
+    for signal in signals:
         exponent = _scale_exponent(signal, headroom)
         exponents.append(exponent)
         spectra.append(torch.fft.rfft(signal * torch.exp2(-exponent), dim=-1))
-    convolved = torch.fft.irfft(functools.reduce(operator.mul, spectra), n=length, dim=-1)
-    return _times_power_of_two(convolved, exponents).to(dtype)
+    convolved = torch.fft.irfft(_product(spectra), n=length, dim=-1)
+    return _times_power_of_two(convolved, exponents)
+
+
+def _product(tensors: Sequence[Tensor]) -> Tensor:
+    return functools.reduce(operator.mul, tensors)

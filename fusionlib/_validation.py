@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import torch
+from torch import Tensor
 
 __all__ = [
     "check_activation",
@@ -21,6 +22,7 @@ __all__ = [
     "check_dims",
     "check_dtype",
     "check_input_dims",
+    "check_mask_broadcasts",
     "check_positive_int",
     "check_probability",
 ]
@@ -135,3 +137,15 @@ def check_dtype(owner: str, dtype: Any) -> torch.dtype | None:
     meant = getattr(torch, str(name), None)
     hint = f" (torch.{name})" if isinstance(meant, torch.dtype) else " such as torch.float32"
     raise TypeError(f"{owner}: dtype must be a torch.dtype{hint}, got {_describe(dtype)}")
+
+
+def check_mask_broadcasts(owner: str, name: str, mask: Tensor, leading: Sequence[int], against: str) -> None:
+    """``ValueError`` naming the mask, its shape and the leading dims it must broadcast with, where torch's
+    own error would name neither. Shape: ``mask (*, k)``: its leading dims ``*`` against ``leading``."""
+    try:
+        torch.broadcast_shapes(mask.shape[:-1], tuple(leading))
+    except RuntimeError:
+        raise ValueError(
+            f"{owner}: {name} of shape {tuple(mask.shape)} does not broadcast with {against}: its leading "
+            f"dims {tuple(mask.shape[:-1])} against {tuple(leading)}"
+        ) from None

@@ -24,7 +24,7 @@ import torch
 from torch import Tensor, nn
 
 from ._registry import create, get_fusion_class
-from ._validation import check_positive_int
+from ._validation import check_mask_broadcasts, check_positive_int
 
 __all__ = ["AttentionPool", "masked_softmax"]
 
@@ -142,13 +142,7 @@ class AttentionPool(nn.Module):
                 f"{owner}: the leading dims of query {tuple(query.shape[:-1])} and tokens "
                 f"{tuple(tokens.shape[:-2])} do not broadcast"
             ) from None
-        try:
-            torch.broadcast_shapes(mask.shape[:-1], leading)
-        except RuntimeError:
-            raise ValueError(
-                f"{owner}: mask of shape {tuple(mask.shape)} does not broadcast with the query and tokens: "
-                f"its leading dims {tuple(mask.shape[:-1])} against their {tuple(leading)}"
-            ) from None
+        check_mask_broadcasts(owner, "mask", mask, leading, "the query and tokens")
 
     def extra_repr(self) -> str:
         return f"query_dim={self.query_dim}, token_dim={self.token_dim}, glimpses={self.glimpses}"

@@ -153,12 +153,16 @@ def test_circular_convolution_is_finite_and_right_wherever_the_result_is_finite(
     )
 
 
-def test_circular_convolution_rounds_as_the_plain_fft_does_in_range():
-    # Powers of two are exact: where the plain FFT neither overflows nor underflows, the same bits.
+def test_the_scaled_convolution_rounds_as_the_plain_fft_does_in_range():
+    # Powers of two are exact: where the plain FFT neither overflows nor underflows, the scaled path
+    # (compiled, exported and accelerator code, and eager CPU code after an overflow) gives its bits.
+    from fusionlib._sketches import _scaled_convolution
+
     generator = torch.Generator().manual_seed(1)
     for dtype in (torch.float32, torch.float64):
         a, b, c = (torch.randn(4, 64, generator=generator, dtype=dtype) * 3 for _ in range(3))
         plain = torch.fft.irfft(torch.fft.rfft(a) * torch.fft.rfft(b) * torch.fft.rfft(c), n=64)
+        assert torch.equal(_scaled_convolution([a, b, c], 64), plain)
         assert torch.equal(F.circular_convolution([a, b, c]), plain)
 
 

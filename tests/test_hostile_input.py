@@ -257,7 +257,7 @@ def test_a_present_mask_that_does_not_broadcast_is_named():
     fusion = fl.MLB((6, 9), 5, mm_dim=8, missing_inputs=True)
     with pytest.raises(
         ValueError,
-        match=r"^MLB: present of shape \(3, 2\) does not broadcast with the inputs: its leading dims \(3,\) against the inputs' \(4,\)",
+        match=r"^MLB: present of shape \(3, 2\) does not broadcast with the inputs: its leading dims \(3,\) against \(4,\)",
     ):
         fusion(torch.randn(4, 6), torch.randn(4, 9), present=torch.ones(3, 2, dtype=torch.bool))
     # Broadcasting ones still work, both ways.
@@ -271,7 +271,7 @@ def test_an_attention_mask_that_does_not_broadcast_is_named():
     pool = fl.AttentionPool(5, 7, fusion="mlb", mm_dim=8)
     with pytest.raises(
         ValueError,
-        match=r"^AttentionPool: mask of shape \(3, 6\) does not broadcast with the query and tokens",
+        match=r"^AttentionPool: mask of shape \(3, 6\) does not broadcast with the query and tokens: its leading dims \(3,\) against \(4,\)",
     ):
         pool(torch.randn(4, 5), torch.randn(4, 6, 7), torch.ones(3, 6, dtype=torch.bool))
 
