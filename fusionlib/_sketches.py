@@ -75,21 +75,26 @@ def circular_convolution(sketches: Sequence[Tensor]) -> Tensor:
     Runs in float32 for half-precision inputs (CPU FFTs have no half-precision kernels) and returns the
     inputs' dtype. Shape: each ``(*, m)``, broadcast -> ``(*, m)``.
     """
-    dtype = sketches[0].dtype
-    length = sketches[0].shape[-1]
-    if any(s.numel() == 0 for s in sketches):
-        # MKL's FFT refuses an empty batch; the convolution of no rows is no rows, of the broadcast shape.
-        return _product(sketches)
+    first = sketches[0]
+    dtype, length = first.dtype, first.shape[-1]
     work = torch.float32 if dtype in _LOW_PRECISION else dtype
-    signals = [s if s.dtype == work else s.to(work) for s in sketches]
-    if signals[0].device.type == "cpu" and not torch.compiler.is_compiling():
+    signals = []
+    for sketch in sketches:
+        if sketch.numel() == 0:
+            # MKL's FFT refuses an empty batch; the convolution of no rows is no rows, broadcast.
+            return _product(sketches)
+        signals.append(sketch if sketch.dtype == work else sketch.to(work))
+    if first.device.type == "cpu" and not torch.compiler.is_compiling():
         # Eager CPU code convolves plainly and checks the result (one sum and a read: an overflow inside
         # the FFTs leaves an inf or NaN in the output, which IEEE arithmetic never turns back into a
         # finite number); only then is it convolved again, scaled. Compiled, exported and accelerator
         # code always takes the scaled path, which has no data-dependent branch and no host sync.
-        convolved = torch.fft.irfft(_product([torch.fft.rfft(s, dim=-1) for s in signals]), n=length, dim=-1)
+        product = torch.fft.rfft(signals[0])
+        for signal in signals[1:]:
+            product = product * torch.fft.rfft(signal)
+        convolved = torch.fft.irfft(product, length)
         if math.isfinite(convolved.detach().sum()):
-            return convolved if convolved.dtype == dtype else convolved.to(dtype)
+            return convolved if work is dtype else convolved.to(dtype)
     return _scaled_convolution(signals, length).to(dtype)
 
 
