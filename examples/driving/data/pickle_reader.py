@@ -24,6 +24,9 @@ __all__ = ["Call", "Global", "read_pickle_tree"]
 MAX_BYTES = 1 << 30
 """The largest file read (1 GiB; HDD's annotation index is a few MB)."""
 
+MAX_DEPTH = 100
+"""The deepest nesting of tuples accepted (a DataFrame's pickle nests a handful)."""
+
 _UNSET: Any = object()
 
 
@@ -77,6 +80,9 @@ class _Reader:
         self.stack: list[Any] = []
         self.marks: list[int] = []
         self.memo: dict[int, Any] = {}
+        # How deep each tuple and frozenset nests (by id, the object kept alive beside it): hashing one as
+        # a dict key recurses in C, and a million nested tuples would overflow the stack.
+        self.depths: dict[int, tuple[Any, int]] = {}
 
     def fail(self, position: int, message: str) -> DatasetError:
         return DatasetError(self.path, f"malformed pickle at byte {position}: {message}")
@@ -124,15 +130,16 @@ class _Reader:
         elif name in ("TUPLE1", "TUPLE2", "TUPLE3"):
             count = int(name[-1])
             items = [self.pop(position) for _ in range(count)][::-1]
-            stack.append(tuple(items))
+            stack.append(self.nested(tuple(items), position))
         elif name == "TUPLE":
-            stack.append(tuple(self.pop_mark(position)))
+            stack.append(self.nested(tuple(self.pop_mark(position)), position))
         elif name == "LIST":
             stack.append(list(self.pop_mark(position)))
         elif name == "DICT":
             stack.append(self.pairs(self.pop_mark(position), {}, position))
         elif name == "FROZENSET":
-            stack.append(frozenset(self.hashable(item, position) for item in self.pop_mark(position)))
+            items = self.pop_mark(position)
+            stack.append(self.nested(frozenset(self.hashable(item, position) for item in items), position))
         elif name == "APPEND":
             value = self.pop(position)
             self.target(list, position).append(value)
@@ -204,6 +211,14 @@ class _Reader:
         else:  # PERSID, BINPERSID, EXT1/2/4, NEXT_BUFFER, READONLY_BUFFER: outside what a data file needs
             raise self.fail(position, f"opcode {name} is not allowed in a data file")
 
+    def nested(self, container: tuple[Any, ...] | frozenset[Any], position: int) -> Any:
+        """``container``, refused when it nests more than `MAX_DEPTH` tuples or frozensets deep."""
+        depth = 1 + max((self.depths.get(id(item), (None, 0))[1] for item in container), default=0)
+        if depth > MAX_DEPTH:
+            raise self.fail(position, f"tuples nested more than {MAX_DEPTH} deep")
+        self.depths[id(container)] = (container, depth)
+        return container
+
     def target(self, kind: type, position: int) -> Any:
         if not self.stack or not isinstance(self.stack[-1], kind):
             found = type(self.stack[-1]).__name__ if self.stack else "nothing"
@@ -220,6 +235,8 @@ class _Reader:
             hash(key)
         except TypeError:
             raise self.fail(position, f"a {type(key).__name__} cannot be a dict key or set item") from None
+        except RecursionError:
+            raise self.fail(position, "a dict key or set item nested too deep to compare") from None
         return key
 
     def pairs(self, items: list[Any], into: dict[Any, Any], position: int) -> dict[Any, Any]:
@@ -248,3 +265,5 @@ def read_pickle_tree(path: Path) -> Any:
     except (ValueError, UnicodeDecodeError, TypeError) as error:
         # genops' own complaints: an unknown opcode, a truncated argument, a bad string encoding.
         raise DatasetError(path, f"unreadable pickle ({error})") from None
+    except RecursionError:
+        raise DatasetError(path, "unreadable pickle (values nested too deep)") from None

@@ -196,6 +196,16 @@ def test_malformed_pickles_are_named(tmp_path, payload, message):
     assert caught.value.path == path
 
 
+def test_a_dict_key_nested_a_million_deep_is_refused(tmp_path):
+    # EMPTY_TUPLE, then a million TUPLE1: hashing the key as a dict key would recurse past the stack.
+    payload = b"\x80\x02}" + b")" + b"\x85" * 1_000_000 + b"K\x01s."
+    path = tmp_path / INDEX_PATH
+    path.parent.mkdir(parents=True)
+    path.write_bytes(payload)
+    with pytest.raises(DatasetError, match=r"tuples nested more than 100 deep"):
+        read_events(tmp_path)
+
+
 def test_a_list_holding_itself_is_refused_not_followed_forever(tmp_path):
     looped: list = []
     looped.append(looped)
