@@ -38,6 +38,7 @@ _CATEGORICAL_DTYPE = ("pandas.CategoricalDtype", "pandas.core.dtypes.dtypes.Cate
 _DTYPE_DESCRIPTION = re.compile(r"[biuf]\d{1,2}|b1|O\d?|[US]\d{1,6}")
 _PLAIN = (str, int, float, bool, bytes, type(None))
 MAX_ROWS = 100_000_000
+MAX_COLUMNS = 10_000
 _DEPTH = 64
 
 
@@ -109,6 +110,8 @@ class _Decoder:
                 f"numpy dtype {description!r} is not a plain number, boolean, string or object dtype"
             )
         dtype = np.dtype(description)
+        if dtype.itemsize == 0:
+            raise self.fail(f"numpy dtype {description!r} has no size")
         state = node.state if node.has_state else ()
         order = state[1] if isinstance(state, tuple) and len(state) > 1 else "|"
         if order == "<" and dtype.itemsize > 1:
@@ -216,7 +219,7 @@ class _Decoder:
             "categories" not in dtype_state and "_categories" not in dtype_state
         ):
             raise self.fail("a categorical column without its categories")
-        categories = self.index(dtype_state.get("categories", dtype_state.get("_categories")))
+        categories = self.index(dtype_state.get("categories", dtype_state.get("_categories")), MAX_COLUMNS)
         if (
             codes.ndim != 1
             or codes.dtype.kind not in "iu"
@@ -228,8 +231,9 @@ class _Decoder:
         values[:] = [None if code < 0 else categories[code] for code in codes.tolist()]
         return values
 
-    def index(self, node: Any) -> np.ndarray:
-        """An axis: ``_new_Index(cls, {'data': ...})`` or a RangeIndex's start, stop and step."""
+    def index(self, node: Any, limit: int = MAX_ROWS) -> np.ndarray | range:
+        """An axis: ``_new_Index(cls, {'data': ...})``, or a RangeIndex's start, stop and step as a
+        ``range`` (never made into an array: a crafted one could name 10**8 labels); at most ``limit``."""
         if not (isinstance(node, Call) and node.named(*_NEW_INDEX) and len(node.args) == 2):
             raise self.fail(f"expected a pandas Index, found {self.describe(node)}")
         cls, attributes = node.args
@@ -241,7 +245,10 @@ class _Decoder:
             step = self.integer(attributes.get("step", 1), "a RangeIndex's step", -MAX_ROWS, MAX_ROWS)
             if step == 0:
                 raise self.fail("a RangeIndex's step must not be 0")
-            return np.arange(start, stop, step)
+            labels = range(start, stop, step)
+            if len(labels) > limit:
+                raise self.fail(f"an axis of {len(labels)} labels, more than the {limit} an index may have")
+            return labels
         values = self.array(attributes.get("data"))
         if values.ndim != 1:
             raise self.fail(f"an Index must be 1-D, got shape {values.shape}")
@@ -303,8 +310,7 @@ class _Decoder:
     def assemble(self, blocks: list[tuple[np.ndarray, list[int]]], axes: Any) -> Frame:
         if len(axes) != 2:
             raise self.fail(f"a DataFrame has two axes, this one has {len(axes)}")
-        names, row_labels = self.index(axes[0]), self.index(axes[1])
-        rows = len(row_labels)
+        names, rows = self.index(axes[0], MAX_COLUMNS), len(self.index(axes[1]))
         columns: dict[int, np.ndarray] = {}
         for values, locations in blocks:
             grid = values if values.ndim == 2 else values.reshape(1, -1)
@@ -323,7 +329,7 @@ class _Decoder:
         missing = sorted(set(range(len(names))) - set(columns))
         if missing:
             raise self.fail(f"columns at {missing} are in no block")
-        labels = tuple(self.plain(name) for name in names.tolist())
+        labels = tuple(self.plain(name) for name in (names if isinstance(names, range) else names.tolist()))
         if len(set(labels)) != len(labels):
             raise self.fail(f"duplicate column names in {labels}")
         return Frame(labels, {label: columns[position] for position, label in enumerate(labels)}, rows)

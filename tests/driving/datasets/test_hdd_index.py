@@ -133,6 +133,15 @@ def test_an_array_larger_than_its_bytes_is_refused_before_any_allocation(tmp_pat
         read_events(tmp_path)
 
 
+def test_a_row_axis_of_two_hundred_million_labels_is_refused_without_making_it(tmp_path):
+    from pandas.core.indexes.base import _new_Index
+
+    huge = {"name": None, "start": -(10**8), "stop": 10**8, "step": 1}
+    write_index(tmp_path, {pd.RangeIndex: lambda index: (_new_Index, (pd.RangeIndex, huge))})
+    with pytest.raises(DatasetError, match=r"an axis of 200000000 labels, more than the 100000000"):
+        read_events(tmp_path)
+
+
 def test_a_shape_that_disagrees_with_its_bytes_is_named(tmp_path):
     from numpy import ndarray
 
