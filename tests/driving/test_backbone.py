@@ -7,6 +7,7 @@ import torch
 
 from examples.driving.model.backbone import LAYER_NAMES, R2Plus1D, factorized_mid_channels, pool_activations
 from examples.driving.training.config import get_preset
+from fusionlib.testing.tolerances import fusion_terms, rounding_tolerance
 
 # From the notes on the official code: a 3x21x90x160 clip through R(2+1)D-18.
 PAPER_SHAPES = {
@@ -45,8 +46,10 @@ def test_tiny_preset_runs_and_pools_every_layer():
         assert activations[name].shape[:2] == (3, dim)
         torch.testing.assert_close(pooled[name], activations[name].mean(dim=(2, 3, 4)))
     assert activations["layer4"].shape[2:] == (2, 3, 4)
-    # Samples are independent in eval mode: one clip alone gives the same features.
-    torch.testing.assert_close(network(frames[:1])["layer4"], activations["layer4"][:1], rtol=1e-4, atol=1e-5)
+    # Samples are independent in eval mode: one clip alone gives the same features, up to the rounding of
+    # other convolution kernels (the bound of float32 sums as long as the network's chain of fan-ins).
+    tolerance = rounding_tolerance(torch.float32, terms=fusion_terms(network))
+    tolerance.assert_close(network(frames[:1])["layer4"], activations["layer4"][:1], "one clip alone")
 
 
 def test_a_preset_whose_frames_are_too_small_is_refused():
