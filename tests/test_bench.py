@@ -31,7 +31,15 @@ def test_memory_tracker_by_hand():
     assert saved_for_backward(lambda: (b * 2).relu(), existing=[b]) == 4000
 
 
-@pytest.mark.parametrize("name", fl.list_fusions())
+# A plain formulation is optional (docs/adding-a-fusion.md): the fusions that define one are checked.
+WITH_PLAIN = [
+    n
+    for n in fl.list_fusions()
+    if fl.get_fusion_class(n).plain_formulation is not fl.Fusion.plain_formulation
+]
+
+
+@pytest.mark.parametrize("name", WITH_PLAIN)
 def test_each_reference_formulation_computes_the_same_function(name):
     fusion = fl.create(name, **SMALL[name]).double().eval()  # the references have no dropout
     reference = reference_for(fusion)
