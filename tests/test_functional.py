@@ -127,12 +127,12 @@ def test_circular_convolution_against_the_definition(length):
 
 
 def _convolution_by_definition(a, b):
-    """Circular convolution in float64 by its sum, row by row: the independent reference."""
+    """Circular convolution in float64 by its sum, ``z_k = sum_j a_j b_(k - j mod m)``: the independent
+    reference (a gather of ``b`` by the index ``(k - j) mod m``, no FFT)."""
     length = a.shape[-1]
-    a, b = a.double(), b.double()
-    return torch.stack(
-        [sum(a[..., j] * b[..., (k - j) % length] for j in range(length)) for k in range(length)], -1
-    )
+    k, j = torch.arange(length)[:, None], torch.arange(length)[None, :]
+    shifted = b.double()[..., (k - j) % length]  # (*, k, j)
+    return (a.double()[..., None, :] * shifted).sum(-1)
 
 
 @pytest.mark.parametrize("scale", [1e-30, 1e-3, 1.0, 1e12, 1e18])
