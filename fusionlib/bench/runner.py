@@ -158,7 +158,7 @@ def run_case(
     module = create(case.fusion, case.input_dims, case.output_dim, **case.hyperparameters).to(
         DTYPES[case.dtype]
     )
-    check_output_shape(module, case)
+    check_output_shape(module, case, batch=2)  # two rows say it; the case's batch is timed next
     try:
         flops: int | None = cls.flops(
             case.input_dims, case.output_dim, batch=case.batch, **case.hyperparameters

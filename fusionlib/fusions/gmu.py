@@ -9,7 +9,6 @@ from collections.abc import Sequence
 from typing import Any
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .. import options
@@ -22,7 +21,6 @@ from ..plain import apply_activation, copy_linear, copy_linears
 
 __all__ = [
     "GMU",
-    "gate_log_weights",
     "gate_logits",
     "gate_weights",
     "gated_mix",
@@ -62,31 +60,26 @@ def gate_weights(hidden: Sequence[Tensor], gate: nn.Linear) -> Tensor:
     return torch.softmax(logits.unflatten(-1, (len(hidden), hidden[0].shape[-1])), dim=-2)
 
 
-def gate_log_weights(hidden: Sequence[Tensor], gate: nn.Linear) -> Tensor:
-    r"""The logarithms of `gate_weights`, from the logits: $(\log\sigma(l), \log\sigma(-l))$ for two
-    inputs, $\mathrm{log\,softmax}_i$ for more. Finite where the gates themselves round to 0 or 1.
-    Shape: ``hidden[i] (*_i, o)`` -> ``(*, n, o)``."""
-    logits = gate_logits(hidden, gate)
-    if len(hidden) == 2:
-        return torch.stack([F.logsigmoid(logits), F.logsigmoid(-logits)], dim=-2)
-    return torch.log_softmax(logits.unflatten(-1, (len(hidden), hidden[0].shape[-1])), dim=-2)
-
-
 def present_gate_weights(hidden: Sequence[Tensor], gate: nn.Linear, present: Tensor) -> Tensor:
     r"""`gate_weights` renormalised over the present inputs: $g'_i = m_i g_i / \sum_j m_j g_j$, and 0
     where no input is present. Shape: ``hidden[i] (*_i, o)``, ``present (*, n)`` bool -> ``(*, n, o)``.
 
-    Computed as a softmax of the log-gates over the present inputs: a saturated gate ($1 - \sigma(l)$
-    rounds to 0 above $l \approx 17$ in float32, 6 under bfloat16 autocast) would make the quotient
-    0 / 0, while its logarithm $-l$ stays exact, so the one present input keeps the weight 1."""
-    log_weights = gate_log_weights(hidden, gate)
-    work = torch.promote_types(log_weights.dtype, torch.float32)
+    Computed as a softmax over the present inputs of the gates' scores, $(l, 0)$ for two inputs (whose
+    softmax is $(\sigma(l), 1 - \sigma(l))$) and the ``n`` logit vectors for more: renormalising the
+    gates themselves gave 0 / 0 once the present input's gate rounded to 0 ($1 - \sigma(l)$ above
+    $l \approx 17$ in float32, 6 under bfloat16 autocast), while the scores stay exact."""
+    logits = gate_logits(hidden, gate)
+    if len(hidden) == 2:
+        scores = torch.stack([logits, torch.zeros_like(logits)], dim=-2)
+    else:
+        scores = logits.unflatten(-1, (len(hidden), hidden[0].shape[-1]))
+    work = torch.promote_types(scores.dtype, torch.float32)
     mask = present.unsqueeze(-1)
     # Absent inputs get the most negative finite number, not -inf: a row with no input present then
     # has finite (uniform) weights and gradients before it is zeroed.
-    masked = torch.where(mask, log_weights.to(work), torch.finfo(work).min)
+    masked = torch.where(mask, scores.to(work), torch.finfo(work).min)
     weights = torch.softmax(masked, dim=-2) * mask.any(dim=-2, keepdim=True)
-    return weights.to(log_weights.dtype)
+    return weights.to(scores.dtype)
 
 
 def gated_mix(hidden: Sequence[Tensor], gate: nn.Linear) -> Tensor:

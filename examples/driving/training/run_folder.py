@@ -59,10 +59,8 @@ def check_checkpoint_owner(
 ) -> None:
     """Refuse to write a checkpoint of ``config`` over one of another configuration (compared through
     ``same_run``: training on to more steps is the same run)."""
-    if path.exists() and not path.is_file():
-        raise RunFolderError(f"{path} is not a file (a folder?); move it away or choose another --out")
     if overwrite or not path.exists():
-        return
+        return  # a checkpoint that is a folder is refused before any command runs (`check_output_folder`)
     try:
         saved, contents = load_checkpoint(path)
     except CheckpointError as error:
