@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import csv
 import time
 from pathlib import Path
 from typing import Any
@@ -24,7 +23,7 @@ from ..captions.pipeline import (
     train_captioner,
     write_json,
 )
-from ..training.files import write_text_atomically
+from ..training.files import write_csv_atomically, write_text_atomically
 from ..training.run_folder import RunFolderError, check_record_owner, run_identity
 
 __all__ = ["command_caption"]
@@ -268,11 +267,11 @@ def _write_table(
     text = "\n".join(lines) + "\n"
     out.mkdir(parents=True, exist_ok=True)
     write_text_atomically(out / "caption-compare.md", text)
-    with open(out / "caption-compare.csv", "w", newline="") as handle:
-        writer = csv.writer(handle)
-        writer.writerow(["model", *(f"{k}_{stat}" for k, _ in present for stat in ("mean", "std"))])
-        for label, values in summary.items():
-            writer.writerow([label, *(f"{v:.4f}" for k, _ in present for v in values[k])])
+    write_csv_atomically(
+        out / "caption-compare.csv",
+        ["model", *(f"{k}_{stat}" for k, _ in present for stat in ("mean", "std"))],
+        ([label, *(f"{v:.4f}" for k, _ in present for v in values[k])] for label, values in summary.items()),
+    )
     write_json(
         out / "caption-compare.json",
         {"run": identity, "seeds": seeds, "seconds": round(seconds, 1), "summary": summary, "probes": probes},

@@ -18,7 +18,6 @@ every method, drawn per seed and fraction), giving mAP against that fraction.
 
 from __future__ import annotations
 
-import csv
 import json
 import time
 from collections.abc import Callable, Sequence
@@ -33,7 +32,7 @@ from ..data.samples import DrivingData
 from ..evaluation.metrics import mean_average_precision
 from ..model.backbone import BackboneSpec
 from ..model.driving import FusionExplainer
-from ..training.files import write_atomically, write_text_atomically
+from ..training.files import write_atomically, write_csv_atomically, write_text_atomically
 from ..training.loop import RunConfig
 from .features import Features, explainer_precisions, fit_explainer, frozen_driver_features
 
@@ -135,10 +134,8 @@ def write_absence_outputs(
 ) -> str:
     """``missing.csv`` (every evaluation), ``missing.md`` (the table), ``missing.json`` and ``missing.png``."""
     out.mkdir(parents=True, exist_ok=True)
-    with open(out / "missing.csv", "w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    header = list(rows[0])
+    write_csv_atomically(out / "missing.csv", header, ([row.get(k, "") for k in header] for row in rows))
     table = summary_table(rows, fractions)
     write_text_atomically(out / "missing.md", f"{note}\n\n{table}\n")
     write_text_atomically(out / "missing.json", json.dumps({"run": run, "runs": rows}, indent=2))

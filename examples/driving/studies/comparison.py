@@ -7,7 +7,6 @@ explainers trained), and writes a Markdown table, a CSV of every run, and a plot
 
 from __future__ import annotations
 
-import csv
 import json
 import time
 from collections.abc import Callable, Sequence
@@ -22,7 +21,7 @@ from ..evaluation.metrics import FOREGROUND, driver_error, mean_average_precisio
 from ..evaluation.scoring import predict, score
 from ..model.backbone import LAYER_NAMES
 from ..model.driving import BASELINES, ModelConfig
-from ..training.files import write_atomically, write_text_atomically
+from ..training.files import write_atomically, write_csv_atomically, write_text_atomically
 from ..training.loop import RunConfig, train
 from .features import EXPLAINER_STEPS, explainer_precisions, frozen_driver_features, train_explainer
 
@@ -129,10 +128,8 @@ def write_outputs(
     """Write ``NAME.csv`` (every run), ``NAME.md`` (mean ± std) and ``NAME.json`` (with ``run``, the
     options that made it); return the table."""
     out.mkdir(parents=True, exist_ok=True)
-    with open(out / f"{name}.csv", "w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    header = list(rows[0])
+    write_csv_atomically(out / f"{name}.csv", header, ([row.get(k, "") for k in header] for row in rows))
     summary = summarize(rows, key)
     table = markdown_table(summary, key)
     write_text_atomically(out / f"{name}.md", (note + "\n\n" if note else "") + table + "\n")

@@ -10,13 +10,22 @@ second command into the same ``--out`` is refused at once instead of both report
 from __future__ import annotations
 
 import contextlib
+import csv
+import io
 import os
 import tempfile
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import IO, Any
 
-__all__ = ["OutputError", "check_output_folder", "run_lock", "write_atomically", "write_text_atomically"]
+__all__ = [
+    "OutputError",
+    "check_output_folder",
+    "run_lock",
+    "write_atomically",
+    "write_csv_atomically",
+    "write_text_atomically",
+]
 
 LOCK_NAME = ".run.lock"
 
@@ -60,6 +69,15 @@ def write_atomically(path: Path, write: Callable[[IO[bytes]], Any]) -> None:
 
 def write_text_atomically(path: Path, text: str) -> None:
     write_atomically(path, lambda handle: handle.write(text.encode()))
+
+
+def write_csv_atomically(path: Path, header: Sequence[str], rows: Iterable[Sequence[Any]]) -> None:
+    """A CSV file of ``header`` and ``rows``, written as `write_text_atomically` writes."""
+    text = io.StringIO(newline="")
+    writer = csv.writer(text)
+    writer.writerow(header)
+    writer.writerows(rows)
+    write_text_atomically(path, text.getvalue())
 
 
 @contextlib.contextmanager
