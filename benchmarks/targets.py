@@ -17,6 +17,7 @@ docs/benchmarks.md includes) into ``--out``.
 
     python benchmarks/targets.py --out DIR        # 14-15 minutes on 2 cores
     python benchmarks/targets.py --quick --out DIR  # fewer batches, shorter timings: about 5 minutes
+    python benchmarks/targets.py --presets beef --batches 1 16 --out DIR  # the BEEF sizes at batch 1 and 16
 """
 
 from __future__ import annotations
@@ -121,6 +122,16 @@ def main() -> None:
         nargs="+",
         help="registry names to measure (default: every fusion; target 2 runs if block is one)",
     )
+    parser.add_argument(
+        "--presets",
+        nargs="+",
+        choices=("beef", "vqa"),
+        default=("beef", "vqa"),
+        help="presets to measure (targets 3 and E run at vqa only)",
+    )
+    parser.add_argument(
+        "--batches", nargs="+", type=int, help="batch sizes for targets 1 and 2 (default: by preset)"
+    )
     args = parser.parse_args()
     outputs = [args.out / f"targets.{suffix}" for suffix in ("json", "csv", "md")]
     if not args.overwrite and any(path.exists() for path in outputs):
@@ -133,6 +144,11 @@ def main() -> None:
         else {"beef": (1, 16, 256), "vqa": (1, 16, 256, 512)}
     )
     block_batches = (1, 16, 512) if args.quick else (1, 4, 16, 64, 256, 512)
+    if args.batches:
+        batches = {preset: tuple(args.batches) for preset in batches}
+        block_batches = tuple(args.batches)
+    batches = {preset: bs for preset, bs in batches.items() if preset in args.presets}
+    vqa = "vqa" in args.presets
     peaks = {(dtype, 1): gemm_peak(getattr(torch, dtype), 1) for dtype in ("float32", "bfloat16")}
     print(f"GEMM peak, 1 thread: float32 {peaks[('float32', 1)]:.0f} GFLOP/s, bfloat16 {peaks[('bfloat16', 1)]:.0f} GFLOP/s")  # fmt: skip
     started = time.perf_counter()
@@ -185,7 +201,7 @@ def main() -> None:
         print(f"  {row['fusion']:<12} {row['noise_floor_us']:+.1f} us", flush=True)
 
     print(f"2. Block against the per-chunk formulation (target: >= {BLOCK_SMALL_BATCH}x training at batch <= 16, >= 1.0x to 512)")  # fmt: skip
-    block_rows = measure([case("block", p, b, s) for p in ("beef", "vqa") for b in block_batches for s in PASSES if chosen(["block"])], peaks, min_run_time)  # fmt: skip
+    block_rows = measure([case("block", p, b, s) for p in args.presets for b in block_batches for s in PASSES if chosen(["block"])], peaks, min_run_time)  # fmt: skip
 
     def block_goal(row: dict[str, Any]) -> float:
         return BLOCK_SMALL_BATCH if row["batch"] <= 16 and row["pass"] == FORWARD_BACKWARD else 1.0
@@ -215,7 +231,7 @@ def main() -> None:
     block.bounds = block_limits
 
     print(f"3. Training step at vqa batch 512, fraction of the GEMM peak (target >= {PEAK_FRACTION:.0%})")
-    peak_rows = measure([case(f, "vqa", 512, FORWARD_BACKWARD) for f in chosen(MATMUL_FUSIONS)], peaks, min_run_time, naive=False)  # fmt: skip
+    peak_rows = measure([case(f, "vqa", 512, FORWARD_BACKWARD) for f in chosen(MATMUL_FUSIONS) if vqa], peaks, min_run_time, naive=False)  # fmt: skip
     for row in peak_rows:
         item = case(row["fusion"], "vqa", 512, FORWARD_BACKWARD)
         row.update(bounds.step_profile(bounds.fusion_for(item), item, row["gflop"] * 1e9, steps=2))
@@ -234,8 +250,8 @@ def main() -> None:
     )
 
     print(f"E. bfloat16 against float32, forward, vqa batch 512 (AMX: {'yes' if has_amx() else 'no'})")
-    bf16_rows = measure([case(f, "vqa", 512, "forward", dtype="bfloat16") for f in chosen(MATMUL_FUSIONS)], peaks, min_run_time, naive=False)  # fmt: skip
-    fp32_rows = measure([case(f, "vqa", 512, "forward") for f in chosen(MATMUL_FUSIONS)], peaks, min_run_time, naive=False)  # fmt: skip
+    bf16_rows = measure([case(f, "vqa", 512, "forward", dtype="bfloat16") for f in chosen(MATMUL_FUSIONS) if vqa], peaks, min_run_time, naive=False)  # fmt: skip
+    fp32_rows = measure([case(f, "vqa", 512, "forward") for f in chosen(MATMUL_FUSIONS) if vqa], peaks, min_run_time, naive=False)  # fmt: skip
     for row, exact in zip(bf16_rows, fp32_rows):
         row["float32_ms"] = exact["median_ms"]
         row["bf16_speedup"] = exact["median_ms"] / row["median_ms"]
@@ -301,6 +317,8 @@ def pass_label(row: dict[str, Any]) -> str:
 def markdown(sections: list[Section], report: Report, args: argparse.Namespace) -> str:
     never_slower, overhead, block, peak, full_cores, bf16, memory = sections
     chosen = f" --fusions {' '.join(args.fusions)}" if args.fusions else ""
+    chosen += f" --presets {' '.join(args.presets)}" if tuple(args.presets) != ("beef", "vqa") else ""
+    chosen += f" --batches {' '.join(map(str, args.batches))}" if args.batches else ""
     command = (
         "python benchmarks/targets.py" + (" --quick" if args.quick else "") + chosen + f" --out {args.out}"
     )

@@ -19,9 +19,16 @@ from fusionlib.plain import copy_linear, copy_linears
 class GatedSum(fl.Fusion):
     r"""Gated sum: projections mixed by learnt weights, $z = \sum_i \mathrm{softmax}(a)_i (W_i x_i + b_i)$."""
 
-    mm_dim: int = options.size(64, "width of the projections", examples=range(1, 9))
-    normalize: bool = options.flag(False, "power normalisation of the mix")
-    dropout_output: float = options.probability(0.0, "dropout on the output")
+    mm_dim: int = options.size(
+        default=64,
+        doc="width of the projections",
+        role=("projection_width", "merged_width"),
+        examples=range(1, 9),
+    )
+    normalize: bool = options.flag(default=False, doc="power normalisation of the mix", role="normalization")
+    dropout_output: float = options.probability(
+        default=0.0, doc="dropout on the output", role="output_dropout"
+    )
 
     small_config = {"input_dims": (6, 9), "output_dim": 5, "mm_dim": 8}  # noqa: RUF012
     benchmark_settings = {"beef": {"mm_dim": 256}, "vqa": {"mm_dim": 1200}}  # noqa: RUF012

@@ -11,14 +11,99 @@ backward.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 
 from ._validation import check_mask_broadcasts
 
-__all__ = ["column", "drop_inputs", "presence", "zero_absent"]
+__all__ = ["AbsentInputs", "column", "drop_inputs", "presence", "zero_absent"]
+
+
+class AbsentInputs:
+    """The absent-input policy of `fusionlib.Fusion`: what ``missing_inputs=True`` builds and how a call
+    with absent inputs runs. A fusion changes it through the class attributes and `fuse_absent`."""
+
+    absent_inputs: ClassVar[str] = "a learned placeholder per input (zeros at first)"
+    """What an absent input becomes under ``missing_inputs=True``; the docs' table lists it per fusion."""
+    placeholder_inputs: ClassVar[tuple[int, ...] | None] = None
+    """The inputs that get a learned placeholder under ``missing_inputs=True`` (``None``: all of them);
+    an absent input without one is 0 in `fuse_absent`, unless the fusion overrides it."""
+
+    if TYPE_CHECKING:
+        input_dims: Sequence[int]
+        missing_inputs: bool
+        modality_dropout: float
+        training: bool
+        _modules: dict[str, nn.Module | None]
+
+        def check_inputs(self, inputs: Sequence[Any]) -> None: ...
+        def checked_inputs(self, inputs: Sequence[Any]) -> tuple[Tensor, ...]: ...
+        def fusion_forward(self, *inputs: Tensor) -> Tensor: ...
+
+    @classmethod
+    def placeholder_indices(cls, count: int) -> tuple[int, ...]:
+        """`placeholder_inputs` for a fusion of ``count`` inputs."""
+        return tuple(range(count)) if cls.placeholder_inputs is None else cls.placeholder_inputs
+
+    def build_placeholders(self, device: torch.device | str | None, dtype: torch.dtype | None) -> None:
+        """``placeholders[str(i)]``: a learned ``(input_dims[i],)`` per input that has one, zeros at first."""
+        self.placeholders = nn.ParameterDict(
+            {
+                str(index): nn.Parameter(torch.zeros(self.input_dims[index], device=device, dtype=dtype))
+                for index in self.placeholder_indices(len(self.input_dims))
+            }
+        )
+
+    def checked_presence(
+        self, inputs: Sequence[Any], present: Any, *, drop: bool
+    ) -> tuple[tuple[Tensor, ...], Tensor | None]:
+        """The call's inputs, checked, and the mask ``(*, n)`` of the present ones: ``None`` when every
+        input is present (and ``drop`` draws no modality dropout), each ``None`` input then zeros. A
+        fusion built without ``missing_inputs=True`` refuses absent inputs, saying how to allow them."""
+        if len(inputs) == 1 and isinstance(inputs[0], (list, tuple)):
+            inputs = tuple(inputs[0])
+        dropping = drop and self.modality_dropout > 0
+        if present is None and not dropping and all(x is not None for x in inputs):
+            return self.checked_inputs(inputs), None
+        owner = type(self).__name__
+        if not self.missing_inputs:
+            if present is None:
+                self.check_inputs(inputs)  # names the None input and the option
+            raise ValueError(
+                f"{owner}: present= marks absent inputs, which needs the fusion built with "
+                f"missing_inputs=True (fl.create(..., missing_inputs=True)); got present={present!r}"
+            )
+        filled, mask = presence(owner, inputs, present, self.input_dims)
+        self.check_inputs(filled)
+        if dropping:
+            mask = drop_inputs(mask, self.batch_shape(filled), self.modality_dropout)
+        return tuple(filled), mask
+
+    def fuse_absent(self, inputs: Sequence[Tensor], present: Tensor) -> Tensor:
+        """The fusion of inputs some of which are absent: ``present (*, n)`` bool, the absent inputs'
+        values arbitrary (``None`` ones are zeros). The default replaces each absent input by its learned
+        placeholder ``placeholders[str(i)]`` (``(input_dims[i],)``, zeros at first), or by 0 where the
+        fusion has none (`placeholder_inputs`), and fuses as usual; a fusion whose exact exclusion is
+        not a substitution overrides this."""
+        placeholders: dict[str, Tensor] = self._modules["placeholders"]._parameters  # type: ignore[union-attr,assignment]
+        filled = [
+            torch.where(column(present, index), x, placeholders.get(str(index), 0))
+            for index, x in enumerate(inputs)
+        ]
+        return self.fusion_forward(*filled)
+
+    def batch_shape(self, inputs: Sequence[Tensor]) -> torch.Size:
+        """The leading dims of the call (its samples), that `drop_inputs` draws one mask per."""
+        return torch.broadcast_shapes(*(x.shape[:-1] for x in inputs))
+
+    def reset_placeholders(self) -> None:
+        """Zeros in every placeholder, as at construction."""
+        if self.missing_inputs:
+            with torch.no_grad():
+                for placeholder in self._modules["placeholders"].parameters():  # type: ignore[union-attr]
+                    placeholder.zero_()
 
 
 def presence(

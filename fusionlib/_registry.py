@@ -58,6 +58,7 @@ def register(name: str, *, aliases: Iterable[str] = ()) -> Callable[[FusionType]
         if class_name not in _ALIASES and class_name not in accepted:
             accepted.append(class_name)
         _CLASSES[canonical] = cls
+        cls.registry_name = canonical  # what its config() names (the base cannot import the registry)
         for accepted_name in accepted:
             _ALIASES[accepted_name] = canonical
         return cls
@@ -76,7 +77,9 @@ def unregister(name: str) -> None:
     canonical = _ALIASES.get(normalize_name(name))
     if canonical is None:
         raise ValueError(_unknown_message(name))
-    del _CLASSES[canonical]
+    cls = _CLASSES.pop(canonical)
+    if vars(cls).get("registry_name") == canonical:
+        del cls.registry_name
     for alias in [a for a, c in _ALIASES.items() if c == canonical]:
         del _ALIASES[alias]
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 import numbers
 import operator
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import torch
@@ -109,21 +109,18 @@ def check_dims(owner: str, name: str, value: Any, *, min_length: int = 0) -> tup
     return dims
 
 
-def check_input_dims(owner: str, input_dims: Any, max_inputs: int | None) -> tuple[int, ...]:
-    """Return ``input_dims`` as a tuple of at least two positive ints (at most ``max_inputs``)."""
+def check_input_dims(
+    owner: str, input_dims: Any, max_inputs: int | None, n_ary: Callable[[], Sequence[str]] = tuple
+) -> tuple[int, ...]:
+    """Return ``input_dims`` as a tuple of at least two positive ints (at most ``max_inputs``; the error
+    names the fusions ``n_ary()`` lists, which take more)."""
     dims = check_dims(owner, "input_dims", input_dims, min_length=2)
     if max_inputs is not None and len(dims) > max_inputs:
         raise ValueError(
             f"{owner}: fuses exactly {max_inputs} inputs, got input_dims={list(dims)} "
-            f"({len(dims)} inputs); use an n-ary fusion for more: {', '.join(_n_ary_fusions())}"
+            f"({len(dims)} inputs); use an n-ary fusion for more: {', '.join(n_ary())}"
         )
     return dims
-
-
-def _n_ary_fusions() -> list[str]:
-    from ._registry import registered_classes  # the registry imports the base, which imports this
-
-    return [cls.__name__ for cls in registered_classes() if cls.max_inputs is None]
 
 
 def check_dtype(owner: str, dtype: Any) -> torch.dtype | None:

@@ -4,13 +4,22 @@ A fusion lists its options in its class body; `fusionlib.Fusion` collects them, 
 signature from them, fills in the defaults, validates every value and stores it as an attribute::
 
     class GatedSum(fusionlib.Fusion):
-        mm_dim: int = options.size(64, "width of the projections", examples=range(1, 9))
-        normalize: bool = options.flag(False, "power normalisation of the sum")
+        mm_dim: int = options.size(
+            default=64, doc="width of the projections", role=("projection_width", "merged_width")
+        )
+        normalize: bool = options.flag(default=False, doc="power normalisation", role="normalization")
 
 Each constructor here returns an `Option` (typed ``Any`` so that ``mm_dim: int = options.size(...)``
-type-checks, as ``dataclasses.field`` does). ``examples`` are the small values the test suite and
-`fusionlib.testing.fusion_hyperparameters` draw from; ``renamed_from`` lists former names, still accepted
-with a ``DeprecationWarning``.
+type-checks, as ``dataclasses.field`` does). Pass ``default=`` and ``doc=`` by keyword: a type checker
+reads ``default=`` as the constructor argument's default (`typing.dataclass_transform`; given by
+position, the argument reads as required), and then ``fl.Block(..., mm_dim="wide")`` and ``mm_dimm=``
+are errors in the editor, not at run time.
+
+``role`` says which slot of the skeleton an option fills (`ROLES`: ``"input_dropout"``,
+``"projection_width"``...): the skeleton reads roles, never names, and an option named like a slot
+(``dropout_*``, ``activ_*``) without one is refused when the class is created. ``examples`` are the
+small values the test suite and `fusionlib.testing.fusion_hyperparameters` draw from; ``renamed_from``
+lists former names, still accepted with a ``DeprecationWarning``.
 """
 
 from __future__ import annotations
@@ -20,9 +29,13 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from . import _validation as check
+from ._roles import ROLES, Role, RoleName
 from .layers import ACTIVATIONS
 
-__all__ = ["Option", "activation", "choice", "flag", "probability", "size", "sizes", "value"]
+__all__ = ["ROLES", "Option", "Role", "activation", "choice", "flag", "probability", "size", "sizes", "value"]
+
+Roles = RoleName | Sequence[RoleName] | None
+"""One role, several (``mm_dim`` is often both widths), ``()`` for none, or ``None``: not declared."""
 
 Check = Callable[[str, str, Any], Any]
 """``(owner, name, value) -> normalised value``, raising ``TypeError``/``ValueError`` naming all three."""
@@ -38,6 +51,8 @@ class Option:
         check: validates and normalises a value.
         examples: small valid values for tests and hypothesis strategies.
         renamed_from: former names, accepted with a ``DeprecationWarning``.
+        roles: the skeleton slots the option fills (keys of `ROLES`); ``()``: the fusion's own option;
+            ``None``: not declared (the class's creation infers it from a role's name, with a warning).
         name: the attribute name, set when the class is created.
     """
 
@@ -46,7 +61,15 @@ class Option:
     check: Check
     examples: tuple[Any, ...]
     renamed_from: tuple[str, ...] = ()
+    roles: tuple[str, ...] | None = None
     name: str = field(default="", init=False)
+
+    def __post_init__(self) -> None:
+        unknown = [role for role in self.roles or () if role not in ROLES]
+        if unknown:
+            raise ValueError(
+                f"option roles must be among {', '.join(ROLES)}; got {', '.join(map(repr, unknown))}"
+            )
 
     def __set_name__(self, owner: type, name: str) -> None:
         self.name = name
@@ -56,11 +79,22 @@ class Option:
         return self.check(owner, self.name, value)
 
 
+def _roles(role: Roles) -> tuple[str, ...] | None:
+    if role is None:
+        return None
+    return (role,) if isinstance(role, str) else tuple(role)
+
+
 def size(
-    default: int, doc: str, *, examples: Iterable[int] = range(1, 9), renamed_from: Sequence[str] = ()
+    default: int,
+    doc: str,
+    *,
+    examples: Iterable[int] = range(1, 9),
+    role: Roles = None,
+    renamed_from: Sequence[str] = (),
 ) -> Any:
     """A positive integer (``mm_dim``, ``rank``, ``chunks``...)."""
-    return Option(default, doc, check.check_positive_int, tuple(examples), tuple(renamed_from))
+    return Option(default, doc, check.check_positive_int, tuple(examples), tuple(renamed_from), _roles(role))
 
 
 def sizes(
@@ -68,45 +102,58 @@ def sizes(
     doc: str,
     *,
     examples: Iterable[Sequence[int]] = ((), (4,), (6, 3)),
+    role: Roles = None,
     renamed_from: Sequence[str] = (),
 ) -> Any:
     """A sequence of positive integers, stored as a tuple (hidden widths)."""
-    return Option(
-        tuple(default), doc, check.check_dims, tuple(tuple(e) for e in examples), tuple(renamed_from)
-    )
+    examples = tuple(tuple(e) for e in examples)
+    return Option(tuple(default), doc, check.check_dims, examples, tuple(renamed_from), _roles(role))
 
 
-def flag(default: bool, doc: str, *, renamed_from: Sequence[str] = ()) -> Any:
+def flag(default: bool, doc: str, *, role: Roles = None, renamed_from: Sequence[str] = ()) -> Any:
     """A bool (``numpy.bool_`` accepted)."""
-    return Option(default, doc, check.check_bool, (False, True), tuple(renamed_from))
+    return Option(default, doc, check.check_bool, (False, True), tuple(renamed_from), _roles(role))
 
 
-def probability(default: float, doc: str, *, renamed_from: Sequence[str] = ()) -> Any:
+def probability(default: float, doc: str, *, role: Roles = None, renamed_from: Sequence[str] = ()) -> Any:
     """A float in [0, 1): a dropout probability."""
-    return Option(default, doc, check.check_probability, (0.0, 0.1), tuple(renamed_from))
+    return Option(default, doc, check.check_probability, (0.0, 0.1), tuple(renamed_from), _roles(role))
 
 
-def activation(default: str | None, doc: str, *, renamed_from: Sequence[str] = ()) -> Any:
+def activation(default: str | None, doc: str, *, role: Roles = None, renamed_from: Sequence[str] = ()) -> Any:
     """``None`` or the name of an elementwise activation of ``torch.nn.functional`` (`fusionlib.layers`)."""
 
     def check_name(owner: str, name: str, value: Any) -> str | None:
         return check.check_activation(owner, name, value, tuple(ACTIVATIONS))
 
-    return Option(default, doc, check_name, (None, "relu", "tanh"), tuple(renamed_from))
+    return Option(default, doc, check_name, (None, "relu", "tanh"), tuple(renamed_from), _roles(role))
 
 
-def choice(default: str, choices: Sequence[str], doc: str, *, renamed_from: Sequence[str] = ()) -> Any:
+def choice(
+    default: str,
+    choices: Sequence[str],
+    doc: str,
+    *,
+    role: Roles = None,
+    renamed_from: Sequence[str] = (),
+) -> Any:
     """One of a fixed set of strings."""
     allowed = tuple(choices)
 
     def check_choice(owner: str, name: str, value: Any) -> str:
         return check.check_choice(owner, name, value, allowed)
 
-    return Option(default, doc, check_choice, allowed, tuple(renamed_from))
+    return Option(default, doc, check_choice, allowed, tuple(renamed_from), _roles(role))
 
 
 def value(
-    default: Any, doc: str, *, check: Check, examples: Iterable[Any], renamed_from: Sequence[str] = ()
+    default: Any,
+    doc: str,
+    *,
+    check: Check,
+    examples: Iterable[Any],
+    role: Roles = None,
+    renamed_from: Sequence[str] = (),
 ) -> Any:
     """Any other kind of value, with its own ``check(owner, name, value)``."""
-    return Option(default, doc, check, tuple(examples), tuple(renamed_from))
+    return Option(default, doc, check, tuple(examples), tuple(renamed_from), _roles(role))

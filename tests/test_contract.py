@@ -57,7 +57,7 @@ def test_binary_fusions_reject_a_third_input_at_construction(name):
 
 
 def test_contract_reports_the_failing_check():
-    class Unused(fl.Fusion):
+    class Unused(fl.Fusion, free_form=True):
         """An MLB with one parameter the forward never uses: a silently untrained weight."""
 
         def __init__(self, input_dims=(3, 4), output_dim=2, *, device=None, dtype=None):

@@ -33,9 +33,18 @@ OLD_STATE_DICTS = Path(__file__).parent / "data" / "fusionlib-0.1-state-dicts.pt
 class ElementwiseMax(fl.Fusion):
     """Elementwise max of the projections: $z = \\max_i (W_i x_i + b_i)$, then the output layer."""
 
-    mm_dim: int = options.size(32, "width of the projections", examples=(1, 3, 8))
-    dropout_input: float = options.probability(0.0, "dropout on each projection")
-    activ_output: str | None = options.activation(None, "activation on the output")
+    mm_dim: int = options.size(
+        default=32,
+        doc="width of the projections",
+        role=("projection_width", "merged_width"),
+        examples=(1, 3, 8),
+    )
+    dropout_input: float = options.probability(
+        default=0.0, doc="dropout on each projection", role="input_dropout"
+    )
+    activ_output: str | None = options.activation(
+        default=None, doc="activation on the output", role="output_activation"
+    )
 
     small_config = {"input_dims": (6, 9), "output_dim": 5, "mm_dim": 8}  # noqa: RUF012
     benchmark_settings = {"beef": {"mm_dim": 24}, "vqa": "not at this scale"}  # noqa: RUF012

@@ -90,7 +90,7 @@ def test_bools_are_still_not_ints_nor_ints_bools():
 
 
 def test_config_of_a_users_fusion_that_keeps_numpy_values_is_json_safe():
-    class Scaled(fl.Fusion):
+    class Scaled(fl.Fusion, free_form=True):
         def __init__(self, input_dims, output_dim, *, width=4, scales=(0.5,)):
             super().__init__(input_dims, output_dim, width=width, scales=scales)  # stored as given
 

@@ -338,7 +338,7 @@ def test_onnx_with_the_mask_as_an_input_matches_onnxruntime(name, tmp_path):
 class ReadsAbsentValues(fl.Fusion):
     """A fusion whose fuse_absent forgets to replace the absent values: the contract must catch it."""
 
-    mm_dim: int = fl.options.size(8, "width")
+    mm_dim: int = fl.options.size(default=8, doc="width", role=("projection_width", "merged_width"))
 
     def merge(self, projected):
         return projected[0] * projected[1]

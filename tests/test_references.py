@@ -291,7 +291,7 @@ def test_mcb_sketch_inner_products_estimate_the_outer_product():
 
 @pytest.mark.parametrize("leading", LEADING)
 def test_concat_mlp_against_an_explicit_concatenation(leading):
-    fusion = fl.ConcatMLP((4, 6), 3, dimensions=(8, 5), activation="tanh", dtype=torch.float64)
+    fusion = fl.ConcatMLP((4, 6), 3, dimensions=(8, 5), activ_hidden="tanh", dtype=torch.float64)
     x, y = inputs_for((4, 6), leading)
     shape = torch.broadcast_shapes(x.shape[:-1], y.shape[:-1])
     hidden = torch.cat([x.expand(*shape, 4), y.expand(*shape, 6)], dim=-1)

@@ -89,7 +89,7 @@ def test_config_is_json_and_rebuilds_the_fusion(name):
     assert repr(rebuilt) == repr(fusion)
 
 
-class Gated(fl.Fusion):
+class Gated(fl.Fusion, free_form=True):
     r"""A user's fusion: a sigmoid-gated sum of projections, $y = W_o(\sigma(g) \odot a + (1 - \sigma(g)) \odot b)$."""
 
     max_inputs = 2

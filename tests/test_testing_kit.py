@@ -45,7 +45,7 @@ def test_a_zero_argument_factory_still_gets_the_dtype_and_meta_checks():
         fl.unregister("float32_only_for_test")
 
 
-class Unregistered(fl.Fusion):
+class Unregistered(fl.Fusion, free_form=True):
     def __init__(self, input_dims=(3, 4), output_dim=2, *, device=None, dtype=None):
         super().__init__(input_dims, output_dim)
         self.linear = torch.nn.Linear(sum(self.input_dims), output_dim, device=device, dtype=dtype)

@@ -56,9 +56,9 @@ WRONG = [
     (fl.ConcatMLP, {"dimensions": (500, 0)}, ValueError, r"ConcatMLP: dimensions\[1\] must be >= 1, got 0"),
     (
         fl.ConcatMLP,
-        {"activation": "swish"},
+        {"activ_hidden": "swish"},
         ValueError,
-        r"ConcatMLP: activation must be one of None, .celu., .*got .swish.",
+        r"ConcatMLP: activ_hidden must be one of None, .celu., .*got .swish.",
     ),
     (fl.Bilinear, {"bias": None}, TypeError, r"Bilinear: bias must be a bool"),
 ]

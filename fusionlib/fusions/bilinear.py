@@ -6,7 +6,6 @@ Axis legend: ``*`` broadcast leading dims, ``i``/``j`` the two inputs' features,
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from typing import Any
 
 import torch
@@ -47,10 +46,18 @@ class Bilinear(Fusion):
         torch.Size([8, 7])
     """
 
-    bias: Tensor | None = options.flag(True, "add a learnt bias (the tensor is then the attribute bias)")
-    activ_output: str | None = options.activation(None, "activation on the output")
-    dropout_input: float = options.probability(0.0, "dropout on both inputs")
-    dropout_output: float = options.probability(0.0, "dropout on the output")
+    bias: bool = options.flag(
+        default=True, doc="add a learnt bias (the tensor is then the attribute bias)", role=()
+    )
+    activ_output: str | None = options.activation(
+        default=None, doc="activation on the output", role="output_activation"
+    )
+    dropout_input: float = options.probability(
+        default=0.0, doc="dropout on both inputs", role="input_dropout"
+    )
+    dropout_output: float = options.probability(
+        default=0.0, doc="dropout on the output", role="output_dropout"
+    )
 
     max_inputs = 2
     small_config = {"input_dims": (6, 9), "output_dim": 5, "dropout_input": 0.1}
@@ -62,22 +69,24 @@ class Bilinear(Fusion):
     def build(self, *, device: torch.device | str | None, dtype: torch.dtype | None) -> None:
         self.weight = nn.Parameter(torch.empty(self.output_dim, *self.input_dims, device=device, dtype=dtype))
         # The option is a bool; the tensor takes its name, as in nn.Bilinear (None without a bias).
-        self.bias = (
-            nn.Parameter(torch.empty(self.output_dim, device=device, dtype=dtype))
-            if self._hyperparameters["bias"]
-            else None
-        )
+        bias = nn.Parameter(torch.empty(self.output_dim, device=device, dtype=dtype))
+        del self.bias  # the option's value, which the tensor replaces
+        self.register_parameter("bias", bias if self._hyperparameters["bias"] else None)
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
         bound = 1.0 / math.sqrt(self.input_dims[0])
         nn.init.uniform_(self.weight, -bound, bound)
-        if self.bias is not None:
-            nn.init.uniform_(self.bias, -bound, bound)
+        if (bias := self.bias_tensor()) is not None:
+            nn.init.uniform_(bias, -bound, bound)
 
     def merge(self, projected: list[Tensor]) -> Tensor:
         x, y = projected
-        return bilinear(x, y, self.weight, self.bias)
+        return bilinear(x, y, self.weight, self.bias_tensor())
+
+    def bias_tensor(self) -> Tensor | None:
+        """The bias (``self.bias``, which type checkers read as the option ``bias``, a bool), or None."""
+        return self._parameters["bias"]
 
     def migrate_state_dict(self, state_dict: dict[str, Any], prefix: str) -> None:
         # fusionlib 0.1 called the bias tensor bias_vector.
@@ -88,13 +97,13 @@ class Bilinear(Fusion):
         return PlainBilinear(self)
 
     @classmethod
-    def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:
-        (d0, d1), out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+    def closed_form_parameters(cls, dims: tuple[int, ...], out: int, hp: dict[str, Any]) -> int:
+        d0, d1 = dims
         return out * d0 * d1 + (out if hp["bias"] else 0)
 
     @classmethod
-    def flops(cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any) -> int:
-        (d0, d1), out, _ = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+    def closed_form_flops(cls, dims: tuple[int, ...], out: int, hp: dict[str, Any], batch: int) -> int:
+        d0, d1 = dims
         # The larger input is contracted with the tensor first, then the smaller with the result.
         return 2 * batch * (out * d0 * d1 + out * min(d0, d1))
 
@@ -104,7 +113,7 @@ class PlainBilinear(nn.Module):
 
     def __init__(self, fusion: Bilinear) -> None:
         super().__init__()
-        self.bilinear = copy_bilinear(fusion.weight, fusion.bias)
+        self.bilinear = copy_bilinear(fusion.weight, fusion.bias_tensor())
         self.activ_output = fusion.hyperparameters()["activ_output"]
 
     def forward(self, x: Tensor, y: Tensor) -> Tensor:

@@ -8,7 +8,6 @@ All chunks of one size run in one batched contraction: there is no Python loop o
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from typing import Any
 
 import torch
@@ -28,18 +27,37 @@ __all__ = ["Block", "BlockTucker"]
 class _ChunkedFusion(Fusion):
     """What Block and BlockTucker share: options, the chunk split, and where the normalisation runs."""
 
-    mm_dim: int = options.size(1600, "width of the projected space", examples=range(1, 25))
-    chunks: int = options.size(20, "number of diagonal blocks", examples=range(1, 7))
-    shared: bool = options.flag(False, "one projection (and merge) for every input; equal input_dims")
+    mm_dim: int = options.size(
+        default=1600,
+        doc="width of the projected space",
+        role=("projection_width", "merged_width"),
+        examples=range(1, 25),
+    )
+    chunks: int = options.size(default=20, doc="number of diagonal blocks", examples=range(1, 7))
+    shared: bool = options.flag(
+        default=False,
+        doc="one projection (and merge) for every input; equal input_dims",
+        role="shared_projection",
+    )
     normalize: bool = options.flag(
-        True, "signed square root, then L2 normalisation (on by default, as in the reference)"
+        default=True,
+        doc="signed square root, then L2 normalisation (on by default, as in the reference)",
+        role="normalization",
     )
     pos_norm: str = options.choice(
-        "before_cat", ("before_cat", "after_cat"), "normalise each chunk, or their concatenation"
+        default="before_cat",
+        choices=("before_cat", "after_cat"),
+        doc="normalise each chunk, or their concatenation",
     )
-    dropout_input: float = options.probability(0.0, "dropout after the input projections")
-    dropout_pre_lin: float = options.probability(0.0, "dropout before the output layer")
-    dropout_output: float = options.probability(0.0, "dropout on the output")
+    dropout_input: float = options.probability(
+        default=0.0, doc="dropout after the input projections", role="input_dropout"
+    )
+    dropout_pre_lin: float = options.probability(
+        default=0.0, doc="dropout before the output layer", role="pre_output_dropout"
+    )
+    dropout_output: float = options.probability(
+        default=0.0, doc="dropout on the output", role="output_dropout"
+    )
 
     projections: InputProjections
     linear_out: nn.Linear
@@ -106,7 +124,7 @@ class Block(_ChunkedFusion):
         208263
     """
 
-    rank: int = options.size(15, "CP rank of each block", examples=range(1, 5))
+    rank: int = options.size(default=15, doc="CP rank of each block", examples=range(1, 5))
 
     small_config = {
         "input_dims": (6, 9),
@@ -134,8 +152,7 @@ class Block(_ChunkedFusion):
         return self._concatenate(block_terms(projected, weights, biases, merges[0].groups, self.rank))
 
     @classmethod
-    def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:
-        dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+    def closed_form_parameters(cls, dims: tuple[int, ...], out: int, hp: dict[str, Any]) -> int:
         mm_dim, rank = hp["mm_dim"], hp["rank"]
         merge = sum(rank * s * s + rank * s for s in chunk_sizes(mm_dim, hp["chunks"]))
         merge_count = 1 if hp["shared"] else len(dims)
@@ -146,8 +163,7 @@ class Block(_ChunkedFusion):
         )
 
     @classmethod
-    def flops(cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any) -> int:
-        dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+    def closed_form_flops(cls, dims: tuple[int, ...], out: int, hp: dict[str, Any], batch: int) -> int:
         mm_dim, rank = hp["mm_dim"], hp["rank"]
         merge = sum(linear_flops(s, rank * s, batch) for s in chunk_sizes(mm_dim, hp["chunks"]))
         projections = sum(linear_flops(d, mm_dim, batch) for d in dims)
@@ -190,8 +206,7 @@ class BlockTucker(_ChunkedFusion):
         return self._concatenate(self.cores(x, y))
 
     @classmethod
-    def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:
-        dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+    def closed_form_parameters(cls, dims: tuple[int, ...], out: int, hp: dict[str, Any]) -> int:
         mm_dim = hp["mm_dim"]
         cores = sum(s**3 + s for s in chunk_sizes(mm_dim, hp["chunks"]))
         return (
@@ -199,8 +214,7 @@ class BlockTucker(_ChunkedFusion):
         )
 
     @classmethod
-    def flops(cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any) -> int:
-        dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+    def closed_form_flops(cls, dims: tuple[int, ...], out: int, hp: dict[str, Any], batch: int) -> int:
         mm_dim = hp["mm_dim"]
         # Per chunk: contract one input with the core (s -> s * s), then the other (s -> 1 per output).
         cores = sum(2 * batch * (s**3 + s**2) for s in chunk_sizes(mm_dim, hp["chunks"]))

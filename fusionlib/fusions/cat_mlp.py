@@ -23,7 +23,7 @@ __all__ = ["ConcatMLP"]
 
 
 @register("cat_mlp", aliases=("concat_mlp",))
-class ConcatMLP(Fusion):
+class ConcatMLP(Fusion, free_form=True):
     r"""Cat+MLP fusion: $y = \mathrm{MLP}([x_1; \dots; x_n])$, the non-bilinear baseline.
 
     Layers ``sum(input_dims) -> dimensions[0] -> ... -> dimensions[-1] -> output_dim``, with the
@@ -45,12 +45,22 @@ class ConcatMLP(Fusion):
     """
 
     dimensions: tuple[int, ...] = options.sizes(
-        (500, 500), "hidden widths; () for a single linear layer", examples=((), (12,), (12, 7))
+        default=(500, 500), doc="hidden widths; () for a single linear layer", examples=((), (12,), (12, 7))
     )
-    activation: str | None = options.activation("relu", "activation after each hidden layer")
-    dropout: float = options.probability(0.0, "dropout after each hidden activation")
+    activ_hidden: str | None = options.activation(
+        default="relu",
+        doc="activation after each hidden layer",
+        role="hidden_activation",
+        renamed_from=("activation",),
+    )
+    dropout_hidden: float = options.probability(
+        default=0.0,
+        doc="dropout after each hidden activation",
+        role="hidden_dropout",
+        renamed_from=("dropout",),
+    )
 
-    small_config = {"input_dims": (6, 9), "output_dim": 5, "dimensions": (12, 7), "dropout": 0.1}
+    small_config = {"input_dims": (6, 9), "output_dim": 5, "dimensions": (12, 7), "dropout_hidden": 0.1}
     benchmark_settings = {"beef": {"dimensions": (256, 256)}, "vqa": {"dimensions": (500, 500)}}
 
     def build(self, *, device: torch.device | str | None, dtype: torch.dtype | None) -> None:
@@ -58,8 +68,8 @@ class ConcatMLP(Fusion):
         self.linears = nn.ModuleList(
             nn.Linear(i, o, device=device, dtype=dtype) for i, o in itertools.pairwise(widths)
         )
-        self.hidden_activation = layers.activation(self.activation)
-        self.hidden_dropout = layers.dropout(self.dropout)
+        self.hidden_activation = layers.activation(self.activ_hidden)
+        self.hidden_dropout = layers.dropout(self.dropout_hidden)
 
     def _first_layer(self, first: nn.Linear, inputs: list[Tensor]) -> Tensor:
         leading = inputs[0].shape[:-1]
@@ -93,14 +103,12 @@ class ConcatMLP(Fusion):
         return PlainConcatMLP(self)
 
     @classmethod
-    def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:
-        dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+    def closed_form_parameters(cls, dims: tuple[int, ...], out: int, hp: dict[str, Any]) -> int:
         widths = (sum(dims), *hp["dimensions"], out)
         return mlp_parameters(widths)
 
     @classmethod
-    def flops(cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any) -> int:
-        dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+    def closed_form_flops(cls, dims: tuple[int, ...], out: int, hp: dict[str, Any], batch: int) -> int:
         widths = (sum(dims), *hp["dimensions"], out)
         return mlp_flops(widths, batch)
 
@@ -111,7 +119,7 @@ class PlainConcatMLP(nn.Module):
     def __init__(self, fusion: ConcatMLP) -> None:
         super().__init__()
         self.linears = copy_linears(fusion.linears)
-        self.activation = fusion.activation
+        self.activation = fusion.activ_hidden
 
     def forward(self, *inputs: Tensor) -> Tensor:
         z = torch.cat(inputs, 1)

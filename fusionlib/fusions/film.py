@@ -46,7 +46,7 @@ def _check_channel_dim(owner: str, name: str, value: Any) -> int:
 
 
 @register("film")
-class FiLM(Fusion):
+class FiLM(Fusion, free_form=True):
     r"""FiLM fusion: the context predicts a scale and a shift of each feature (or channel) of the features.
 
     $$(\Delta\gamma, \beta) = W c + b,\qquad y = (1 + \Delta\gamma) \odot x + \beta$$
@@ -76,10 +76,7 @@ class FiLM(Fusion):
         torch.Size([2, 64, 7, 7])
     """
 
-    channel_dim: int = options.value(
-        -1, "the features' axis modulated: -1 the last, 1 the channels of (B, C, H, W) maps",
-        check=_check_channel_dim, examples=(-1,),
-    )  # fmt: skip
+    channel_dim: int = options.value(default=-1, doc="the features' axis modulated: -1 the last, 1 the channels of (B, C, H, W) maps", check=_check_channel_dim, examples=(-1,))  # fmt: skip
 
     max_inputs = 2
     small_config = {"input_dims": (6, 9), "output_dim": 6}
@@ -167,13 +164,13 @@ class FiLM(Fusion):
         return PlainFiLM(self)
 
     @classmethod
-    def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:
-        (features, context), _, _ = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+    def closed_form_parameters(cls, dims: tuple[int, ...], out: int, hp: dict[str, Any]) -> int:
+        features, context = dims
         return linear_parameters(context, 2 * features)
 
     @classmethod
-    def flops(cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any) -> int:
-        (features, context), _, _ = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+    def closed_form_flops(cls, dims: tuple[int, ...], out: int, hp: dict[str, Any], batch: int) -> int:
+        features, context = dims
         return linear_flops(context, 2 * features, batch)
 
 

@@ -132,10 +132,20 @@ class GMU(Fusion):
         (torch.Size([8, 512]), torch.Size([8, 2, 512]))
     """
 
-    activ_input: str | None = options.activation("tanh", "activation on each projection (the authors' tanh)")
-    bias: bool = options.flag(False, "biases in the projections and the gate (the authors have none)")
-    dropout_input: float = options.probability(0.0, "dropout on each activated projection")
-    dropout_output: float = options.probability(0.0, "dropout on the output")
+    activ_input: str | None = options.activation(
+        default="tanh", doc="activation on each projection (the authors' tanh)", role="input_activation"
+    )
+    bias: bool = options.flag(
+        default=False,
+        doc="biases in the projections and the gate (the authors have none)",
+        role="projection_bias",
+    )
+    dropout_input: float = options.probability(
+        default=0.0, doc="dropout on each activated projection", role="input_dropout"
+    )
+    dropout_output: float = options.probability(
+        default=0.0, doc="dropout on the output", role="output_dropout"
+    )
 
     small_config = {"input_dims": (6, 9), "output_dim": 5, "dropout_input": 0.1}
     benchmark_settings = {"beef": {}, "vqa": {}}
@@ -176,16 +186,14 @@ class GMU(Fusion):
         return PlainGMU(self)
 
     @classmethod
-    def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:
-        dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+    def closed_form_parameters(cls, dims: tuple[int, ...], out: int, hp: dict[str, Any]) -> int:
         bias = hp["bias"]
         logits = out if len(dims) == 2 else len(dims) * out
         projections = sum(linear_parameters(d, out, bias=bias) for d in dims)
         return projections + linear_parameters(len(dims) * out, logits, bias=bias)
 
     @classmethod
-    def flops(cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any) -> int:
-        dims, out, _ = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+    def closed_form_flops(cls, dims: tuple[int, ...], out: int, hp: dict[str, Any], batch: int) -> int:
         logits = out if len(dims) == 2 else len(dims) * out
         return sum(linear_flops(d, out, batch) for d in dims) + linear_flops(len(dims) * out, logits, batch)
 

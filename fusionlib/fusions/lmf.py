@@ -73,7 +73,9 @@ class LMF(Fusion):
         torch.Size([8, 32])
     """
 
-    rank: int = options.size(4, "rank of the CP decomposition of the weight", examples=range(1, 5))
+    rank: int = options.size(
+        default=4, doc="rank of the CP decomposition of the weight", examples=range(1, 5)
+    )
 
     small_config = {"input_dims": (6, 9), "output_dim": 5, "rank": 3}
     benchmark_settings = {"beef": {"rank": 4}, "vqa": {"rank": 4}}
@@ -108,13 +110,11 @@ class LMF(Fusion):
         return PlainLMF(self)
 
     @classmethod
-    def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:
-        dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+    def closed_form_parameters(cls, dims: tuple[int, ...], out: int, hp: dict[str, Any]) -> int:
         return hp["rank"] * out * sum(d + 1 for d in dims) + hp["rank"] + out
 
     @classmethod
-    def flops(cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any) -> int:
-        dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+    def closed_form_flops(cls, dims: tuple[int, ...], out: int, hp: dict[str, Any], batch: int) -> int:
         rank = hp["rank"]
         # The 1 prepended to each input is a row of its GEMM.
         return sum(linear_flops(d + 1, rank * out, batch) for d in dims) + linear_flops(rank, out, batch)

@@ -50,10 +50,18 @@ class MCB(Fusion):
         torch.Size([3, 7])
     """
 
-    mm_dim: int = options.size(16000, "sketch length", examples=range(2, 65))
-    activ_output: str | None = options.activation(None, "activation on the output")
-    normalize: bool = options.flag(False, "signed square root, then L2 normalisation, of the pooled vector")
-    dropout_output: float = options.probability(0.0, "dropout on the output")
+    mm_dim: int = options.size(default=16000, doc="sketch length", role="merged_width", examples=range(2, 65))
+    activ_output: str | None = options.activation(
+        default=None, doc="activation on the output", role="output_activation"
+    )
+    normalize: bool = options.flag(
+        default=False,
+        doc="signed square root, then L2 normalisation, of the pooled vector",
+        role="normalization",
+    )
+    dropout_output: float = options.probability(
+        default=0.0, doc="dropout on the output", role="output_dropout"
+    )
 
     small_config = {"input_dims": (6, 9), "output_dim": 5, "mm_dim": 32, "normalize": True}
     benchmark_settings = {"beef": {"mm_dim": 1024}, "vqa": {"mm_dim": 16000}}
@@ -124,13 +132,11 @@ class MCB(Fusion):
         return PlainMCB(self)
 
     @classmethod
-    def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:
-        _, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+    def closed_form_parameters(cls, dims: tuple[int, ...], out: int, hp: dict[str, Any]) -> int:
         return linear_parameters(hp["mm_dim"], out)
 
     @classmethod
-    def flops(cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any) -> int:
-        dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+    def closed_form_flops(cls, dims: tuple[int, ...], out: int, hp: dict[str, Any], batch: int) -> int:
         mm_dim = hp["mm_dim"]
         # The usual estimate of a real FFT of length m, 2.5 m log2 m, for n forward and one inverse.
         ffts = round((len(dims) + 1) * 2.5 * mm_dim * math.log2(mm_dim)) * batch if mm_dim > 1 else 0

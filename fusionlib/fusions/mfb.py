@@ -26,16 +26,33 @@ __all__ = ["MFB", "MFH"]
 class _FactorizedFusion(Fusion):
     """What MFB and MFH share: options, the expanded projections of every stage, pooling and counts."""
 
-    mm_dim: int = options.size(1200, "number of pooled features (per stage)", examples=range(1, 13))
-    factor: int = options.size(2, "pooling factor: the rank of each pooled feature", examples=range(1, 5))
-    activ_input: str | None = options.activation("relu", "activation on each projection")
-    activ_output: str | None = options.activation(None, "activation on the output")
-    normalize: bool = options.flag(False, "signed square root, then L2 normalisation, after pooling")
-    dropout_input: float = options.probability(0.0, "dropout after the input activations")
-    dropout_pre_norm: float = options.probability(
-        0.0, "dropout on the expanded product, before pooling", renamed_from=("dropout_pre_lin",)
+    mm_dim: int = options.size(
+        default=1200, doc="number of pooled features (per stage)", role=(), examples=range(1, 13)
     )
-    dropout_output: float = options.probability(0.0, "dropout on the output")
+    factor: int = options.size(
+        default=2, doc="pooling factor: the rank of each pooled feature", examples=range(1, 5)
+    )
+    activ_input: str | None = options.activation(
+        default="relu", doc="activation on each projection", role="input_activation"
+    )
+    activ_output: str | None = options.activation(
+        default=None, doc="activation on the output", role="output_activation"
+    )
+    normalize: bool = options.flag(
+        default=False, doc="signed square root, then L2 normalisation, after pooling", role="normalization"
+    )
+    dropout_input: float = options.probability(
+        default=0.0, doc="dropout after the input activations", role="input_dropout"
+    )
+    dropout_pre_norm: float = options.probability(
+        default=0.0,
+        doc="dropout on the expanded product, before pooling",
+        role="pre_pool_dropout",
+        renamed_from=("dropout_pre_lin",),
+    )
+    dropout_output: float = options.probability(
+        default=0.0, doc="dropout on the output", role="output_dropout"
+    )
 
     benchmark_settings = {"beef": {"mm_dim": 256, "factor": 5}, "vqa": {"mm_dim": 1200, "factor": 2}}
 
@@ -88,8 +105,7 @@ class _FactorizedFusion(Fusion):
         return PlainFactorized(self)
 
     @classmethod
-    def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:
-        dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+    def closed_form_parameters(cls, dims: tuple[int, ...], out: int, hp: dict[str, Any]) -> int:
         stages = hp.get("order", 1)
         expanded = hp["mm_dim"] * hp["factor"]
         return stages * projection_parameters(dims, expanded, shared=False) + linear_parameters(
@@ -97,8 +113,7 @@ class _FactorizedFusion(Fusion):
         )
 
     @classmethod
-    def flops(cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any) -> int:
-        dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+    def closed_form_flops(cls, dims: tuple[int, ...], out: int, hp: dict[str, Any], batch: int) -> int:
         stages = hp.get("order", 1)
         expanded = hp["mm_dim"] * hp["factor"]
         projections = stages * sum(linear_flops(d, expanded, batch) for d in dims)
@@ -158,7 +173,7 @@ class MFH(_FactorizedFusion):
         torch.Size([3, 7])
     """
 
-    order: int = options.size(2, "number of cascaded stages", examples=range(1, 4))
+    order: int = options.size(default=2, doc="number of cascaded stages", examples=range(1, 4))
 
     # tanh: three ReLU'd factors of 16 features leave the second stage with at most one live feature per
     # row, whose normalised value is constant, so its weights' true gradient is exactly 0.

@@ -25,13 +25,32 @@ __all__ = ["MLB", "LinearSum"]
 class _ElementwiseFusion(Fusion):
     """The options, sizes and counts MLB and LinearSum share: they differ only in how they combine."""
 
-    mm_dim: int = options.size(1200, "width of the projected space", examples=range(1, 25))
-    activ_input: str | None = options.activation("relu", "activation on each projection")
-    activ_output: str | None = options.activation(None, "activation on the output")
-    normalize: bool = options.flag(False, "signed square root, then L2 normalisation, of the combination")
-    dropout_input: float = options.probability(0.0, "dropout after the input activations")
-    dropout_pre_lin: float = options.probability(0.0, "dropout before the output layer")
-    dropout_output: float = options.probability(0.0, "dropout on the output")
+    mm_dim: int = options.size(
+        default=1200,
+        doc="width of the projected space",
+        role=("projection_width", "merged_width"),
+        examples=range(1, 25),
+    )
+    activ_input: str | None = options.activation(
+        default="relu", doc="activation on each projection", role="input_activation"
+    )
+    activ_output: str | None = options.activation(
+        default=None, doc="activation on the output", role="output_activation"
+    )
+    normalize: bool = options.flag(
+        default=False,
+        doc="signed square root, then L2 normalisation, of the combination",
+        role="normalization",
+    )
+    dropout_input: float = options.probability(
+        default=0.0, doc="dropout after the input activations", role="input_dropout"
+    )
+    dropout_pre_lin: float = options.probability(
+        default=0.0, doc="dropout before the output layer", role="pre_output_dropout"
+    )
+    dropout_output: float = options.probability(
+        default=0.0, doc="dropout on the output", role="output_dropout"
+    )
 
     benchmark_settings = {"beef": {"mm_dim": 256}, "vqa": {"mm_dim": 1200}}
 
@@ -42,14 +61,12 @@ class _ElementwiseFusion(Fusion):
         return PlainElementwise(self, summed=isinstance(self, LinearSum))
 
     @classmethod
-    def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:
-        dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+    def closed_form_parameters(cls, dims: tuple[int, ...], out: int, hp: dict[str, Any]) -> int:
         mm_dim = hp["mm_dim"]
         return projection_parameters(dims, mm_dim, shared=False) + linear_parameters(mm_dim, out)
 
     @classmethod
-    def flops(cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any) -> int:
-        dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+    def closed_form_flops(cls, dims: tuple[int, ...], out: int, hp: dict[str, Any], batch: int) -> int:
         mm_dim = hp["mm_dim"]
         projections = sum(linear_flops(d, mm_dim, batch) for d in dims)
         return projections + linear_flops(mm_dim, out, batch)

@@ -6,7 +6,6 @@ Axis legend: ``*`` broadcast leading dims, ``r`` rank, ``m`` projected features 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from typing import Any
 
 import torch
@@ -26,14 +25,31 @@ __all__ = ["Mutan", "Tucker"]
 class _TuckerFusion(Fusion):
     """What Mutan and Tucker share: projections to ``mm_dim``, a core, the output layer, the options."""
 
-    mm_dim: int = options.size(1600, "width of the projected space", examples=range(1, 25))
-    shared: bool = options.flag(False, "one projection (and merge) for every input; equal input_dims")
-    normalize: bool = options.flag(
-        False, "signed square root, then L2 normalisation, before the output layer"
+    mm_dim: int = options.size(
+        default=1600,
+        doc="width of the projected space",
+        role=("projection_width", "merged_width"),
+        examples=range(1, 25),
     )
-    dropout_input: float = options.probability(0.0, "dropout after the input projections")
-    dropout_pre_lin: float = options.probability(0.0, "dropout before the output layer")
-    dropout_output: float = options.probability(0.0, "dropout on the output")
+    shared: bool = options.flag(
+        default=False,
+        doc="one projection (and merge) for every input; equal input_dims",
+        role="shared_projection",
+    )
+    normalize: bool = options.flag(
+        default=False,
+        doc="signed square root, then L2 normalisation, before the output layer",
+        role="normalization",
+    )
+    dropout_input: float = options.probability(
+        default=0.0, doc="dropout after the input projections", role="input_dropout"
+    )
+    dropout_pre_lin: float = options.probability(
+        default=0.0, doc="dropout before the output layer", role="pre_output_dropout"
+    )
+    dropout_output: float = options.probability(
+        default=0.0, doc="dropout on the output", role="output_dropout"
+    )
 
     projections: InputProjections
     linear_out: nn.Linear
@@ -67,7 +83,7 @@ class Mutan(_TuckerFusion):
         torch.Size([7])
     """
 
-    rank: int = options.size(15, "rank of the core's slices", examples=range(1, 5))
+    rank: int = options.size(default=15, doc="rank of the core's slices", examples=range(1, 5))
 
     small_config = {"input_dims": (6, 9), "output_dim": 5, "mm_dim": 12, "rank": 3, "normalize": True}
     benchmark_settings = {"beef": {"mm_dim": 256, "rank": 5}, "vqa": {"mm_dim": 1600, "rank": 15}}
@@ -85,8 +101,7 @@ class Mutan(_TuckerFusion):
         return rank_pool(hadamard(expanded), self.rank)
 
     @classmethod
-    def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:
-        dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+    def closed_form_parameters(cls, dims: tuple[int, ...], out: int, hp: dict[str, Any]) -> int:
         mm_dim, shared = hp["mm_dim"], hp["shared"]
         merge_count = 1 if shared else len(dims)
         return (
@@ -96,8 +111,7 @@ class Mutan(_TuckerFusion):
         )
 
     @classmethod
-    def flops(cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any) -> int:
-        dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+    def closed_form_flops(cls, dims: tuple[int, ...], out: int, hp: dict[str, Any], batch: int) -> int:
         mm_dim = hp["mm_dim"]
         per_input = linear_flops(mm_dim, hp["rank"] * mm_dim, batch)
         projections = sum(linear_flops(d, mm_dim, batch) for d in dims)
@@ -132,7 +146,10 @@ class Tucker(_TuckerFusion):
 
     max_inputs = 2
     mm_dim: int = options.size(
-        256, "width of the projected space (the core is mm_dim³)", examples=range(1, 13)
+        default=256,
+        doc="width of the projected space (the core is mm_dim³)",
+        role=("projection_width", "merged_width"),
+        examples=range(1, 13),
     )
 
     small_config = {"input_dims": (6, 9), "output_dim": 5, "mm_dim": 7, "dropout_input": 0.1}
@@ -159,8 +176,7 @@ class Tucker(_TuckerFusion):
         return bilinear(x, y, self.core, self.core_bias)
 
     @classmethod
-    def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:
-        dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+    def closed_form_parameters(cls, dims: tuple[int, ...], out: int, hp: dict[str, Any]) -> int:
         mm_dim = hp["mm_dim"]
         return (
             projection_parameters(dims, mm_dim, shared=hp["shared"])
@@ -170,8 +186,7 @@ class Tucker(_TuckerFusion):
         )
 
     @classmethod
-    def flops(cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any) -> int:
-        dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+    def closed_form_flops(cls, dims: tuple[int, ...], out: int, hp: dict[str, Any], batch: int) -> int:
         mm_dim = hp["mm_dim"]
         core = 2 * batch * (mm_dim**3 + mm_dim**2)
         projections = sum(linear_flops(d, mm_dim, batch) for d in dims)

@@ -84,12 +84,22 @@ class TFN(Fusion):
     """
 
     dimensions: tuple[int, ...] = options.sizes(
-        (128, 128), "hidden widths after the outer product; () for a single linear layer"
+        default=(128, 128), doc="hidden widths after the outer product; () for a single linear layer"
     )
-    activation: str | None = options.activation("relu", "activation after each hidden layer")
-    dropout: float = options.probability(0.0, "dropout after each hidden activation")
+    activ_hidden: str | None = options.activation(
+        default="relu",
+        doc="activation after each hidden layer",
+        role="hidden_activation",
+        renamed_from=("activation",),
+    )
+    dropout_hidden: float = options.probability(
+        default=0.0,
+        doc="dropout after each hidden activation",
+        role="hidden_dropout",
+        renamed_from=("dropout",),
+    )
 
-    small_config = {"input_dims": (3, 4), "output_dim": 5, "dimensions": (6,), "dropout": 0.1}
+    small_config = {"input_dims": (3, 4), "output_dim": 5, "dimensions": (6,), "dropout_hidden": 0.1}
     benchmark_settings = {
         "beef": {"dimensions": (128, 128)},
         "vqa": "the outer product of 2401 x 2049 features makes a first layer of 630 million weights",
@@ -100,8 +110,8 @@ class TFN(Fusion):
         self.linears = nn.ModuleList(
             nn.Linear(i, o, device=device, dtype=dtype) for i, o in itertools.pairwise(widths)
         )
-        self.hidden_activation = layers.activation(self.activation)
-        self.hidden_dropout = layers.dropout(self.dropout)
+        self.hidden_activation = layers.activation(self.activ_hidden)
+        self.hidden_dropout = layers.dropout(self.dropout_hidden)
 
     absent_inputs = "excluded exactly: an absent input is 0, so [1; x] keeps only the 1 and the outer product is the other inputs' own"
     placeholder_inputs = ()
@@ -118,14 +128,12 @@ class TFN(Fusion):
         return PlainTFN(self)
 
     @classmethod
-    def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:
-        dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+    def closed_form_parameters(cls, dims: tuple[int, ...], out: int, hp: dict[str, Any]) -> int:
         widths = (math.prod(d + 1 for d in dims), *hp["dimensions"], out)
         return mlp_parameters(widths)
 
     @classmethod
-    def flops(cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any) -> int:
-        dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+    def closed_form_flops(cls, dims: tuple[int, ...], out: int, hp: dict[str, Any], batch: int) -> int:
         widths = (math.prod(d + 1 for d in dims), *hp["dimensions"], out)
         return mlp_flops(widths, batch)
 
@@ -136,7 +144,7 @@ class PlainTFN(nn.Module):
     def __init__(self, fusion: TFN) -> None:
         super().__init__()
         self.linears = copy_linears(fusion.linears)
-        self.activation = fusion.activation
+        self.activation = fusion.activ_hidden
 
     def forward(self, *inputs: Tensor) -> Tensor:
         batch = inputs[0].shape[0]

@@ -148,8 +148,8 @@ def _fusion_kwargs(source: Dialect, ref: ReferenceType, opts: dict[str, Any]) ->
         # With no hidden layer the reference never calls its activation, so None builds and runs there.
         return {
             "dimensions": dimensions,
-            "activation": values.activation(ref, "activation", opts["activation"], optional=not dimensions),
-            "dropout": values.dropout(ref, "dropout", opts["dropout"]),
+            "activ_hidden": values.activation(ref, "activation", opts["activation"], optional=not dimensions),
+            "dropout_hidden": values.dropout(ref, "dropout", opts["dropout"]),
         }
     kwargs: dict[str, Any] = {}
     for name, value in opts.items():
@@ -241,6 +241,8 @@ def _reference_values(source: Dialect, ref: ReferenceType, hp: dict[str, Any]) -
         values["shared"] = False  # written with both projections: the reference's flag would not share
     if ref.kind == "cat_mlp":
         values["dimensions"] = list(hp["dimensions"])
+        values["activation"] = values.pop("activ_hidden")
+        values["dropout"] = values.pop("dropout_hidden")
     return values
 
 
@@ -262,7 +264,7 @@ def _check_expressible(spec: ReferenceSpec, hp: dict[str, Any]) -> None:
         raise InteropError(f"{title}'s MFH has two stages; this one has order={hp['order']}")
     if ref.kind == "mcb" and hp["normalize"]:
         raise InteropError(f"{title}'s MCB does not normalise; this one has normalize=True")
-    if ref.kind == "cat_mlp" and hp["activation"] is None and hp["dimensions"]:
+    if ref.kind == "cat_mlp" and hp["activ_hidden"] is None and hp["dimensions"]:
         raise InteropError(
-            f"{title}'s ConcatMLP needs an activation between layers; this one has activation=None"
+            f"{title}'s ConcatMLP needs an activation between layers; this one has activ_hidden=None"
         )

@@ -180,7 +180,7 @@ def test_mcb_sketches_are_validated() -> None:
         ("block", fl.MFH((7, 5), 3, mm_dim=6, order=3), "MFH has two stages; this one has order=3"),
         ("block", fl.MCB((7, 5), 3, mm_dim=16, normalize=True), "MCB does not normalise; this one has normalize=True"),
         ("configilm", fl.MCB((7, 5), 3, mm_dim=16), "ConfigILM has no MCB"),
-        ("block", fl.ConcatMLP((7, 5), 3, dimensions=(4,), activation=None), "ConcatMLP needs an activation"),
+        ("block", fl.ConcatMLP((7, 5), 3, dimensions=(4,), activ_hidden=None), "ConcatMLP needs an activation"),
         ("block", torch.nn.Linear(3, 3), "Linear is not one of fusionlib's fusions"),
     ],
 )  # fmt: skip

@@ -133,7 +133,7 @@ FUSIONS: list[tuple[str, dict[str, Any]]] = [
     ("mfb", {"mm_dim": 6, "factor": 3, "normalize": True}),
     ("mfh", {"mm_dim": 6, "factor": 2}),
     ("mcb", {"mm_dim": 16}),
-    ("cat_mlp", {"dimensions": (9, 4), "activation": "gelu"}),
+    ("cat_mlp", {"dimensions": (9, 4), "activ_hidden": "gelu"}),
 ]
 
 
@@ -180,7 +180,7 @@ def test_defaults_are_the_references() -> None:
         ({"type": "mcb"}, {"mm_dim": 16000, "activ_output": "relu", "normalize": False}),
         ({"type": "block"}, {"mm_dim": 1600, "chunks": 20, "rank": 15, "normalize": True}),
         ({"type": "tucker", "input_dims": [4, 4], "shared": True}, {"mm_dim": 1600, "shared": False}),
-        ({"type": "cat_mlp"}, {"name": "cat_mlp", "dimensions": [500, 500], "activation": "relu"}),
+        ({"type": "cat_mlp"}, {"name": "cat_mlp", "dimensions": [500, 500], "activ_hidden": "relu"}),
     ],
 )
 def test_fusion_config_fills_in_the_reference_defaults(

@@ -48,7 +48,7 @@ def test_the_migration_recipe_works_on_a_model_that_passes_a_list(options):
 
 
 def test_cat_mlp_without_hidden_layers_or_activation_round_trips():
-    fusion = fl.create("cat_mlp", [12, 20], 5, dimensions=[], activation=None, dtype=torch.float64).eval()
+    fusion = fl.create("cat_mlp", [12, 20], 5, dimensions=[], activ_hidden=None, dtype=torch.float64).eval()
     options, state = interop.to_reference(fusion)
     assert options["activation"] is None
     back = interop.from_reference(options, state, dtype=torch.float64).eval()

@@ -1,0 +1,57 @@
+"""The checks of a call's inputs against a fusion's ``input_dims``, with errors that name the input."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+from torch import Tensor
+
+__all__ = ["check_each"]
+
+
+def check_each(owner: str, input_dims: Sequence[int], inputs: Sequence[Any]) -> None:
+    """The count, each input's type and last dimension, then whether the leading dims broadcast; each
+    refusal names the input, the expected and the received value."""
+    if len(inputs) != len(input_dims):
+        raise ValueError(
+            f"{owner}: expected {len(input_dims)} inputs (input_dims={list(input_dims)}), got {len(inputs)}"
+        )
+    # This runs on every call the fast check does not take: one cheap pass; the messages and
+    # broadcast_shapes only when it fails.
+    first = None
+    same = True
+    for x, dim in zip(inputs, input_dims):
+        if not isinstance(x, Tensor) or not x.shape or x.shape[-1] != dim:
+            _raise_input_error(owner, input_dims, inputs)
+        if first is None:
+            first = x.shape[:-1]
+        elif same and x.shape[:-1] != first:
+            same = False
+    if same:
+        return
+    try:
+        torch.broadcast_shapes(*(x.shape[:-1] for x in inputs))
+    except RuntimeError:
+        raise ValueError(
+            f"{owner}: the leading dims of the inputs must broadcast, got shapes "
+            f"{[tuple(x.shape) for x in inputs]}"
+        ) from None
+
+
+def _raise_input_error(owner: str, input_dims: Sequence[int], inputs: Sequence[Any]) -> None:
+    """The error of the first input that is not a tensor of the right last dimension."""
+    for index, (x, dim) in enumerate(zip(inputs, input_dims)):
+        if x is None:
+            raise ValueError(
+                f"{owner}: input {index} is None; an absent input needs the fusion built with "
+                "missing_inputs=True (fl.create(..., missing_inputs=True))"
+            )
+        if not isinstance(x, Tensor):
+            raise TypeError(f"{owner}: input {index} must be a Tensor, got {type(x).__name__}")
+        if x.dim() == 0 or x.shape[-1] != dim:
+            raise ValueError(
+                f"{owner}: input {index} must have last dimension {dim} (input_dims[{index}]), "
+                f"got shape {tuple(x.shape)}"
+            )
