@@ -33,7 +33,7 @@ def train_block(steps: int = 600) -> None:
     """BLOCK learns which of 7 classes a bilinear rule of (trajectory, feature) picks."""
     generator = torch.Generator().manual_seed(0)
     teacher = torch.randn(OUTPUT_DIM, *INPUT_DIMS, generator=generator)
-    fusion = fl.Block(INPUT_DIMS, OUTPUT_DIM, **SETTINGS["block"])
+    fusion = fl.BLOCK(INPUT_DIMS, OUTPUT_DIM, **SETTINGS["block"])
     optimizer = torch.optim.Adam(fusion.parameters(), lr=1e-2)
     test_x, test_v = torch.randn(512, 26, generator=generator), torch.randn(512, 256, generator=generator)
     test_y = torch.einsum("oij,bi,bj->bo", teacher, test_x, test_v).argmax(-1)

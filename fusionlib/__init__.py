@@ -12,6 +12,7 @@ from ._registry import (
     create,
     get_fusion_class,
     list_fusions,
+    options_for,
     register,
     registered_classes,
     registered_name,
@@ -19,22 +20,48 @@ from ._registry import (
 )
 from .analytics import count_parameters
 from .attention import AttentionPool
-from .fusions import *  # noqa: F403 (the registered built-in fusions, by class name)
-from .fusions import __all__ as _fusions
+from .fusions import (
+    BLOCK,
+    GMU,
+    LMF,
+    MCB,
+    MFB,
+    MFH,
+    MLB,
+    MUTAN,
+    TFN,
+    Bilinear,
+    Block,
+    BlockTucker,
+    ConcatMLP,
+    FiLM,
+    LinearSum,
+    Mutan,
+    Tucker,
+)
 
 __version__ = "0.1.0"
 
-
-def __getattr__(name: str) -> type[Fusion]:
-    # The fusions above are found by discovery, which type checkers cannot follow: this tells them
-    # that fusionlib.<Name> is a fusion class. At run time every built-in is already an attribute.
-    raise AttributeError(f"module 'fusionlib' has no attribute {name!r}")
-
-
 __all__ = [
-    *_fusions,
+    "BLOCK",
+    "GMU",
+    "LMF",
+    "MCB",
+    "MFB",
+    "MFH",
+    "MLB",
+    "MUTAN",
+    "TFN",
     "AttentionPool",
+    "Bilinear",
+    "Block",
+    "BlockTucker",
+    "ConcatMLP",
+    "FiLM",
     "Fusion",
+    "LinearSum",
+    "Mutan",
+    "Tucker",
     "__version__",
     "count_parameters",
     "create",
@@ -43,6 +70,7 @@ __all__ = [
     "layers",
     "list_fusions",
     "options",
+    "options_for",
     "register",
     "registered_classes",
     "registered_name",

@@ -258,6 +258,9 @@ class Fusion(nn.Module, AbsentInputs, metaclass=FusionMeta):
             first, second = inputs
             if isinstance(first, Tensor) and isinstance(second, Tensor):
                 a, b = first.shape, second.shape
+                # Two 2-D inputs compare by index: slicing a torch.Size costs 0.3 us a slice.
+                if len(a) == 2 == len(b) and a[1] == dims[0] and b[1] == dims[1] and a[0] == b[0]:
+                    return
                 if a and b and a[-1] == dims[0] and b[-1] == dims[1] and a[:-1] == b[:-1]:
                     return
         check_each(type(self).__name__, dims, inputs)
@@ -377,6 +380,24 @@ class Fusion(nn.Module, AbsentInputs, metaclass=FusionMeta):
         hyperparameters.pop("modality_dropout", None)
         dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
         return cls.closed_form_flops(dims, out, hp, batch)
+
+    @classmethod
+    def uncounted_flops(
+        cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any
+    ) -> int:
+        """The part of `flops` that ``torch.utils.flop_counter`` does not count (it counts matrix products
+        and convolutions): 0 unless the fusion's `closed_form_uncounted_flops` says otherwise."""
+        hyperparameters.pop("missing_inputs", None)
+        hyperparameters.pop("modality_dropout", None)
+        dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+        return cls.closed_form_uncounted_flops(dims, out, hp, batch)
+
+    @classmethod
+    def closed_form_uncounted_flops(
+        cls, dims: tuple[int, ...], out: int, hp: dict[str, Any], batch: int
+    ) -> int:
+        """Hook of `uncounted_flops` (MCB: its FFTs); the contract checks the rest against flop_counter."""
+        return 0
 
     @classmethod
     def closed_form_parameters(cls, dims: tuple[int, ...], out: int, hp: dict[str, Any]) -> int:

@@ -76,7 +76,7 @@ def declare(cls: Any, free_form: bool | None, base_init: Callable[..., None]) ->
         inherited.update(getattr(base, "options", {}))
     _check_roles(cls, own)
     cls.options = {**inherited, **own}
-    cls.slots = _slots(cls, cls.options)
+    cls.slots = _slots(cls.options)
     _check_kind(cls, free_form)
     if cls.options and "__init__" not in vars(cls):
         cls.__init__ = _declared_init(cls, cls.options, base_init)
@@ -121,17 +121,9 @@ def _inferred_roles(owner: str, name: str) -> tuple[str, ...]:
     return ()
 
 
-def _slots(cls: Any, declared: Mapping[str, Option]) -> dict[str, str]:
-    """Each role the class's options fill -> the option's name; two options of one role are refused."""
-    slots: dict[str, str] = {}
-    for name, option in declared.items():
-        for role in option.roles or ():
-            if slots.get(role, name) != name:
-                raise TypeError(
-                    f"{cls.__qualname__}: both {slots[role]!r} and {name!r} have the role {role!r}"
-                )
-            slots[role] = name
-    return slots
+def _slots(declared: Mapping[str, Option]) -> dict[str, str]:
+    """Each role the class's options fill -> the option's name (one per role: a role has one name)."""
+    return {role: name for name, option in declared.items() for role in option.roles or ()}
 
 
 def _check_kind(cls: Any, free_form: bool | None) -> None:

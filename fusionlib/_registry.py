@@ -3,15 +3,17 @@
 from __future__ import annotations
 
 import difflib
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from typing import Any, TypeVar
 
 from ._base import Fusion
+from ._declaration import constructor_options, renamed_options
 
 __all__ = [
     "create",
     "get_fusion_class",
     "list_fusions",
+    "options_for",
     "register",
     "registered_classes",
     "registered_name",
@@ -126,6 +128,30 @@ def create(name: str | type[Fusion] | Fusion, *args: Any, **kwargs: Any) -> Fusi
             raise TypeError("create: a fusion instance passes through and takes no arguments")
         return name
     return get_fusion_class(name)(*args, **kwargs)
+
+
+def options_for(fusion: str | type[Fusion], options: Mapping[str, Any]) -> dict[str, Any]:
+    """The entries of ``options`` that ``fusion`` takes, for one configuration shared by several fusions.
+
+    ``fl.create(name, dims, out, **fl.options_for(name, config))`` builds any fusion from a config of
+    options for all of them: an entry that another registered fusion takes (or took, under a former
+    name) is left out for this one. An entry that no registered fusion takes is a typo, not an option
+    of another fusion: ``TypeError``, naming it and the closest option. ``name`` is create's own and is
+    left out too.
+    """
+    cls = get_fusion_class(fusion)
+    known: set[str] = set()
+    for registered in [*_CLASSES.values(), cls]:
+        known |= set(constructor_options(registered)[0]) | renamed_options(registered)
+    unknown = [key for key in options if key not in known and key != "name"]
+    if unknown:
+        hints = []
+        for key in unknown:
+            close = difflib.get_close_matches(key, sorted(known), n=1, cutoff=0.6)
+            hints.append(f"{key!r} (did you mean {close[0]!r}?)" if close else repr(key))
+        raise TypeError(f"options_for({cls.__name__}): no registered fusion takes {', '.join(hints)}")
+    takes = set(constructor_options(cls)[0]) | renamed_options(cls)
+    return {key: value for key, value in options.items() if key in takes}
 
 
 def _unknown_message(name: object) -> str:

@@ -202,7 +202,14 @@ def _check_source(plan: Plan, names: list[str]) -> list[str]:
     tensors = " and ".join(f"isinstance(inputs[{i}], Tensor)" for i in range(1, count)) or "True"
     lines += [f"    elif not ({tensors}):", "        fusion.check_each(inputs)", "    else:"]
     lines += [f"        s{i} = inputs[{i}].shape" for i in range(count)]
-    matches = [f"s{i} and s{i}[-1] == {dim}" for i, dim in enumerate(plan.input_dims)]
-    matches += [f"s{i}[:-1] == s0[:-1]" for i in range(1, count)]
-    lines += [f"        if not ({' and '.join(matches)}):", "            fusion.check_each(inputs)"]
+    # 2-D inputs compare by index (slicing a torch.Size costs 0.3 us a slice); others as sequences.
+    flat = [f"len(s{i}) == 2" for i in range(count)]
+    flat += [f"s{i}[1] == {dim}" for i, dim in enumerate(plan.input_dims)]
+    flat += [f"s{i}[0] == s0[0]" for i in range(1, count)]
+    general = [f"s{i} and s{i}[-1] == {dim}" for i, dim in enumerate(plan.input_dims)]
+    general += [f"s{i}[:-1] == s0[:-1]" for i in range(1, count)]
+    lines += [
+        f"        if not ({' and '.join(flat)}) and not ({' and '.join(general)}):",
+        "            fusion.check_each(inputs)",
+    ]
     return lines

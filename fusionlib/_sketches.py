@@ -35,9 +35,9 @@ def count_sketch(x: Tensor, hashes: Tensor, signs: Tensor, sketch_dim: int) -> T
     Shape: ``x (*, d)``, ``hashes (d,)`` integer in ``[0, sketch_dim)``, ``signs (d,)`` of +-1
     -> ``(*, sketch_dim)``.
     """
-    signed = x * signs.to(x.dtype)
+    signed = x * (signs if signs.dtype == x.dtype else signs.to(x.dtype))
     out = signed.new_zeros((*x.shape[:-1], sketch_dim))
-    return out.index_add(-1, hashes, signed)
+    return out.index_add_(-1, hashes, signed)
 
 
 def _scale_exponent(signal: Tensor, headroom: int) -> Tensor:

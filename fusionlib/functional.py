@@ -121,8 +121,13 @@ def rank_pool(z: Tensor, rank: int) -> Tensor:
     Shape: ``(*, r * d) -> (*, d)``.
     """
     # "... (r d) -> ... d" with a sum; a view and a native sum, as this runs on every forward (view, not
-    # unflatten: the same view through a composite op, 1.2 us more per call).
-    parts = z.view(*z.shape[:-1], rank, z.shape[-1] // rank)
+    # unflatten: the same view through a composite op, 1.2 us more per call; a 2-D input's view without
+    # slicing its torch.Size, 0.8 us less).
+    shape = z.shape
+    if len(shape) == 2:
+        parts = z.view(shape[0], rank, shape[1] // rank)
+    else:
+        parts = z.view(*shape[:-1], rank, shape[-1] // rank)
     if z.dtype not in _LOW_PRECISION:
         return parts.sum(-2)
     return parts.sum(-2, dtype=torch.float32).to(z.dtype)
@@ -134,7 +139,11 @@ def factor_pool(z: Tensor, factor: int) -> Tensor:
     Shape: ``(*, d * k) -> (*, d)``.
     """
     # "... (d k) -> ... d" with a sum (view, as rank_pool).
-    parts = z.view(*z.shape[:-1], z.shape[-1] // factor, factor)
+    shape = z.shape
+    if len(shape) == 2:
+        parts = z.view(shape[0], shape[1] // factor, factor)
+    else:
+        parts = z.view(*shape[:-1], shape[-1] // factor, factor)
     if z.dtype not in _LOW_PRECISION:
         return parts.sum(-1)
     return parts.sum(-1, dtype=torch.float32).to(z.dtype)

@@ -81,13 +81,13 @@ def test_closed_form_matches_the_reference_formula_and_the_module(name, dims, ou
 
 
 def test_the_numbers_of_the_beef_configuration():
-    assert fl.Block.num_parameters((26, 256), 7, mm_dim=256, chunks=5, rank=5) == 208_263
+    assert fl.BLOCK.num_parameters((26, 256), 7, mm_dim=256, chunks=5, rank=5) == 208_263
     assert fl.Bilinear.num_parameters((26, 256), 7) == 46_599
-    assert fl.Block.num_parameters((128, 512), 512, mm_dim=256, chunks=5, rank=5) == 429_696
+    assert fl.BLOCK.num_parameters((128, 512), 512, mm_dim=256, chunks=5, rank=5) == 429_696
 
 
 def test_paper_vqa2_block_has_23_4_million_parameters():
-    count = fl.Block.num_parameters((4800, 4096), 3000, mm_dim=1600, chunks=18, rank=15)
+    count = fl.BLOCK.num_parameters((4800, 4096), 3000, mm_dim=1600, chunks=18, rank=15)
     assert round(count / 1e6, 1) == 23.4
 
 
@@ -97,8 +97,8 @@ def test_tucker_default_is_small_and_the_reference_default_is_not():
 
 
 def test_count_parameters_counts_shared_weights_once_and_can_skip_frozen_ones():
-    fusion = fl.Block((8, 8), 3, mm_dim=12, chunks=2, rank=2, shared=True)
-    assert fl.count_parameters(fusion) == fl.Block.num_parameters(
+    fusion = fl.BLOCK((8, 8), 3, mm_dim=12, chunks=2, rank=2, shared=True)
+    assert fl.count_parameters(fusion) == fl.BLOCK.num_parameters(
         (8, 8), 3, mm_dim=12, chunks=2, rank=2, shared=True
     )
     fusion.linear_out.weight.requires_grad_(False)
@@ -107,9 +107,9 @@ def test_count_parameters_counts_shared_weights_once_and_can_skip_frozen_ones():
 
 def test_analytics_validate_like_the_constructor():
     with pytest.raises(ValueError, match="chunks must be at most mm_dim=4"):
-        fl.Block.num_parameters((3, 4), 2, mm_dim=4, chunks=5)
-    with pytest.raises(TypeError, match=r"Block: unknown option 'chunk' \(did you mean 'chunks'\?\)"):
-        fl.Block.flops((3, 4), 2, chunk=5)
+        fl.BLOCK.num_parameters((3, 4), 2, mm_dim=4, chunks=5)
+    with pytest.raises(TypeError, match=r"BLOCK: unknown option 'chunk' \(did you mean 'chunks'\?\)"):
+        fl.BLOCK.flops((3, 4), 2, chunk=5)
 
 
 def counted_flops(fusion, batch):

@@ -30,7 +30,7 @@ def test_inductor_compiles_block_to_the_eager_values():
     import torch._dynamo
 
     torch._dynamo.reset()
-    fusion = fl.Block((26, 256), 7, mm_dim=256, chunks=5, rank=5).eval()
+    fusion = fl.BLOCK((26, 256), 7, mm_dim=256, chunks=5, rank=5).eval()
     compiled = torch.compile(fusion, fullgraph=True)
     with torch.no_grad():
         for batch in (12, 3):

@@ -176,15 +176,6 @@ def test_a_bench_import_that_fails_is_named(capsys):
 
 
 # ------------------------------------------------------------------------------ the built-in fusions
-def test_the_package_exports_exactly_the_registered_built_in_fusions():
-    built_in = {
-        cls.__name__ for cls in fl.registered_classes() if cls.__module__.startswith("fusionlib.fusions.")
-    }
-    assert set(fl.fusions.__all__) == built_in
-    assert built_in <= set(fl.__all__)
-    assert all(getattr(fl, name) is getattr(fl.fusions, name) for name in built_in)
-
-
 def _docs_hook() -> Any:
     spec = importlib.util.spec_from_file_location("fusion_pages", ROOT / "docs" / "hooks" / "fusion_pages.py")
     module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]

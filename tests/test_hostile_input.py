@@ -66,12 +66,12 @@ def test_mcb_still_runs_under_autocast_and_in_float64():
 # ----------------------------------------------------------------------------------------- numpy scalars
 def test_numpy_integers_and_bools_are_accepted_and_stored_as_python_values():
     torch.manual_seed(0)
-    from_numpy = fl.Block(
+    from_numpy = fl.BLOCK(
         (np.int64(6), np.int32(6)), np.int64(3), mm_dim=np.int64(8), chunks=np.int64(2), rank=np.uint8(2),
         shared=np.bool_(True), dropout_input=np.float32(0.25),
     )  # fmt: skip
     torch.manual_seed(0)
-    plain = fl.Block((6, 6), 3, mm_dim=8, chunks=2, rank=2, shared=True, dropout_input=0.25)
+    plain = fl.BLOCK((6, 6), 3, mm_dim=8, chunks=2, rank=2, shared=True, dropout_input=0.25)
     assert from_numpy.input_dims == (6, 6)
     assert [type(d) for d in from_numpy.input_dims] == [int, int]
     assert (type(from_numpy.mm_dim), type(from_numpy.rank), from_numpy.shared) == (int, int, True)
@@ -83,10 +83,10 @@ def test_numpy_integers_and_bools_are_accepted_and_stored_as_python_values():
 
 
 def test_bools_are_still_not_ints_nor_ints_bools():
-    with pytest.raises(TypeError, match=r"Block: mm_dim must be an int, got np.True_"):
-        fl.Block((6, 5), 3, mm_dim=np.bool_(True))
-    with pytest.raises(TypeError, match=r"Block: shared must be a bool, got np.int64\(1\)"):
-        fl.Block((6, 6), 3, shared=np.int64(1))
+    with pytest.raises(TypeError, match=r"BLOCK: mm_dim must be an int, got np.True_"):
+        fl.BLOCK((6, 5), 3, mm_dim=np.bool_(True))
+    with pytest.raises(TypeError, match=r"BLOCK: shared must be a bool, got np.int64\(1\)"):
+        fl.BLOCK((6, 6), 3, shared=np.int64(1))
 
 
 def test_config_of_a_users_fusion_that_keeps_numpy_values_is_json_safe():
@@ -118,11 +118,11 @@ def test_a_fusion_too_large_for_memory_names_the_option_and_the_size():
 
 def test_the_refusal_uses_the_device_memory_and_the_dtype(monkeypatch):
     monkeypatch.setattr(_memory, "available_bytes", lambda device: 300 * 2**20)
-    fl.Mutan((6, 5), 3, mm_dim=1600, rank=15)  # 77 M parameters in float32 = 296 MiB: fits
-    with pytest.raises(ValueError, match=r"Mutan: .*in torch.float64, more than the 314,572,800 bytes"):
-        fl.Mutan((6, 5), 3, mm_dim=1600, rank=15, dtype=torch.float64)
+    fl.MUTAN((6, 5), 3, mm_dim=1600, rank=15)  # 77 M parameters in float32 = 296 MiB: fits
+    with pytest.raises(ValueError, match=r"MUTAN: .*in torch.float64, more than the 314,572,800 bytes"):
+        fl.MUTAN((6, 5), 3, mm_dim=1600, rank=15, dtype=torch.float64)
     with pytest.raises(ValueError, match=r"mostly from mm_dim=1600 \(halving it divides the size by 4.0\)"):
-        fl.Mutan((6, 5), 3, mm_dim=1600, rank=15, dtype=torch.float64)
+        fl.MUTAN((6, 5), 3, mm_dim=1600, rank=15, dtype=torch.float64)
 
 
 def test_meta_construction_is_allowed_at_any_size():
@@ -196,7 +196,7 @@ def test_a_misspelled_option_names_the_public_fusion_and_the_close_match():
     ):
         fl.MLB((6, 5), 3, mm_dims=8)
     with pytest.raises(
-        TypeError, match=r"^Block: unknown options 'rnak' \(did you mean 'rank'\?\), 'colour'"
+        TypeError, match=r"^BLOCK: unknown options 'rnak' \(did you mean 'rank'\?\), 'colour'"
     ):
         fl.create("block", (6, 5), 3, rnak=3, colour="red")
 

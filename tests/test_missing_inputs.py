@@ -240,7 +240,7 @@ def test_without_missing_inputs_absent_inputs_are_refused_and_counts_unchanged()
     block = fl.create("block", (26, 256), 7, mm_dim=256, chunks=5, rank=5)
     assert fl.count_parameters(block) == 208263
     assert (
-        fl.Block.num_parameters((26, 256), 7, mm_dim=256, chunks=5, rank=5, missing_inputs=True)
+        fl.BLOCK.num_parameters((26, 256), 7, mm_dim=256, chunks=5, rank=5, missing_inputs=True)
         == 208263 + 282
     )
     x, y = torch.randn(2, 26), torch.randn(2, 256)

@@ -91,14 +91,14 @@ def block_reference(fusion, inputs):
 )
 def test_block_against_its_block_diagonal_tensor(options, leading):
     options = {"input_dims": (4, 6), "mm_dim": 11, "chunks": 3, "rank": 2, **options}
-    fusion = fl.Block(output_dim=3, dtype=torch.float64, **options)
+    fusion = fl.BLOCK(output_dim=3, dtype=torch.float64, **options)
     inputs = inputs_for(options["input_dims"], leading + [leading[-1]] * (len(options["input_dims"]) - 2))
     torch.testing.assert_close(fusion(*inputs), block_reference(fusion, inputs))
 
 
 def test_block_with_one_chunk_is_mutan():
-    block = fl.Block((4, 6), 3, mm_dim=9, chunks=1, rank=4, normalize=False, dtype=torch.float64)
-    mutan = fl.Mutan((4, 6), 3, mm_dim=9, rank=4, dtype=torch.float64)
+    block = fl.BLOCK((4, 6), 3, mm_dim=9, chunks=1, rank=4, normalize=False, dtype=torch.float64)
+    mutan = fl.MUTAN((4, 6), 3, mm_dim=9, rank=4, dtype=torch.float64)
     with torch.no_grad():
         for i in range(2):
             mutan.projections.linears[i].load_state_dict(block.projections.linears[i].state_dict())
@@ -120,7 +120,7 @@ def test_block_with_one_chunk_is_mutan():
 )
 def test_mutan_against_its_tucker_tensor(options, leading):
     options = {"input_dims": (4, 6), "mm_dim": 8, "rank": 3, **options}
-    fusion = fl.Mutan(output_dim=3, dtype=torch.float64, **options)
+    fusion = fl.MUTAN(output_dim=3, dtype=torch.float64, **options)
     n = len(options["input_dims"])
     inputs = inputs_for(options["input_dims"], leading + [leading[-1]] * (n - 2))
     merges = [fusion.merges[min(i, len(fusion.merges) - 1)] for i in range(n)]

@@ -47,7 +47,7 @@ def test_list_fusions_is_sorted_and_holds_every_module_of_the_fusions_package():
 
 @pytest.mark.parametrize(
     ("name", "cls"),
-    [("block", fl.Block), ("Block-Tucker", fl.BlockTucker), ("concat_mlp", fl.ConcatMLP), (" MLB ", fl.MLB)],
+    [("block", fl.BLOCK), ("Block-Tucker", fl.BlockTucker), ("concat_mlp", fl.ConcatMLP), (" MLB ", fl.MLB)],
 )
 def test_names_and_aliases_are_normalised(name, cls):
     assert fl.get_fusion_class(name) is cls
@@ -62,7 +62,7 @@ def test_unknown_names_list_the_choices_and_close_matches():
 
 def test_create_builds_the_same_fusion_as_the_class():
     torch.manual_seed(0)
-    direct = fl.Block(input_dims=(26, 256), output_dim=7, mm_dim=256, chunks=5, rank=5)
+    direct = fl.BLOCK(input_dims=(26, 256), output_dim=7, mm_dim=256, chunks=5, rank=5)
     torch.manual_seed(0)
     same = fl.create("block", input_dims=(26, 256), output_dim=7, mm_dim=256, chunks=5, rank=5)
     assert repr(same) == repr(direct)

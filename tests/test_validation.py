@@ -12,31 +12,31 @@ import fusionlib as fl
 
 WRONG = [
     (
-        fl.Block,
+        fl.BLOCK,
         {"chunks": 30, "mm_dim": 20},
         ValueError,
-        r"Block: chunks must be at most mm_dim=20 .*got chunks=30",
+        r"BLOCK: chunks must be at most mm_dim=20 .*got chunks=30",
     ),
-    (fl.Block, {"rank": 0}, ValueError, r"Block: rank must be >= 1, got 0"),
-    (fl.Block, {"mm_dim": 2.5}, TypeError, r"Block: mm_dim must be an int, got 2.5 \(type float\)"),
-    (fl.Block, {"mm_dim": True}, TypeError, r"Block: mm_dim must be an int, got True \(type bool\)"),
+    (fl.BLOCK, {"rank": 0}, ValueError, r"BLOCK: rank must be >= 1, got 0"),
+    (fl.BLOCK, {"mm_dim": 2.5}, TypeError, r"BLOCK: mm_dim must be an int, got 2.5 \(type float\)"),
+    (fl.BLOCK, {"mm_dim": True}, TypeError, r"BLOCK: mm_dim must be an int, got True \(type bool\)"),
     (
-        fl.Block,
+        fl.BLOCK,
         {"pos_norm": "middle"},
         ValueError,
         r"pos_norm must be one of 'before_cat', 'after_cat', got 'middle'",
     ),
-    (fl.Block, {"shared": True}, ValueError, r"shared=True .* input_dims must be equal, got \[3, 4\]"),
-    (fl.Block, {"shared": 1}, TypeError, r"Block: shared must be a bool, got 1"),
-    (fl.Block, {"dropout_input": 1.0}, ValueError, r"Block: dropout_input must be in \[0, 1\), got 1.0"),
+    (fl.BLOCK, {"shared": True}, ValueError, r"shared=True .* input_dims must be equal, got \[3, 4\]"),
+    (fl.BLOCK, {"shared": 1}, TypeError, r"BLOCK: shared must be a bool, got 1"),
+    (fl.BLOCK, {"dropout_input": 1.0}, ValueError, r"BLOCK: dropout_input must be in \[0, 1\), got 1.0"),
     (
-        fl.Block,
+        fl.BLOCK,
         {"dropout_output": "0.1"},
         TypeError,
         r"dropout_output must be a float in \[0, 1\), got '0.1'",
     ),
     (fl.BlockTucker, {"chunks": 0}, ValueError, r"BlockTucker: chunks must be >= 1, got 0"),
-    (fl.Mutan, {"normalize": "yes"}, TypeError, r"Mutan: normalize must be a bool"),
+    (fl.MUTAN, {"normalize": "yes"}, TypeError, r"MUTAN: normalize must be a bool"),
     (fl.Tucker, {"shared": True}, ValueError, r"Tucker: shared=True"),
     (
         fl.MLB,
@@ -87,14 +87,14 @@ def test_bad_sizes_raise_at_construction(input_dims, output_dim, error, message)
 
 def test_hyperparameters_are_keyword_only():
     with pytest.raises(TypeError):
-        fl.Block((3, 4), 2, 16)
+        fl.BLOCK((3, 4), 2, 16)
 
 
 @pytest.mark.parametrize(
     ("inputs", "message"),
     [
-        ([torch.randn(2, 3)], r"Block: expected 2 inputs \(input_dims=\[3, 4\]\), got 1"),
-        ([torch.randn(2, 3)] * 3, r"Block: expected 2 inputs \(input_dims=\[3, 4\]\), got 3"),
+        ([torch.randn(2, 3)], r"BLOCK: expected 2 inputs \(input_dims=\[3, 4\]\), got 1"),
+        ([torch.randn(2, 3)] * 3, r"BLOCK: expected 2 inputs \(input_dims=\[3, 4\]\), got 3"),
         (
             [torch.randn(8, 20, 3), torch.randn(8, 20, 5)],
             r"input 1 must have last dimension 4 \(input_dims\[1\]\), got shape \(8, 20, 5\)",
@@ -111,7 +111,7 @@ def test_hyperparameters_are_keyword_only():
     ],
 )
 def test_bad_inputs_raise_value_errors_naming_the_input(inputs, message):
-    fusion = fl.Block((3, 4), 2, mm_dim=8, chunks=2, rank=2)
+    fusion = fl.BLOCK((3, 4), 2, mm_dim=8, chunks=2, rank=2)
     with pytest.raises(ValueError, match=message):
         fusion(*inputs)
 

@@ -1,18 +1,42 @@
-"""The fusions: every module of this package is imported, which registers its fusions.
+"""The built-in fusions, one module each; importing a module registers its fusions.
 
-A new fusion is one module here (and its documentation page): nothing else lists the fusions. The
-registered classes are the names this package exports, and ``fusionlib`` re-exports them.
+The classes are exported by name, statically, so that type checkers and editors see each one and its
+constructor (``tests/test_declaration.py`` checks that these are exactly the registered built-ins).
+``Block`` and ``Mutan`` are the former names of `BLOCK` and `MUTAN`: class names follow the methods'
+papers (capitals where the paper writes them: BLOCK, MUTAN, MLB, FiLM), descriptive ones are CapWords.
 """
 
-import importlib
-import pkgutil
+from .bilinear import Bilinear
+from .block import BLOCK, Block, BlockTucker
+from .cat_mlp import ConcatMLP
+from .film import FiLM
+from .gmu import GMU
+from .lmf import LMF
+from .mcb import MCB
+from .mfb import MFB, MFH
+from .mlb import MLB, LinearSum
+from .mutan import MUTAN, Mutan, Tucker
+from .tfn import TFN
 
-from .._registry import registered_classes
+ALIASES = {"Block": "BLOCK", "Mutan": "MUTAN"}
+"""Former class names, still exported: alias -> the class's name."""
 
-for _module in pkgutil.iter_modules(__path__):
-    if not _module.name.startswith("_"):
-        importlib.import_module(f"{__name__}.{_module.name}")
-
-_BUILT_IN = {cls.__name__: cls for cls in registered_classes() if cls.__module__.startswith(f"{__name__}.")}
-globals().update(_BUILT_IN)
-__all__ = sorted(_BUILT_IN)
+__all__ = [
+    "BLOCK",
+    "GMU",
+    "LMF",
+    "MCB",
+    "MFB",
+    "MFH",
+    "MLB",
+    "MUTAN",
+    "TFN",
+    "Bilinear",
+    "Block",
+    "BlockTucker",
+    "ConcatMLP",
+    "FiLM",
+    "LinearSum",
+    "Mutan",
+    "Tucker",
+]

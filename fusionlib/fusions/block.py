@@ -21,7 +21,7 @@ from ..functional import block_terms, chunk_sizes, merge_last, power_normalize
 from ..layers import ChunkedBilinear, ChunkedLinear, InputProjections
 from ..plain import chunk_parameters, copy_bilinear, copy_linear, copy_linears, reference_power_normalize
 
-__all__ = ["Block", "BlockTucker"]
+__all__ = ["BLOCK", "Block", "BlockTucker"]
 
 
 class _ChunkedFusion(Fusion):
@@ -93,7 +93,7 @@ class _ChunkedFusion(Fusion):
 
 
 @register("block")
-class Block(_ChunkedFusion):
+class BLOCK(_ChunkedFusion):
     r"""BLOCK fusion: a bilinear map whose core is block-superdiagonal with rank-``R`` blocks.
 
     $$\tilde x_i = W_i x_i + b_i,\qquad
@@ -117,7 +117,7 @@ class Block(_ChunkedFusion):
 
     Examples:
         >>> import torch, fusionlib as fl
-        >>> fusion = fl.Block(input_dims=(26, 256), output_dim=7, mm_dim=256, chunks=5, rank=5)
+        >>> fusion = fl.BLOCK(input_dims=(26, 256), output_dim=7, mm_dim=256, chunks=5, rank=5)
         >>> fusion(torch.randn(12, 26), torch.randn(12, 256)).shape
         torch.Size([12, 7])
         >>> fl.count_parameters(fusion)
@@ -168,6 +168,10 @@ class Block(_ChunkedFusion):
         merge = sum(linear_flops(s, rank * s, batch) for s in chunk_sizes(mm_dim, hp["chunks"]))
         projections = sum(linear_flops(d, mm_dim, batch) for d in dims)
         return projections + len(dims) * merge + linear_flops(mm_dim, out, batch)
+
+
+Block = BLOCK
+"""The former name of `BLOCK` (as block.bootstrap.pytorch names it), kept as an alias."""
 
 
 @register("block_tucker")
@@ -232,7 +236,7 @@ class PlainChunked(nn.Module):
         self.normalize, self.pos_norm, self.shared = fusion.normalize, fusion.pos_norm, fusion.shared
         self.projections = copy_linears(fusion.projections.linears)
         self.linear_out = copy_linear(fusion.linear_out.weight, fusion.linear_out.bias)
-        if isinstance(fusion, Block):
+        if isinstance(fusion, BLOCK):
             self.rank = fusion.rank
             merges: list[Any] = list(fusion.merges)
             self.merges: Any = nn.ModuleList(

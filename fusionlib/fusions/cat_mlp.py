@@ -72,12 +72,17 @@ class ConcatMLP(Fusion, free_form=True):
         self.hidden_dropout = layers.dropout(self.dropout_hidden)
 
     def _first_layer(self, first: nn.Linear, inputs: list[Tensor]) -> Tensor:
-        leading = inputs[0].shape[:-1]
-        # A loop, not all() over a generator, which costs 0.26 us more on every call (0.90 against 0.64 us).
+        leading = inputs[0].shape
+        # A loop, not all() over a generator (0.26 us more a call); 2-D shapes compare by index, as
+        # slicing a torch.Size costs 0.3 us a slice.
         for x in inputs[1:]:
-            if x.shape[:-1] != leading:
+            shape = x.shape
+            if len(shape) == 2 == len(leading):
+                if shape[0] != leading[0]:
+                    return self._sliced_first_layer(first, inputs)
+            elif shape[:-1] != leading[:-1]:
                 return self._sliced_first_layer(first, inputs)
-        return first(torch.cat(inputs, dim=-1))
+        return first(torch.cat(inputs, -1))
 
     def _sliced_first_layer(self, first: nn.Linear, inputs: Sequence[Tensor]) -> Tensor:
         # Leading dims differ: W [x_1; x_2] = W_1 x_1 + W_2 x_2, which broadcasts without expanding.

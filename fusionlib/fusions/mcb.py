@@ -16,7 +16,7 @@ from .. import options
 from .._base import Fusion
 from .._registry import register
 from ..analytics import linear_flops, linear_parameters
-from ..functional import circular_convolution, count_sketch
+from ..functional import circular_convolution, count_sketch, power_normalize
 from ..plain import apply_activation, copy_linear, reference_power_normalize
 
 __all__ = ["MCB"]
@@ -100,7 +100,7 @@ class MCB(Fusion):
         would refuse a mismatch, so a float64 input would silently run in float32 and an integer one
         truncate. Under autocast the output layer casts, as ``nn.Linear`` does."""
         super().check_inputs(inputs)
-        expected = self.linear_out.weight.dtype
+        expected = self._modules["linear_out"]._parameters["weight"].dtype  # type: ignore[union-attr]
         for index, x in enumerate(inputs):
             if x.dtype == expected:
                 continue
@@ -116,16 +116,19 @@ class MCB(Fusion):
                 )
 
     def merge(self, projected: list[Tensor]) -> Tensor:
+        # The buffers from _buffers: the `sketches` property's attribute reads cost 8 us at batch 1.
+        buffers = self._buffers
         sketched = [
-            count_sketch(x, hashes, signs, self.mm_dim)
-            for x, (hashes, signs) in zip(projected, self.sketches)
+            count_sketch(x, buffers[f"sketch_hashes_{i}"], buffers[f"sketch_signs_{i}"], self.mm_dim)  # type: ignore[arg-type]
+            for i, x in enumerate(projected)
         ]
         return circular_convolution(sketched)
 
     def normalization(self, fused: Tensor) -> Tensor:
         # Under autocast the FFT ran in float32; the output layer takes the parameters' dtype.
-        fused = super().normalization(fused)
-        dtype = self.linear_out.weight.dtype
+        if self.normalize:
+            fused = power_normalize(fused)
+        dtype = self._modules["linear_out"]._parameters["weight"].dtype  # type: ignore[union-attr]
         return fused if fused.dtype == dtype else fused.to(dtype)
 
     def plain_formulation(self) -> nn.Module:
@@ -137,10 +140,15 @@ class MCB(Fusion):
 
     @classmethod
     def closed_form_flops(cls, dims: tuple[int, ...], out: int, hp: dict[str, Any], batch: int) -> int:
+        return cls.closed_form_uncounted_flops(dims, out, hp, batch) + linear_flops(hp["mm_dim"], out, batch)
+
+    @classmethod
+    def closed_form_uncounted_flops(
+        cls, dims: tuple[int, ...], out: int, hp: dict[str, Any], batch: int
+    ) -> int:
         mm_dim = hp["mm_dim"]
         # The usual estimate of a real FFT of length m, 2.5 m log2 m, for n forward and one inverse.
-        ffts = round((len(dims) + 1) * 2.5 * mm_dim * math.log2(mm_dim)) * batch if mm_dim > 1 else 0
-        return ffts + linear_flops(mm_dim, out, batch)
+        return round((len(dims) + 1) * 2.5 * mm_dim * math.log2(mm_dim)) * batch if mm_dim > 1 else 0
 
 
 class PlainMCB(nn.Module):

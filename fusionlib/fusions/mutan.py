@@ -19,11 +19,11 @@ from ..functional import bilinear, hadamard, rank_pool
 from ..layers import InputProjections
 from ..plain import copy_bilinear, copy_linear, copy_linears, reference_power_normalize
 
-__all__ = ["Mutan", "Tucker"]
+__all__ = ["MUTAN", "Mutan", "Tucker"]
 
 
 class _TuckerFusion(Fusion):
-    """What Mutan and Tucker share: projections to ``mm_dim``, a core, the output layer, the options."""
+    """What MUTAN and Tucker share: projections to ``mm_dim``, a core, the output layer, the options."""
 
     mm_dim: int = options.size(
         default=1600,
@@ -59,14 +59,14 @@ class _TuckerFusion(Fusion):
 
 
 @register("mutan")
-class Mutan(_TuckerFusion):
+class MUTAN(_TuckerFusion):
     r"""MUTAN fusion: a Tucker core constrained to rank ``R`` slices.
 
     $$\tilde x_i = W_i x_i + b_i,\qquad
     z = \sum_{r=1}^{R} \prod_{i=1}^{n} \big(A^{(i)}_r \tilde x_i + a^{(i)}_r\big),\qquad
     y = W_o\,\mathrm{norm}(z) + b_o$$
 
-    Equal to `Block` with one chunk and no normalisation. With more than two inputs every rank
+    Equal to `BLOCK` with one chunk and no normalisation. With more than two inputs every rank
     term is the product of ``n`` projections. From "MUTAN: Multimodal Tucker Fusion for Visual Question
     Answering" (ICCV 2017).
 
@@ -78,7 +78,7 @@ class Mutan(_TuckerFusion):
 
     Examples:
         >>> import torch, fusionlib as fl
-        >>> fusion = fl.Mutan((26, 256), 7, mm_dim=64, rank=5)
+        >>> fusion = fl.MUTAN((26, 256), 7, mm_dim=64, rank=5)
         >>> fusion(torch.randn(26), torch.randn(256)).shape
         torch.Size([7])
     """
@@ -116,6 +116,10 @@ class Mutan(_TuckerFusion):
         per_input = linear_flops(mm_dim, hp["rank"] * mm_dim, batch)
         projections = sum(linear_flops(d, mm_dim, batch) for d in dims)
         return projections + len(dims) * per_input + linear_flops(mm_dim, out, batch)
+
+
+Mutan = MUTAN
+"""The former name of `MUTAN` (as block.bootstrap.pytorch names it), kept as an alias."""
 
 
 @register("tucker")
@@ -194,14 +198,14 @@ class Tucker(_TuckerFusion):
 
 
 class PlainTucker(nn.Module):
-    """Mutan (one merge ``nn.Linear`` per input, rank as a view) and Tucker (an ``nn.Bilinear`` core)."""
+    """MUTAN (one merge ``nn.Linear`` per input, rank as a view) and Tucker (an ``nn.Bilinear`` core)."""
 
     def __init__(self, fusion: _TuckerFusion) -> None:
         super().__init__()
         self.normalize, self.shared = fusion.normalize, fusion.shared
         self.projections = copy_linears(fusion.projections.linears)
         self.linear_out = copy_linear(fusion.linear_out.weight, fusion.linear_out.bias)
-        if isinstance(fusion, Mutan):
+        if isinstance(fusion, MUTAN):
             self.rank = fusion.rank
             self.merges = copy_linears(fusion.merges)
         else:

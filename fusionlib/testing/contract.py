@@ -396,6 +396,34 @@ def check_parameter_count(factory: Factory) -> None:
     assert counted == expected, f"num_parameters() says {expected}, the module has {counted}"
 
 
+def check_flops(factory: Factory) -> None:
+    """The class's closed-form ``flops`` against ``torch.utils.flop_counter`` on an eval forward, at
+    batch 1 and 5: the matrix products and convolutions flop_counter counts (2 per multiply-accumulate,
+    fusionlib's convention) must agree exactly, integers being counted, and what flop_counter does not
+    count (MCB's FFTs) is the fusion's `closed_form_uncounted_flops`. A count that is right at one batch
+    and wrong at another (not linear in the rows) fails too."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    fusion = _eval(factory())
+    if not isinstance(fusion, Fusion) or fusion.missing_inputs:
+        return  # with absent inputs the FLOPs are the same fusion's (a placeholder is a select)
+    cls = type(fusion)
+    hyperparameters = fusion.hyperparameters()
+    for batch in (1, 5):
+        try:
+            closed = cls.flops(fusion.input_dims, fusion.output_dim, batch, **hyperparameters)
+        except NotImplementedError:
+            return
+        uncounted = cls.uncounted_flops(fusion.input_dims, fusion.output_dim, batch, **hyperparameters)
+        with FlopCounterMode(display=False) as counter, torch.no_grad():
+            fusion(*make_inputs(fusion, (batch,)))
+        counted = counter.get_total_flops()
+        assert closed - uncounted == counted, (
+            f"flops() at batch {batch} says {closed} ({uncounted} of them uncounted by flop_counter), "
+            f"torch.utils.flop_counter counts {counted} in a forward"
+        )
+
+
 def check_absent_inputs(factory: Factory) -> None:
     """Built with ``missing_inputs=True``: a sample's output does not depend on its absent inputs (NaN
     there gives the same, finite output, and zero gradient there), and ``None`` is an input absent from
@@ -465,6 +493,7 @@ CHECKS: dict[str, Callable[[Factory], None]] = {
     "determinism": check_determinism,
     "autocast": check_autocast,
     "parameter_count": check_parameter_count,
+    "flops": check_flops,
     "absent_inputs": check_absent_inputs,
     "compile": check_compile,
 }

@@ -173,9 +173,9 @@ def test_mcb_sketches_are_validated() -> None:
     ("source", "fusion", "message"),
     [
         ("block", fl.Bilinear((7, 5), 3), "fusionlib's Bilinear has no counterpart in block.bootstrap.pytorch"),
-        ("block", fl.Block((7, 5, 4), 3, mm_dim=12, chunks=3, rank=2), "fusions are binary; this Block fuses 3 inputs"),
-        ("mmf", fl.Block((7, 5), 3, mm_dim=12, chunks=3, rank=2, normalize=False), "MMF's Block always normalises"),
-        ("block", fl.Block((7, 5), 3, mm_dim=4, chunks=3, rank=2), "splits into [2, 1, 1] in fusionlib but [2, 2, 0]"),
+        ("block", fl.BLOCK((7, 5, 4), 3, mm_dim=12, chunks=3, rank=2), "fusions are binary; this Block fuses 3 inputs"),
+        ("mmf", fl.BLOCK((7, 5), 3, mm_dim=12, chunks=3, rank=2, normalize=False), "MMF's Block always normalises"),
+        ("block", fl.BLOCK((7, 5), 3, mm_dim=4, chunks=3, rank=2), "splits into [2, 1, 1] in fusionlib but [2, 2, 0]"),
         ("block", fl.BlockTucker((7, 5), 3, mm_dim=9, chunks=4), "splits into [3, 2, 2, 2] in fusionlib but [3, 3, 3, 0]"),
         ("block", fl.MFH((7, 5), 3, mm_dim=6, order=3), "MFH has two stages; this one has order=3"),
         ("block", fl.MCB((7, 5), 3, mm_dim=16, normalize=True), "MCB does not normalise; this one has normalize=True"),

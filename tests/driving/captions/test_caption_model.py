@@ -110,4 +110,4 @@ def test_beef_with_any_registered_fusion_trains():
         loss = caption_loss(model(inputs), inputs.tokens)
         loss.backward()
         assert all(p.grad is not None for p in model.fusion.parameters())  # type: ignore[union-attr]
-    assert isinstance(CaptionNet(CaptionConfig(), 6, 9, 12).fusion, fl.Block)
+    assert isinstance(CaptionNet(CaptionConfig(), 6, 9, 12).fusion, fl.BLOCK)

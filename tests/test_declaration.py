@@ -1,0 +1,177 @@
+"""The declaration of a fusion: roles read by the skeleton, one name per role, the kind of fusion,
+the one-config swap, the static exports and the former names."""
+
+from __future__ import annotations
+
+import warnings
+
+import pytest
+import torch
+
+import fusionlib as fl
+from fusionlib import fusions, options
+from fusionlib.options import ROLES
+
+
+def _mlb_like(**declared):
+    """A skeleton fusion (the elementwise product of projections) with the given options."""
+    namespace = {
+        "mm_dim": options.size(default=6, doc="width", role=("projection_width", "merged_width")),
+        "merge": lambda self, projected: projected[0] * projected[1],
+        **declared,
+    }
+    return type("Product", (fl.Fusion,), namespace)
+
+
+def test_a_misspelt_slot_is_refused_when_the_class_is_created():
+    with pytest.raises(TypeError, match=r"'dropout_ouput' is named like a dropout or activation slot but declares no role \(did you mean 'dropout_output'\?\)"):  # fmt: skip
+        _mlb_like(dropout_ouput=options.probability(default=0.5, doc="dropout on the output"))
+
+
+@pytest.mark.parametrize("name", ["dropout", "activation", "activ_inputs", "dropout_hiden"])
+def test_every_name_that_reads_as_a_slot_needs_a_role(name):
+    with pytest.raises(TypeError, match=rf"{name!r} is named like a dropout or activation slot"):
+        _mlb_like(**{name: options.probability(default=0.0, doc="a slot?")})
+
+
+def test_a_role_has_one_name_everywhere():
+    with pytest.raises(TypeError, match=r"'drop_out' has the role 'output_dropout', which every fusion names 'dropout_output'"):  # fmt: skip
+        _mlb_like(drop_out=options.probability(default=0.5, doc="dropout", role="output_dropout"))
+
+
+def test_an_unknown_role_is_refused():
+    with pytest.raises(ValueError, match=r"option roles must be among projection_width, .*; got 'normalisation'"):
+        options.flag(default=False, doc="n", role="normalisation")
+
+
+def test_the_skeleton_applies_a_dropout_by_its_role():
+    product = _mlb_like(dropout_output=options.probability(default=0.5, doc="d", role="output_dropout"))
+    fusion = product((3, 4), 2, dropout_output=0.5)
+    x, y = torch.randn(400, 3), torch.randn(400, 4)
+    fusion.eval()
+    exact = fusion.linear_out(fusion.projections.linears[0](x) * fusion.projections.linears[1](y))
+    torch.testing.assert_close(fusion(x, y), exact, rtol=0, atol=0)
+    fusion.train()
+    torch.manual_seed(0)
+    dropped = fusion(x, y)
+    zeros = (dropped == 0).float().mean().item()
+    assert 0.4 < zeros < 0.6, f"dropout_output=0.5 zeroed {zeros:.0%} of the outputs"
+    kept = dropped != 0
+    torch.testing.assert_close(dropped[kept], 2 * exact[kept])
+
+
+def test_an_option_named_after_a_role_but_declared_without_one_still_fills_it_with_a_warning():
+    with pytest.warns(DeprecationWarning, match=r"'dropout_output' declares no role; it fills 'output_dropout'") as caught:  # fmt: skip
+        product = _mlb_like(dropout_output=options.probability(default=0.0, doc="d"))
+    assert caught[0].filename == __file__
+    assert product.slots["output_dropout"] == "dropout_output"
+    assert product((3, 4), 2, dropout_output=0.3).output_dropout.p == 0.3
+
+
+def test_a_free_form_fusion_cannot_declare_a_role_the_skeleton_applies():
+    with pytest.raises(TypeError, match=r"free-form fusion runs none of the skeleton's stages, so the roles 'input_dropout'"):  # fmt: skip
+        type(
+            "Loose",
+            (fl.Fusion,),
+            {"dropout_input": options.probability(default=0.1, doc="d", role="input_dropout")},
+            free_form=True,
+        )
+
+
+def test_fusion_forward_without_free_form_is_taken_as_free_form_with_a_warning():
+    with pytest.warns(DeprecationWarning, match=r"writes fusion_forward without declaring .*free_form=True"):
+        legacy = type("Legacy", (fl.Fusion,), {"fusion_forward": lambda self, x, y: x.sum(-1, keepdim=True) + y.sum(-1, keepdim=True)})  # fmt: skip
+    assert legacy.free_form
+    x, y = torch.randn(2, 3), torch.randn(2, 4)
+    torch.testing.assert_close(legacy((3, 4), 1)(x, y), x.sum(-1, keepdim=True) + y.sum(-1, keepdim=True))
+    with pytest.raises(TypeError, match=r"writes fusion_forward, which replaces the skeleton's stages"):
+        type("Strict", (fl.Fusion,), {"fusion_forward": lambda self, x, y: x}, free_form=False)
+
+
+@pytest.mark.parametrize("cls", fl.registered_classes(), ids=lambda c: c.__name__)
+def test_every_built_in_option_named_like_a_slot_has_the_roles_name(cls):
+    role_names = {role.option for role in ROLES.values()}
+    for name, option in cls.options.items():
+        assert option.roles is not None, f"{cls.__name__}.{name} has no declared role"
+        for role in option.roles:
+            assert ROLES[role].option == name
+        if name in role_names and not option.roles:
+            assert name in ("mm_dim", "bias"), f"{cls.__name__}.{name} is a role's name but has no role"
+
+
+def test_a_stage_set_after_construction_runs():
+    fusion = fl.MLB((3, 4), 2, mm_dim=5).eval()
+    x, y = torch.randn(6, 3), torch.randn(6, 4)
+    before = fusion(x, y)
+    fusion.output_activation = fl.layers.Activation("tanh")
+    torch.testing.assert_close(fusion(x, y), torch.tanh(before))
+    del fusion.output_activation
+    torch.testing.assert_close(fusion(x, y), before)
+
+
+# ------------------------------------------------------------------------------ one config, every fusion
+SHARED = {"mm_dim": 24, "dropout_input": 0.1, "dropout_output": 0.2}
+
+
+@pytest.mark.parametrize("name", fl.list_fusions())
+def test_one_config_builds_every_fusion_through_options_for(name):
+    cls = fl.get_fusion_class(name)
+    dims = (6, 6)
+    out = cls.required_output_dim(dims) or 5
+    kept = fl.options_for(name, SHARED)
+    assert set(kept) == {key for key in SHARED if key in cls.options}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fusion = fl.create(name, dims, out, **kept)
+    for key, value in kept.items():
+        assert fusion.hyperparameters()[key] == value
+
+
+def test_options_for_refuses_what_no_fusion_takes():
+    with pytest.raises(TypeError, match=r"options_for\(MLB\): no registered fusion takes 'mm_dimm' \(did you mean 'mm_dim'\?\)"):  # fmt: skip
+        fl.options_for("mlb", {"mm_dimm": 8})
+    # create's own "name" and the sizes pass through; another fusion's option is left out.
+    assert fl.options_for("mlb", {"name": "x", "input_dims": (2, 3), "chunks": 3}) == {"input_dims": (2, 3)}
+
+
+@pytest.mark.parametrize(("old", "new", "value"), [("activation", "activ_hidden", "tanh"), ("dropout", "dropout_hidden", 0.25)])  # fmt: skip
+@pytest.mark.parametrize("name", ["cat_mlp", "tfn"])
+def test_a_former_option_name_builds_the_same_fusion_and_warns_at_the_users_line(name, old, new, value):
+    torch.manual_seed(0)
+    with pytest.warns(DeprecationWarning, match=rf"the option {old!r} is now called {new!r}") as caught:
+        former = fl.create(name, (3, 4), 5, dimensions=(6,), **{old: value})
+    assert [w.filename for w in caught] == [__file__]
+    torch.manual_seed(0)
+    current = fl.create(name, (3, 4), 5, dimensions=(6,), **{new: value})
+    assert former.config() == current.config()
+    x, y = torch.randn(2, 3), torch.randn(2, 4)
+    torch.testing.assert_close(former.eval()(x, y), current.eval()(x, y), rtol=0, atol=0)
+
+
+# -------------------------------------------------------------------------------------- static exports
+def test_the_static_exports_are_exactly_the_registered_built_ins():
+    built_in = {cls.__name__: cls for cls in fl.registered_classes() if cls.__module__.startswith("fusionlib.fusions.")}  # fmt: skip
+    exported = set(fusions.__all__) - set(fusions.ALIASES)
+    assert exported == set(built_in), "a fusion module's class is missing from fusionlib/fusions/__init__.py"
+    for name in fusions.__all__:
+        assert getattr(fl, name) is built_in[fusions.ALIASES.get(name, name)]
+        assert name in fl.__all__
+
+
+def test_the_former_class_names_are_the_same_classes():
+    assert fl.Block is fl.BLOCK and fl.Mutan is fl.MUTAN
+    assert fl.get_fusion_class("Block") is fl.BLOCK and fl.get_fusion_class("MUTAN") is fl.MUTAN
+
+
+def test_the_contract_checks_flops_against_flop_counter():
+    from fusionlib.testing.contract import CHECKS
+
+    class Undercounted(fl.MLB):
+        @classmethod
+        def closed_form_flops(cls, dims, out, hp, batch):
+            return 1
+
+    counted = 2 * (3 * 8 + 4 * 8 + 8 * 2)  # the two projections and the output layer, 2 per MAC
+    with pytest.raises(AssertionError, match=rf"flops\(\) at batch 1 says 1 .*flop_counter counts {counted} "):
+        CHECKS["flops"](lambda **factory: Undercounted((3, 4), 2, mm_dim=8, **factory))
+    CHECKS["flops"](lambda **factory: fl.MLB((3, 4), 2, mm_dim=8, **factory))
