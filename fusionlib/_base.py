@@ -33,7 +33,7 @@ from ._missing import AbsentInputs
 from ._validation import check_bool, check_dtype, check_input_dims, check_positive_int, check_probability
 from .functional import power_normalize
 from .layers import InputProjections
-from .options import Option
+from .options import Option, built
 
 __all__ = ["Fusion"]
 
@@ -95,8 +95,8 @@ class Fusion(nn.Module, AbsentInputs, metaclass=FusionMeta):
         device: InitVar[torch.device | str | None] = argument(default=None)
         dtype: InitVar[torch.dtype | None] = argument(default=None)
         # The skeleton's stages; a fusion without one has None there.
-        projections: InputProjections | None = argument(init=False)
-        linear_out: nn.Linear | None = argument(init=False)
+        projections: InputProjections | None = built()
+        linear_out: nn.Linear | None = built()
 
     def __init_subclass__(cls, *, free_form: bool | None = None, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)

@@ -18,7 +18,7 @@ from typing import Any, dataclass_transform
 from . import options as declared_options
 from ._roles import ROLES, looks_like_a_slot
 from ._warnings import warn_at_user_code
-from .options import Option
+from .options import Built, Option
 
 __all__ = [
     "ABSENT_KWARGS",
@@ -52,6 +52,7 @@ def argument(*, default: Any = None, kw_only: bool = True, init: bool = True) ->
         declared_options.activation,
         declared_options.choice,
         declared_options.value,
+        declared_options.built,
     ),
 )
 class FusionMeta(type):
@@ -66,7 +67,9 @@ def declare(cls: Any, free_form: bool | None, base_init: Callable[..., None]) ->
         cls.free_form = free_form
     own: dict[str, Option] = {}
     for name, value in list(vars(cls).items()):
-        if isinstance(value, Option):
+        if isinstance(value, Built):
+            delattr(cls, name)  # set on each instance; a class attribute would shadow the submodule
+        elif isinstance(value, Option):
             own[name] = value
             # The value lives on each instance; a class attribute would shadow a submodule or parameter
             # of the same name (Bilinear's ``bias``).

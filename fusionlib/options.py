@@ -26,13 +26,26 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 from . import _validation as check
 from ._roles import ROLES, Role, RoleName
 from .layers import ACTIVATIONS
 
-__all__ = ["ROLES", "Option", "Role", "activation", "choice", "flag", "probability", "size", "sizes", "value"]
+__all__ = [
+    "ROLES",
+    "Built",
+    "Option",
+    "Role",
+    "activation",
+    "built",
+    "choice",
+    "flag",
+    "probability",
+    "size",
+    "sizes",
+    "value",
+]
 
 Roles = RoleName | Sequence[RoleName] | None
 """One role, several (``mm_dim`` is often both widths), ``()`` for none, or ``None``: not declared."""
@@ -157,3 +170,18 @@ def value(
 ) -> Any:
     """Any other kind of value, with its own ``check(owner, name, value)``."""
     return Option(default, doc, check, tuple(examples), tuple(renamed_from), _roles(role))
+
+
+class Built:
+    """The marker `built` returns: removed from the class when it is created (the attribute is set by
+    ``build`` or the skeleton on each instance)."""
+
+
+def built(*, init: Literal[False] = False) -> Any:
+    """A submodule or tensor the fusion builds, annotated in the class body for its type::
+
+        projections: InputProjections = options.built()
+
+    Type checkers read the annotation as the attribute's type and not as a constructor argument (a bare
+    annotation would be one, required, under `typing.dataclass_transform`)."""
+    return Built()

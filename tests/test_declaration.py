@@ -40,7 +40,9 @@ def test_a_role_has_one_name_everywhere():
 
 
 def test_an_unknown_role_is_refused():
-    with pytest.raises(ValueError, match=r"option roles must be among projection_width, .*; got 'normalisation'"):
+    with pytest.raises(
+        ValueError, match=r"option roles must be among projection_width, .*; got 'normalisation'"
+    ):
         options.flag(default=False, doc="n", role="normalisation")
 
 
@@ -172,6 +174,8 @@ def test_the_contract_checks_flops_against_flop_counter():
             return 1
 
     counted = 2 * (3 * 8 + 4 * 8 + 8 * 2)  # the two projections and the output layer, 2 per MAC
-    with pytest.raises(AssertionError, match=rf"flops\(\) at batch 1 says 1 .*flop_counter counts {counted} "):
+    with pytest.raises(
+        AssertionError, match=rf"flops\(\) at batch 1 says 1 .*flop_counter counts {counted} "
+    ):
         CHECKS["flops"](lambda **factory: Undercounted((3, 4), 2, mm_dim=8, **factory))
     CHECKS["flops"](lambda **factory: fl.MLB((3, 4), 2, mm_dim=8, **factory))

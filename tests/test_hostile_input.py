@@ -8,6 +8,7 @@ import typing
 import numpy as np
 import pytest
 import torch
+from torch.overrides import TorchFunctionMode
 
 import fusionlib as fl
 from fusionlib import _memory
@@ -132,36 +133,71 @@ def test_meta_construction_is_allowed_at_any_size():
 
 
 # ------------------------------------------------------------------------------ normalisation at any scale
-# Per fusion, sizes and an input scale at which the fused vector is still finite in float32 but the sum of
-# its squared signed square roots is not: each fusion's product has its own degree in the inputs.
-NORMALIZING = {
-    "block": ({"mm_dim": 600, "chunks": 4, "rank": 3}, 1e19),
-    "block_tucker": ({"mm_dim": 400, "chunks": 8, "pos_norm": "after_cat"}, 3e18),
-    "linear_sum": ({"mm_dim": 600, "normalize": True, "activ_input": None}, 1e37),
-    "mcb": ({"mm_dim": 600, "normalize": True}, 5e17),
-    "mfb": ({"mm_dim": 300, "factor": 2, "normalize": True, "activ_input": None}, 3e18),
-    "mfh": ({"mm_dim": 300, "factor": 2, "normalize": True, "activ_input": None}, 3e9),
-    "mlb": ({"mm_dim": 600, "normalize": True, "activ_input": None}, 3e18),
-    "mutan": ({"mm_dim": 300, "rank": 3, "normalize": True}, 3e18),
-    "tucker": ({"mm_dim": 48, "normalize": True}, 3e18),
-}
+# Every fusion with an option of role "normalization", at its small config with the normalisation on (and
+# no input activation, which would zero half the inputs), at the smallest input scale where a norm of the
+# signed square roots overflows float32 while the fused vector is still finite: each fusion's product has
+# its own degree in the inputs, so the scale is searched for (in steps of 2**(1/8)), not written down.
+NORMALIZING = sorted(n for n in fl.list_fusions() if "normalization" in fl.get_fusion_class(n).slots)
 
 
-def test_every_normalising_fusion_is_in_the_scale_table():
-    normalising = [
-        n for n in fl.list_fusions() if "normalize" in fl.get_fusion_class(n).hyperparameter_names()
+class _NormOverflow(TorchFunctionMode):
+    """Records whether a ``torch.linalg.vector_norm`` (l2_normalize's plain norm) overflowed, and whether
+    one was given a non-finite input (then the scale is past the fused vector's own range)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.overflowed = self.non_finite_input = False
+
+    def __torch_function__(self, func, types, args=(), kwargs=None):
+        out = func(*args, **(kwargs or {}))
+        if func is torch.linalg.vector_norm:
+            self.non_finite_input |= not bool(torch.isfinite(args[0]).all())
+            self.overflowed |= not bool(torch.isfinite(out).all())
+        return out
+
+
+def overflowing_scale(fusion, inputs) -> float | None:
+    """The smallest power of 2**(1/8) at which the normalisation's plain norm overflows (None: none does
+    before the fused vector itself does)."""
+    for step in range(8 * 128):
+        scale = 2.0 ** (step / 8)
+        recorder = _NormOverflow()
+        with torch.no_grad(), recorder:
+            out = fusion(*(x * scale for x in inputs))
+        if recorder.non_finite_input or not torch.isfinite(out).all():
+            return None
+        if recorder.overflowed:
+            return scale
+    return None
+
+
+def test_every_fusion_that_normalises_is_checked():
+    assert NORMALIZING == [
+        "block",
+        "block_tucker",
+        "linear_sum",
+        "mcb",
+        "mfb",
+        "mfh",
+        "mlb",
+        "mutan",
+        "tucker",
     ]
-    assert sorted(NORMALIZING) == normalising
 
 
-@pytest.mark.parametrize("name", sorted(NORMALIZING))
+@pytest.mark.parametrize("name", NORMALIZING)
 def test_normalised_fusions_are_scale_robust(name):
-    config, scale = NORMALIZING[name]
+    cls = fl.get_fusion_class(name)
+    config = {**cls.small_config, cls.slots["normalization"]: True}
+    if "input_activation" in cls.slots:
+        config[cls.slots["input_activation"]] = None
     torch.manual_seed(0)
-    fusion = fl.create(name, (64, 80), 5, **config).eval()
+    fusion = fl.create(name, **config).eval()
     inputs = [
         torch.randn(4, d, generator=torch.Generator().manual_seed(i)) for i, d in enumerate(fusion.input_dims)
     ]
+    scale = overflowing_scale(fusion, inputs)
+    assert scale is not None, f"{name}: no input scale overflows the norm while the fused vector is finite"
     with torch.no_grad():
         huge = fusion(*(x * scale for x in inputs))
         smaller = fusion(*(x * (scale / 30) for x in inputs))

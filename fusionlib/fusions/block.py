@@ -59,8 +59,8 @@ class _ChunkedFusion(Fusion):
         default=0.0, doc="dropout on the output", role="output_dropout"
     )
 
-    projections: InputProjections
-    linear_out: nn.Linear
+    projections: InputProjections = options.built()
+    linear_out: nn.Linear = options.built()
 
     @property
     def chunk_sizes(self) -> tuple[int, ...]:

@@ -150,7 +150,7 @@ class GMU(Fusion):
     small_config = {"input_dims": (6, 9), "output_dim": 5, "dropout_input": 0.1}
     benchmark_settings = {"beef": {}, "vqa": {}}
 
-    projections: InputProjections
+    projections: InputProjections = options.built()
 
     def projection_width(self) -> int:
         return self.output_dim

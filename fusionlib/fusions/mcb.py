@@ -66,7 +66,7 @@ class MCB(Fusion):
     small_config = {"input_dims": (6, 9), "output_dim": 5, "mm_dim": 32, "normalize": True}
     benchmark_settings = {"beef": {"mm_dim": 1024}, "vqa": {"mm_dim": 16000}}
 
-    linear_out: nn.Linear
+    linear_out: nn.Linear = options.built()
 
     def projection_width(self) -> None:
         return None  # the count sketches take the inputs as they are

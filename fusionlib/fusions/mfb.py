@@ -56,8 +56,8 @@ class _FactorizedFusion(Fusion):
 
     benchmark_settings = {"beef": {"mm_dim": 256, "factor": 5}, "vqa": {"mm_dim": 1200, "factor": 2}}
 
-    stages: nn.ModuleList
-    linear_out: nn.Linear
+    stages: nn.ModuleList = options.built()
+    linear_out: nn.Linear = options.built()
 
     def stage_count(self) -> int:
         """The number of cascaded stages: 1 for MFB."""

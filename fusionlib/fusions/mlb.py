@@ -54,8 +54,8 @@ class _ElementwiseFusion(Fusion):
 
     benchmark_settings = {"beef": {"mm_dim": 256}, "vqa": {"mm_dim": 1200}}
 
-    projections: InputProjections
-    linear_out: nn.Linear
+    projections: InputProjections = options.built()
+    linear_out: nn.Linear = options.built()
 
     def plain_formulation(self) -> nn.Module:
         return PlainElementwise(self, summed=isinstance(self, LinearSum))

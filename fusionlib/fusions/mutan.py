@@ -51,8 +51,8 @@ class _TuckerFusion(Fusion):
         default=0.0, doc="dropout on the output", role="output_dropout"
     )
 
-    projections: InputProjections
-    linear_out: nn.Linear
+    projections: InputProjections = options.built()
+    linear_out: nn.Linear = options.built()
 
     def plain_formulation(self) -> nn.Module:
         return PlainTucker(self)
