@@ -161,8 +161,10 @@ def test_the_static_exports_are_exactly_the_registered_built_ins():
 
 
 def test_the_former_class_names_are_the_same_classes():
-    assert fl.Block is fl.BLOCK and fl.Mutan is fl.MUTAN
-    assert fl.get_fusion_class("Block") is fl.BLOCK and fl.get_fusion_class("MUTAN") is fl.MUTAN
+    assert fl.Block is fl.BLOCK
+    assert fl.Mutan is fl.MUTAN
+    assert fl.get_fusion_class("Block") is fl.BLOCK
+    assert fl.get_fusion_class("MUTAN") is fl.MUTAN
 
 
 def test_the_contract_checks_flops_against_flop_counter():

@@ -103,7 +103,8 @@ def test_the_graph_reader_finds_a_cycle_and_a_deferred_import(tmp_path, monkeypa
     )
     monkeypatch.setattr(sys.modules[__name__], "PACKAGE", package)
     graph = import_graph()
-    assert graph["fusionlib.a"] == {"fusionlib.b"} and graph["fusionlib.b"] == {"fusionlib.a"}
+    assert graph["fusionlib.a"] == {"fusionlib.b"}
+    assert graph["fusionlib.b"] == {"fusionlib.a"}
     assert graph["fusionlib.c"] == set()
     with pytest.raises(CycleError):
         list(TopologicalSorter(graph).static_order())
