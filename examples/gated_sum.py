@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from typing import Any
 
 import torch
@@ -33,8 +32,9 @@ class GatedSum(fl.Fusion):
     small_config = {"input_dims": (6, 9), "output_dim": 5, "mm_dim": 8}  # noqa: RUF012
     benchmark_settings = {"beef": {"mm_dim": 256}, "vqa": {"mm_dim": 1200}}  # noqa: RUF012
 
-    projections: InputProjections
-    linear_out: nn.Linear
+    # Built by the skeleton; annotated for their types (options.built(): not constructor arguments).
+    projections: InputProjections = options.built()
+    linear_out: nn.Linear = options.built()
 
     def build(self, *, device: torch.device | str | None, dtype: torch.dtype | None) -> None:
         self.gate_logits = nn.Parameter(torch.empty(len(self.input_dims), device=device, dtype=dtype))
@@ -56,8 +56,7 @@ class GatedSum(fl.Fusion):
         return PlainGatedSum(self)
 
     @classmethod
-    def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:
-        dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+    def closed_form_parameters(cls, dims: tuple[int, ...], out: int, hp: dict[str, Any]) -> int:
         mm_dim = hp["mm_dim"]
         return projection_parameters(dims, mm_dim, shared=False) + len(dims) + linear_parameters(mm_dim, out)
 

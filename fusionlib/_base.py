@@ -9,7 +9,7 @@ check (`fusionlib._memory`) and the config (`fusionlib._config`). The registry s
 from __future__ import annotations
 
 import inspect
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import InitVar
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -97,6 +97,7 @@ class Fusion(nn.Module, AbsentInputs, metaclass=FusionMeta):
         # The skeleton's stages; a fusion without one has None there.
         projections: InputProjections | None = built()
         linear_out: nn.Linear | None = built()
+        _forwards: tuple[Callable[[Any, tuple[Any, ...]], Tensor], ...] = built()
 
     def __init_subclass__(cls, *, free_form: bool | None = None, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -145,21 +146,36 @@ class Fusion(nn.Module, AbsentInputs, metaclass=FusionMeta):
         self.build(device=device, dtype=dtype)
         if self.missing_inputs:
             self.build_placeholders(device, dtype)
-        self._plan: _skeleton.Plan | None = None
+        self._install_forward()
+
+    def _install_forward(self) -> None:
+        """The generated code of this fusion's stages, ``(checked, unchecked)``, on the instance: written
+        here, in eager Python, never inside a compiled region (which cannot run ``exec``)."""
+        if not type(self).free_form:
+            plan = _skeleton.plan_of(self, Fusion)
+            self.__dict__["_forwards"] = (
+                _skeleton.forward_for(plan, checked=True),
+                _skeleton.forward_for(plan, checked=False),
+            )
 
     def __setattr__(self, name: str, value: Any) -> None:
         super().__setattr__(name, value)
-        if name in _skeleton.PLANNED_STAGES:
-            self.__dict__["_plan"] = None  # the stages changed: the next call writes the forward again
+        if name in _skeleton.PLANNED_STAGES and "_forwards" in self.__dict__:
+            self._install_forward()  # a stage was set, replaced or removed: the forward follows
 
     def __delattr__(self, name: str) -> None:
         super().__delattr__(name)
-        if name in _skeleton.PLANNED_STAGES:
-            self.__dict__["_plan"] = None
+        if name in _skeleton.PLANNED_STAGES and "_forwards" in self.__dict__:
+            self._install_forward()
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state.pop("_forwards", None)  # generated code does not pickle; __setstate__ writes it again
+        return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         super().__setstate__(state)
-        self.__dict__["_plan"] = None  # a pickle of an earlier fusionlib has none
+        self._install_forward()
 
     # ------------------------------------------------------------------------------ skeleton hooks
     def slot_value(self, role: str, default: Any = None) -> Any:
@@ -231,8 +247,7 @@ class Fusion(nn.Module, AbsentInputs, metaclass=FusionMeta):
         if present is None and not self.missing_inputs:
             if self.free_form:
                 return self.fusion_forward(*self.checked_inputs(inputs))
-            plan = self._plan or self._replan()
-            return _skeleton.forward_for(plan, checked=True)(self, inputs)
+            return self._forwards[0](self, inputs)
         filled, mask = self.checked_presence(inputs, present, drop=self.training)
         return self.fusion_forward(*filled) if mask is None else self.fuse_absent(filled, mask)
 
@@ -241,13 +256,7 @@ class Fusion(nn.Module, AbsentInputs, metaclass=FusionMeta):
         free-form fusion's own code."""
         if self.free_form:
             raise NotImplementedError(f"{type(self).__name__} is free_form and must implement fusion_forward")
-        plan = self._plan or self._replan()
-        return _skeleton.forward_for(plan, checked=False)(self, inputs)
-
-    def _replan(self) -> _skeleton.Plan:
-        plan = _skeleton.plan_of(self, Fusion)
-        self.__dict__["_plan"] = plan
-        return plan
+        return self._forwards[1](self, inputs)
 
     def check_inputs(self, inputs: Sequence[Any]) -> None:
         """Raise ``ValueError``/``TypeError`` unless ``inputs`` match ``input_dims``."""

@@ -81,6 +81,9 @@ def declare(cls: Any, free_form: bool | None, base_init: Callable[..., None]) ->
     cls.options = {**inherited, **own}
     cls.slots = _slots(cls.options)
     _check_kind(cls, free_form)
+    for name, hook in (("num_parameters", "closed_form_parameters"), ("flops", "closed_form_flops")):
+        if name in vars(cls):
+            _wrap_count(cls, name, hook)
     if cls.options and "__init__" not in vars(cls):
         cls.__init__ = _declared_init(cls, cls.options, base_init)
         cls.__doc__ = _with_options_section(cls.__doc__, cls.options, cls.max_inputs)
@@ -153,6 +156,29 @@ def _check_kind(cls: Any, free_form: bool | None) -> None:
             f"{', '.join(map(repr, by_skeleton))} of its options would never apply; apply them in "
             "fusion_forward under options of role=(), or write merge instead"
         )
+
+
+def _wrap_count(cls: Any, name: str, hook: str) -> None:
+    """A ``num_parameters`` or ``flops`` written whole (fusionlib 0.1), kept working: it is given the
+    options without ``missing_inputs``/``modality_dropout``, and the placeholders are counted for it."""
+    warn_at_user_code(
+        f"{cls.__qualname__} defines {name}; define the classmethod {hook}(dims, out, hp"
+        f"{', batch' if name == 'flops' else ''}) instead: the options arrive resolved and checked",
+        DeprecationWarning,
+    )
+    function = vars(cls)[name].__func__
+
+    def counted(owner: Any, input_dims: Sequence[int], output_dim: int, *args: Any, **options: Any) -> int:
+        missing = options.pop("missing_inputs", False)
+        options.pop("modality_dropout", None)
+        value: int = function(owner, input_dims, output_dim, *args, **options)
+        if name == "num_parameters" and missing:
+            dims = tuple(input_dims)
+            value += sum(dims[index] for index in owner.placeholder_indices(len(dims)))
+        return value
+
+    counted.__doc__ = function.__doc__
+    setattr(cls, name, classmethod(counted))
 
 
 def _declared_init(

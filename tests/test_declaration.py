@@ -181,3 +181,20 @@ def test_the_contract_checks_flops_against_flop_counter():
     ):
         CHECKS["flops"](lambda **factory: Undercounted((3, 4), 2, mm_dim=8, **factory))
     CHECKS["flops"](lambda **factory: fl.MLB((3, 4), 2, mm_dim=8, **factory))
+
+
+def test_a_num_parameters_written_whole_still_counts_with_a_warning():
+    with pytest.warns(DeprecationWarning, match=r"defines num_parameters; define the classmethod closed_form_parameters") as caught:  # fmt: skip
+
+        class Counted(fl.MLB):
+            @classmethod
+            def num_parameters(cls, input_dims, output_dim, **hyperparameters):
+                dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+                return sum((d + 1) * hp["mm_dim"] for d in dims) + (hp["mm_dim"] + 1) * out
+
+    assert caught[0].filename == __file__
+    for missing in (False, True):
+        built = Counted((3, 4), 2, mm_dim=5, missing_inputs=missing)
+        assert Counted.num_parameters((3, 4), 2, mm_dim=5, missing_inputs=missing) == fl.count_parameters(
+            built
+        )

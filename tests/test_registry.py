@@ -109,9 +109,8 @@ class Gated(fl.Fusion, free_form=True):
         return self.out(g * self.a(x) + (1 - g) * self.b(y))
 
     @classmethod
-    def num_parameters(cls, input_dims, output_dim, **hyperparameters):
-        (d0, d1), out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
-        h = hp["hidden"]
+    def closed_form_parameters(cls, dims, out, hp):
+        (d0, d1), h = dims, hp["hidden"]
         return (d0 + 1) * h + (d1 + 1) * h + (d0 + d1 + 1) * h + (h + 1) * out
 
 
