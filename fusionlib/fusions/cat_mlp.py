@@ -72,17 +72,18 @@ class ConcatMLP(Fusion, free_form=True):
         self.hidden_dropout = layers.dropout(self.dropout_hidden)
 
     def _first_layer(self, first: nn.Linear, inputs: list[Tensor]) -> Tensor:
-        leading = inputs[0].shape
-        # A loop, not all() over a generator (0.26 us more a call); 2-D shapes compare by index, as
-        # slicing a torch.Size costs 0.3 us a slice.
-        for x in inputs[1:]:
-            shape = x.shape
-            if len(shape) == 2 == len(leading):
-                if shape[0] != leading[0]:
-                    return self._sliced_first_layer(first, inputs)
-            elif shape[:-1] != leading[:-1]:
+        if torch.compiler.is_compiling():
+            shapes = [x.shape[:-1] for x in inputs]
+            if any(shape != shapes[0] for shape in shapes[1:]):
                 return self._sliced_first_layer(first, inputs)
-        return first(torch.cat(inputs, -1))
+            return first(torch.cat(inputs, -1))
+        # Eager: concatenate, and slice the weight only where torch.cat refuses (leading dims that differ
+        # and broadcast, which the input check accepted): comparing the shapes first cost 2 us a call.
+        try:
+            joined = torch.cat(inputs, -1)
+        except RuntimeError:
+            return self._sliced_first_layer(first, inputs)
+        return first(joined)
 
     def _sliced_first_layer(self, first: nn.Linear, inputs: Sequence[Tensor]) -> Tensor:
         # Leading dims differ: W [x_1; x_2] = W_1 x_1 + W_2 x_2, which broadcasts without expanding.
