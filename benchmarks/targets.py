@@ -11,7 +11,9 @@ alternating rounds, on this machine, one thread, float32 unless noted. The targe
 5. ``torch.compile``'s gains: ``benchmarks/compiled.py``, a separate run (compilation is minutes).
 
 Also measured, as earlier targets: bfloat16 against float32 at ``vqa`` batch 512, and the memory saved for
-backward against the plain formulation's. Prints each target with its cases and whether it is met, and
+backward against the plain formulation's. Beside each training ratio: the minor page faults per step of
+both, under the default allocator (freshly allocated memory the kernel zero-fills on first touch, which
+users pay and a benchmark with a tuned allocator hides). Prints each target with its cases and whether it is met, and
 writes ``targets.json`` (with the machine), ``targets.csv`` and ``targets.md`` (the tables that
 docs/benchmarks.md includes) into ``--out``.
 
@@ -70,6 +72,13 @@ def measure(
     for item in cases:
         started = time.perf_counter()
         row = run_case(item, compare_naive=naive, min_run_time=min_run_time, peaks=peaks)
+        if naive and item.pass_name == FORWARD_BACKWARD:
+            # Under the default allocator, which is what users run: fresh pages the kernel zero-fills.
+            fusion = bounds.fusion_for(item)
+            row["page_faults_per_step"] = bounds.page_faults_per_step(fusion, item, steps=2)
+            row["plain_page_faults_per_step"] = bounds.page_faults_per_step(
+                reference_for(fusion), item, steps=2
+            )
         rows.append(row)
         ratio = f"{row['speedup']:.2f}x" if "speedup" in row else f"{row['peak_fraction']:.0%} of peak"
         print(f"  {item.fusion:<12} {item.preset:<5} b={item.batch:<4} {item.pass_name:<16} {item.dtype:<8} "
@@ -279,14 +288,16 @@ def main() -> None:
 
 def ratio_table(rows: list[dict[str, Any]], missed: list[dict[str, Any]]) -> list[str]:
     lines = [
-        "| fusion | preset | batch | pass | fusionlib ms | plain ms | ratio |",
-        "|---|---|---|---|---|---|---|",
+        "| fusion | preset | batch | pass | fusionlib ms | plain ms | ratio | page faults per step, fusionlib / plain |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         flag = " **missed**" if r in missed else ""
         repeat = f", again {r['repeat_speedup']:.2f}x" if "repeat_speedup" in r else ""
+        faults = (f"{r['page_faults_per_step']:.0f} / {r['plain_page_faults_per_step']:.0f}"
+                  if "page_faults_per_step" in r else "")  # fmt: skip
         lines.append(f"| {r['fusion']} | {r['preset']} | {r['batch']} | {pass_label(r)} | {r['median_ms']:.3f} | "
-                     f"{r['naive_median_ms']:.3f} | {r['speedup']:.2f}x{repeat}{flag} |")  # fmt: skip
+                     f"{r['naive_median_ms']:.3f} | {r['speedup']:.2f}x{repeat}{flag} | {faults} |")  # fmt: skip
     return lines
 
 
