@@ -32,7 +32,7 @@ from ._memory import check_fits
 from ._missing import AbsentInputs
 from ._validation import check_bool, check_dtype, check_input_dims, check_positive_int, check_probability
 from .functional import power_normalize
-from .layers import InputProjections
+from .layers import InputProjections, linear_call
 from .options import Option, built
 
 __all__ = ["Fusion"]
@@ -215,7 +215,7 @@ class Fusion(nn.Module, AbsentInputs, metaclass=FusionMeta):
             linears = list(projections._modules["linears"]._modules.values())
             if projections.shared:
                 linears = linears[:1] * len(inputs)
-            projected = [linear(x) for linear, x in zip(linears, projected)]
+            projected = [linear_call(linear, x) for linear, x in zip(linears, projected)]
         if (activation := modules.get("input_activation")) is not None:
             projected = [activation.function(x) for x in projected]
         if (dropout := modules.get("input_dropout")) is not None:
@@ -226,9 +226,10 @@ class Fusion(nn.Module, AbsentInputs, metaclass=FusionMeta):
         """``normalization -> dropout_pre_lin -> linear_out -> activ_output -> dropout_output``."""
         modules: dict[str, Any] = self._modules
         fused = self.normalization(fused)
-        for name in ("pre_lin_dropout", "linear_out"):
-            if (module := modules.get(name)) is not None:
-                fused = module(fused)
+        if (dropout := modules.get("pre_lin_dropout")) is not None:
+            fused = dropout(fused)
+        if (linear := modules.get("linear_out")) is not None:
+            fused = linear_call(linear, fused)
         if (activation := modules.get("output_activation")) is not None:
             fused = activation.function(fused)
         if (dropout := modules.get("output_dropout")) is not None:

@@ -23,7 +23,7 @@ import torch
 from torch import Tensor, nn
 
 from .functional import power_normalize
-from .layers import InputProjections, activation, dropout
+from .layers import InputProjections, activation, dropout, linear_call
 
 __all__ = ["PLANNED_STAGES", "Plan", "build_stages", "forward_for", "plan_of"]
 
@@ -133,7 +133,11 @@ def _generate(plan: Plan, checked: bool) -> Callable[[Any, tuple[Any, ...]], Ten
     # (fusionlib._warnings), and tracebacks show these lines (linecache).
     filename = os.path.join(_PACKAGE, f"<generated forward {len(_FORWARDS)}>")
     linecache.cache[filename] = (len(source), None, source.splitlines(keepends=True), filename)
-    namespace: dict[str, Any] = {"Tensor": Tensor, "power_normalize": power_normalize}
+    namespace: dict[str, Any] = {
+        "Tensor": Tensor,
+        "power_normalize": power_normalize,
+        "linear_call": linear_call,
+    }
     exec(compile(source, filename, "exec"), namespace)
     function: Callable[[Any, tuple[Any, ...]], Tensor] = namespace["run"]
     return function
@@ -153,11 +157,11 @@ def _source(plan: Plan, checked: bool) -> list[str]:
         current = names
         if plan.projections == "shared":
             lines.append('    linear = modules["projections"]._modules["linears"]._modules["0"]')
-            lines += [f"    p{i} = linear({x})" for i, x in enumerate(names)]
+            lines += [f"    p{i} = linear_call(linear, {x})" for i, x in enumerate(names)]
             current = [f"p{i}" for i in range(count)]
         elif plan.projections == "each":
             lines.append('    linears = modules["projections"]._modules["linears"]._modules')
-            lines += [f'    p{i} = linears["{i}"]({x})' for i, x in enumerate(names)]
+            lines += [f'    p{i} = linear_call(linears["{i}"], {x})' for i, x in enumerate(names)]
             current = [f"p{i}" for i in range(count)]
         if plan.input_activation:
             lines.append('    function = modules["input_activation"].function')
@@ -178,7 +182,7 @@ def _source(plan: Plan, checked: bool) -> list[str]:
         lines.append("    fused = power_normalize(fused)")
     stages = [
         (plan.pre_lin_dropout, 'modules["pre_lin_dropout"](fused)'),
-        (plan.linear_out, 'modules["linear_out"](fused)'),
+        (plan.linear_out, 'linear_call(modules["linear_out"], fused)'),
         (plan.output_activation, 'modules["output_activation"].function(fused)'),
         (plan.output_dropout, 'modules["output_dropout"](fused)'),
     ]

@@ -15,6 +15,23 @@ from torch.nn import functional as F
 
 from .functional import grouped_bilinear, grouped_linear, size_groups, split_last
 
+try:  # the global hooks nn.Module's call runs (private to torch: without them, no fast path)
+    from torch.nn.modules.module import (
+        _global_backward_hooks,
+        _global_backward_pre_hooks,
+        _global_forward_hooks,
+        _global_forward_pre_hooks,
+    )
+
+    _GLOBAL_HOOKS: tuple[dict[Any, Any], ...] | None = (
+        _global_backward_hooks,
+        _global_backward_pre_hooks,
+        _global_forward_hooks,
+        _global_forward_pre_hooks,
+    )
+except ImportError:  # pragma: no cover - a torch that moved them
+    _GLOBAL_HOOKS = None
+
 __all__ = [
     "ACTIVATIONS",
     "Activation",
@@ -24,6 +41,7 @@ __all__ = [
     "activation",
     "dropout",
     "hidden_layers",
+    "linear_call",
 ]
 
 # Every elementwise activation of torch.nn.functional, by its name there: block.bootstrap.pytorch, MMF and
@@ -84,6 +102,30 @@ def dropout(p: float) -> nn.Dropout | None:
     return nn.Dropout(p) if p > 0 else None
 
 
+def linear_call(linear: nn.Module, x: Tensor) -> Tensor:
+    """``linear(x)``, as ``F.linear`` on its parameters where the module call would do nothing more.
+
+    At batch 1 ``nn.Module.__call__`` and the two attribute reads of ``nn.Linear.forward`` cost about
+    5 us a layer here, as much as the product. The shortcut is taken only for an exact ``nn.Linear``
+    with no hook of its own and no global one; anything else (a quantised, pruned, parametrised,
+    hooked or subclassed layer) is called as a module, so it runs as it would anywhere.
+    """
+    if (
+        type(linear) is nn.Linear
+        and _GLOBAL_HOOKS is not None
+        and not (
+            linear._forward_hooks
+            or linear._forward_pre_hooks
+            or linear._backward_hooks
+            or linear._backward_pre_hooks
+            or any(_GLOBAL_HOOKS)
+        )
+    ):
+        parameters = linear._parameters
+        return F.linear(x, parameters["weight"], parameters["bias"])  # type: ignore[arg-type]
+    return linear(x)
+
+
 def hidden_layers(
     hidden: Tensor, linears: Sequence[nn.Module], activation: Activation | None, dropout: nn.Module | None
 ) -> Tensor:
@@ -96,7 +138,7 @@ def hidden_layers(
             hidden = function(hidden)
         if dropout is not None:
             hidden = dropout(hidden)
-        hidden = linear(hidden)
+        hidden = linear_call(linear, hidden)
     return hidden
 
 
@@ -119,8 +161,8 @@ class InputProjections(nn.Module):
 
     def forward(self, inputs: Sequence[Tensor]) -> list[Tensor]:
         if self.shared:
-            return [self.linears[0](x) for x in inputs]
-        return [linear(x) for linear, x in zip(self.linears, inputs)]
+            return [linear_call(self.linears[0], x) for x in inputs]
+        return [linear_call(linear, x) for linear, x in zip(self.linears, inputs)]
 
 
 class ChunkedLinear(nn.Module):

@@ -198,3 +198,58 @@ def test_a_num_parameters_written_whole_still_counts_with_a_warning():
         assert Counted.num_parameters((3, 4), 2, mm_dim=5, missing_inputs=missing) == fl.count_parameters(
             built
         )
+
+
+# ------------------------------------------------------------------------- the module-call shortcut
+def _linear_and_input():
+    linear = torch.nn.Linear(5, 3)
+    return linear, torch.randn(4, 5)
+
+
+def test_linear_call_computes_the_modules_function():
+    linear, x = _linear_and_input()
+    torch.testing.assert_close(
+        fl.layers.linear_call(linear, x), x @ linear.weight.T + linear.bias, rtol=0, atol=0
+    )
+    unbiased = torch.nn.Linear(5, 3, bias=False)
+    torch.testing.assert_close(fl.layers.linear_call(unbiased, x), x @ unbiased.weight.T, rtol=0, atol=0)
+
+
+def test_linear_call_runs_a_layers_own_and_global_hooks():
+    linear, x = _linear_and_input()
+    handle = linear.register_forward_hook(lambda module, args, out: out * 0)
+    assert torch.equal(fl.layers.linear_call(linear, x), torch.zeros(4, 3))
+    handle.remove()
+    seen = []
+    handle = torch.nn.modules.module.register_module_forward_pre_hook(
+        lambda module, args: seen.append(module)
+    )
+    try:
+        fl.layers.linear_call(linear, x)
+    finally:
+        handle.remove()
+    assert seen == [linear]
+
+
+def test_linear_call_runs_pruned_parametrised_and_quantised_layers_as_modules():
+    from torch.nn.utils import parametrize, prune
+
+    linear, x = _linear_and_input()
+    prune.l1_unstructured(linear, "weight", amount=0.6)  # a pre-hook recomputes weight from a mask
+    torch.testing.assert_close(fl.layers.linear_call(linear, x), linear(x), rtol=0, atol=0)
+    assert (linear.weight == 0).sum() >= 9
+
+    class Doubled(torch.nn.Module):
+        def forward(self, weight):
+            return 2 * weight
+
+    other, _ = _linear_and_input()
+    parametrize.register_parametrization(other, "weight", Doubled())
+    torch.testing.assert_close(fl.layers.linear_call(other, x), x @ (2 * other.parametrizations.weight.original).T + other.bias)  # fmt: skip
+    fusion = fl.MLB((5, 4), 3, mm_dim=6).eval()
+    with warnings.catch_warnings():  # torch deprecates its eager quantisation (for torchao), still shipped
+        warnings.simplefilter("ignore")
+        quantised = torch.ao.quantization.quantize_dynamic(fusion, {torch.nn.Linear}, dtype=torch.qint8)
+    assert type(quantised.linear_out) is not torch.nn.Linear
+    y = torch.randn(4, 4)
+    torch.testing.assert_close(quantised(x, y), fusion(x, y), rtol=0.1, atol=0.05)

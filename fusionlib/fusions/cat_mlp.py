@@ -76,14 +76,14 @@ class ConcatMLP(Fusion, free_form=True):
             shapes = [x.shape[:-1] for x in inputs]
             if any(shape != shapes[0] for shape in shapes[1:]):
                 return self._sliced_first_layer(first, inputs)
-            return first(torch.cat(inputs, -1))
+            return layers.linear_call(first, torch.cat(inputs, -1))
         # Eager: concatenate, and slice the weight only where torch.cat refuses (leading dims that differ
         # and broadcast, which the input check accepted): comparing the shapes first cost 2 us a call.
         try:
             joined = torch.cat(inputs, -1)
         except RuntimeError:
             return self._sliced_first_layer(first, inputs)
-        return first(joined)
+        return layers.linear_call(first, joined)
 
     def _sliced_first_layer(self, first: nn.Linear, inputs: Sequence[Tensor]) -> Tensor:
         # Leading dims differ: W [x_1; x_2] = W_1 x_1 + W_2 x_2, which broadcasts without expanding.

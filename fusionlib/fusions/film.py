@@ -17,6 +17,7 @@ from .._missing import column
 from .._registry import register
 from .._validation import as_int
 from ..analytics import linear_flops, linear_parameters
+from ..layers import linear_call
 from ..plain import copy_linear
 
 __all__ = ["FiLM", "feature_modulation"]
@@ -132,7 +133,8 @@ class FiLM(Fusion, free_form=True):
 
     def fusion_forward(self, *inputs: Tensor) -> Tensor:
         features, context = inputs
-        return feature_modulation(features, self.modulation(context), self.channel_dim)
+        modulation = self._modules["modulation"]
+        return feature_modulation(features, linear_call(modulation, context), self.channel_dim)  # type: ignore[arg-type]
 
     absent_inputs = (
         "the features: a learned placeholder; the context: excluded exactly (no modulation, the features "

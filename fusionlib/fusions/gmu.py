@@ -16,7 +16,7 @@ from .._base import Fusion
 from .._missing import zero_absent
 from .._registry import register
 from ..analytics import linear_flops, linear_parameters
-from ..layers import InputProjections
+from ..layers import InputProjections, linear_call
 from ..plain import apply_activation, copy_linear, copy_linears
 
 __all__ = [
@@ -38,7 +38,7 @@ def gate_logits(hidden: Sequence[Tensor], gate: nn.Linear) -> Tensor:
     """
     leading = hidden[0].shape[:-1]
     if all(h.shape[:-1] == leading for h in hidden[1:]):
-        return gate(torch.cat(list(hidden), dim=-1))
+        return linear_call(gate, torch.cat(list(hidden), dim=-1))
     slices = torch.split(gate.weight, hidden[0].shape[-1], dim=1)
     partial = [torch.nn.functional.linear(h, w) for h, w in zip(hidden, slices)]
     logits = sum(partial[1:], partial[0])

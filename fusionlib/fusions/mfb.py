@@ -17,7 +17,7 @@ from .._base import Fusion
 from .._registry import register
 from ..analytics import linear_flops, linear_parameters, projection_parameters
 from ..functional import factor_pool, hadamard, power_normalize
-from ..layers import InputProjections, dropout
+from ..layers import InputProjections, dropout, linear_call
 from ..plain import apply_activation, copy_linear, copy_linears, reference_power_normalize
 
 __all__ = ["MFB", "MFH"]
@@ -92,7 +92,7 @@ class _FactorizedFusion(Fusion):
         the inputs is drawn stage by stage, as the reference draws it: a seed gives its masks."""
         modules: dict[str, Any] = self._modules
         linears = stage._modules["linears"]._modules.values()  # type: ignore[union-attr]
-        factors = [linear(x) for linear, x in zip(linears, inputs)]
+        factors = [linear_call(linear, x) for linear, x in zip(linears, inputs)]
         if (activation := modules.get("input_activation")) is not None:
             factors = [activation.function(x) for x in factors]
         if (dropout := modules.get("input_dropout")) is not None:

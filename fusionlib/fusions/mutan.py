@@ -16,7 +16,7 @@ from .._base import Fusion
 from .._registry import register
 from ..analytics import linear_flops, linear_parameters, projection_parameters
 from ..functional import bilinear, hadamard, rank_pool
-from ..layers import InputProjections
+from ..layers import InputProjections, linear_call
 from ..plain import copy_bilinear, copy_linear, copy_linears, reference_power_normalize
 
 __all__ = ["MUTAN", "Mutan", "Tucker"]
@@ -97,7 +97,7 @@ class MUTAN(_TuckerFusion):
 
     def merge(self, projected: list[Tensor]) -> Tensor:
         merges = [self.merges[0]] * len(projected) if self.shared else list(self.merges)
-        expanded = [merge(x) for merge, x in zip(merges, projected)]  # (*, r * m) each
+        expanded = [linear_call(merge, x) for merge, x in zip(merges, projected)]  # (*, r * m) each
         return rank_pool(hadamard(expanded), self.rank)
 
     @classmethod

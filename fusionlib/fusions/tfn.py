@@ -119,7 +119,7 @@ class TFN(Fusion):
     def merge(self, projected: list[Tensor]) -> Tensor:
         modules: dict[str, Any] = self._modules  # as ConcatMLP: no nn.Module attribute lookups per call
         first, *rest = modules["linears"]._modules.values()
-        hidden = first(tensor_fusion(projected))
+        hidden = layers.linear_call(first, tensor_fusion(projected))
         return layers.hidden_layers(
             hidden, rest, modules.get("hidden_activation"), modules.get("hidden_dropout")
         )
