@@ -2,8 +2,9 @@
 
 What it builds on, each in its own file: the declaration of options (`fusionlib._declaration`, with
 `fusionlib.options` and their roles), the skeleton's stages and generated forward (`fusionlib._skeleton`),
-the absent-input policy (`fusionlib._missing`), the input checks (`fusionlib._input_checks`), the memory
-check (`fusionlib._memory`) and the config (`fusionlib._config`). The registry sits above this file.
+the absent-input policy (`fusionlib._missing`), the closed-form counts (`fusionlib._counting`), the input
+checks (`fusionlib._input_checks`), the memory check (`fusionlib._memory`) and the config
+(`fusionlib._config`). The registry sits above this file.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from torch import Tensor, nn
 
 from . import _skeleton
 from ._config import fusion_config
+from ._counting import ClosedForms
 from ._declaration import (
     FACTORY_KWARGS,
     FusionMeta,
@@ -38,7 +40,7 @@ from .options import Option, built
 __all__ = ["Fusion"]
 
 
-class Fusion(nn.Module, AbsentInputs, metaclass=FusionMeta):
+class Fusion(nn.Module, AbsentInputs, ClosedForms, metaclass=FusionMeta):
     r"""Base class of the fusions: ``Fusion(input_dims, output_dim, *, <options>)``.
 
     A fusion maps ``n`` inputs ``x_i`` of shape ``(*, input_dims[i])`` to ``(*, output_dim)``,
@@ -370,54 +372,6 @@ class Fusion(nn.Module, AbsentInputs, metaclass=FusionMeta):
         copies of this fusion's weights; ``fusionlib.bench --compare-naive`` times it side by side.
         ``None``: the fusion has none."""
         return None
-
-    # ------------------------------------------------------------------------------------ analytics
-    @classmethod
-    def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:
-        """Closed-form count of the trainable parameters (shared weights once), without building;
-        ``missing_inputs=True`` adds the placeholders'."""
-        missing = bool(hyperparameters.pop("missing_inputs", False))
-        hyperparameters.pop("modality_dropout", None)
-        dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
-        count = cls.closed_form_parameters(dims, out, hp)
-        return count + (sum(dims[i] for i in cls.placeholder_indices(len(dims))) if missing else 0)
-
-    @classmethod
-    def flops(cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any) -> int:
-        """Closed-form forward FLOPs for ``batch`` rows: 2 per multiply-accumulate of a contraction (a
-        placeholder of ``missing_inputs=True`` is a select, not counted)."""
-        hyperparameters.pop("missing_inputs", None)
-        hyperparameters.pop("modality_dropout", None)
-        dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
-        return cls.closed_form_flops(dims, out, hp, batch)
-
-    @classmethod
-    def uncounted_flops(
-        cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any
-    ) -> int:
-        """The part of `flops` that ``torch.utils.flop_counter`` does not count (it counts matrix products
-        and convolutions): 0 unless the fusion's `closed_form_uncounted_flops` says otherwise."""
-        hyperparameters.pop("missing_inputs", None)
-        hyperparameters.pop("modality_dropout", None)
-        dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
-        return cls.closed_form_uncounted_flops(dims, out, hp, batch)
-
-    @classmethod
-    def closed_form_uncounted_flops(
-        cls, dims: tuple[int, ...], out: int, hp: dict[str, Any], batch: int
-    ) -> int:
-        """Hook of `uncounted_flops` (MCB: its FFTs); the contract checks the rest against flop_counter."""
-        return 0
-
-    @classmethod
-    def closed_form_parameters(cls, dims: tuple[int, ...], out: int, hp: dict[str, Any]) -> int:
-        """Hook of `num_parameters`: the count for resolved sizes and options."""
-        raise NotImplementedError(f"{cls.__name__} does not define closed_form_parameters")
-
-    @classmethod
-    def closed_form_flops(cls, dims: tuple[int, ...], out: int, hp: dict[str, Any], batch: int) -> int:
-        """Hook of `flops`: the forward FLOPs for resolved sizes and options, ``batch`` rows."""
-        raise NotImplementedError(f"{cls.__name__} does not define closed_form_flops")
 
 
 def _n_ary_fusions() -> list[str]:
