@@ -72,8 +72,13 @@ def measure(
     for item in cases:
         started = time.perf_counter()
         row = run_case(item, compare_naive=naive, min_run_time=min_run_time, peaks=peaks)
-        if naive and item.pass_name == FORWARD_BACKWARD:
-            # Under the default allocator, which is what users run: fresh pages the kernel zero-fills.
+        if (
+            naive
+            and item.pass_name == FORWARD_BACKWARD
+            and max(row["median_ms"], row["naive_median_ms"]) < 1000
+        ):
+            # Under the default allocator, which is what users run: fresh pages the kernel zero-fills
+            # (not where a step takes a second or more: nn.Bilinear's backward at vqa, 8 s a step).
             fusion = bounds.fusion_for(item)
             row["page_faults_per_step"] = bounds.page_faults_per_step(fusion, item, steps=2)
             row["plain_page_faults_per_step"] = bounds.page_faults_per_step(
