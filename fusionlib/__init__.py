@@ -6,7 +6,7 @@
 torch.Size([7])
 """
 
-from . import functional, layers, options
+from . import functional, fusions, layers, options
 from ._base import Fusion
 from ._registry import (
     create,
@@ -20,48 +20,14 @@ from ._registry import (
 )
 from .analytics import count_parameters
 from .attention import AttentionPool
-from .fusions import (
-    BLOCK,
-    GMU,
-    LMF,
-    MCB,
-    MFB,
-    MFH,
-    MLB,
-    MUTAN,
-    TFN,
-    Bilinear,
-    Block,
-    BlockTucker,
-    ConcatMLP,
-    FiLM,
-    LinearSum,
-    Mutan,
-    Tucker,
-)
+from .fusions import *  # noqa: F403 (the built-in fusions, exported statically there, by class name)
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "BLOCK",
-    "GMU",
-    "LMF",
-    "MCB",
-    "MFB",
-    "MFH",
-    "MLB",
-    "MUTAN",
-    "TFN",
+    *fusions.__all__,
     "AttentionPool",
-    "Bilinear",
-    "Block",
-    "BlockTucker",
-    "ConcatMLP",
-    "FiLM",
     "Fusion",
-    "LinearSum",
-    "Mutan",
-    "Tucker",
     "__version__",
     "count_parameters",
     "create",

@@ -63,7 +63,8 @@ class Fusion(nn.Module, AbsentInputs, ClosedForms, metaclass=FusionMeta):
 
     **Calls**, for users and tools: ``forward``, `config`, `hyperparameters`, `num_parameters`, `flops`,
     `resolve_hyperparameters`, `hyperparameter_names`, `slot_value`, `checked_inputs`, `check_each`,
-    `checked_presence`, `batch_shape`, `placeholder_indices`. Anything else (names with ``_``) is internal.
+    `checked_presence`, `batch_shape`, `placeholder_indices`, `placeholder_parameters`. Anything else
+    (names with ``_``) is internal.
 
     Attributes:
         input_dims: the last dimension of each input, a tuple of ints.

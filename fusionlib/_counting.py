@@ -30,20 +30,16 @@ class ClosedForms:
     def num_parameters(cls, input_dims: Sequence[int], output_dim: int, **hyperparameters: Any) -> int:
         """Closed-form count of the trainable parameters (shared weights once), without building;
         ``missing_inputs=True`` adds the placeholders'."""
-        missing = bool(hyperparameters.pop("missing_inputs", False))
-        hyperparameters.pop("modality_dropout", None)
-        dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
+        missing = bool(hyperparameters.get("missing_inputs", False))
+        dims, out, hp = cls._resolved(input_dims, output_dim, hyperparameters)
         count = cls.closed_form_parameters(dims, out, hp)
-        return count + (sum(dims[i] for i in cls.placeholder_indices(len(dims))) if missing else 0)
+        return count + (cls.placeholder_parameters(dims) if missing else 0)
 
     @classmethod
     def flops(cls, input_dims: Sequence[int], output_dim: int, batch: int = 1, **hyperparameters: Any) -> int:
         """Closed-form forward FLOPs for ``batch`` rows: 2 per multiply-accumulate of a contraction (a
         placeholder of ``missing_inputs=True`` is a select, not counted)."""
-        hyperparameters.pop("missing_inputs", None)
-        hyperparameters.pop("modality_dropout", None)
-        dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
-        return cls.closed_form_flops(dims, out, hp, batch)
+        return cls.closed_form_flops(*cls._resolved(input_dims, output_dim, hyperparameters), batch)
 
     @classmethod
     def uncounted_flops(
@@ -51,10 +47,23 @@ class ClosedForms:
     ) -> int:
         """The part of `flops` that ``torch.utils.flop_counter`` does not count (it counts matrix products
         and convolutions): 0 unless the fusion's `closed_form_uncounted_flops` says otherwise."""
-        hyperparameters.pop("missing_inputs", None)
-        hyperparameters.pop("modality_dropout", None)
-        dims, out, hp = cls.resolve_hyperparameters(input_dims, output_dim, **hyperparameters)
-        return cls.closed_form_uncounted_flops(dims, out, hp, batch)
+        return cls.closed_form_uncounted_flops(*cls._resolved(input_dims, output_dim, hyperparameters), batch)
+
+    @classmethod
+    def placeholder_parameters(cls, dims: Sequence[int]) -> int:
+        """The parameters ``missing_inputs=True`` adds: one placeholder per input that has one."""
+        return sum(dims[index] for index in cls.placeholder_indices(len(dims)))
+
+    @classmethod
+    def _resolved(
+        cls, input_dims: Sequence[int], output_dim: int, hyperparameters: dict[str, Any]
+    ) -> tuple[tuple[int, ...], int, dict[str, Any]]:
+        """The sizes and options resolved as the constructor would, the absent-input ones set aside (they
+        change no count but the placeholders')."""
+        options = {
+            k: v for k, v in hyperparameters.items() if k not in ("missing_inputs", "modality_dropout")
+        }
+        return cls.resolve_hyperparameters(input_dims, output_dim, **options)
 
     @classmethod
     def closed_form_uncounted_flops(

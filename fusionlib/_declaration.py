@@ -172,10 +172,9 @@ def _wrap_count(cls: Any, name: str, hook: str) -> None:
         missing = options.pop("missing_inputs", False)
         options.pop("modality_dropout", None)
         value: int = function(owner, input_dims, output_dim, *args, **options)
-        if name == "num_parameters" and missing:
-            dims = tuple(input_dims)
-            value += sum(dims[index] for index in owner.placeholder_indices(len(dims)))
-        return value
+        return value + (
+            owner.placeholder_parameters(input_dims) if name == "num_parameters" and missing else 0
+        )
 
     counted.__doc__ = function.__doc__
     setattr(cls, name, classmethod(counted))

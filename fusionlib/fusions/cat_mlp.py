@@ -5,7 +5,6 @@ Axis legend: ``*`` broadcast leading dims, ``h`` hidden features.
 
 from __future__ import annotations
 
-import itertools
 from collections.abc import Sequence
 from typing import Any
 
@@ -14,16 +13,16 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .. import layers, options
-from .._base import Fusion
 from .._registry import register
 from ..analytics import mlp_flops, mlp_parameters
 from ..plain import apply_mlp, copy_linears
+from ._hidden import _HiddenLayers
 
 __all__ = ["ConcatMLP"]
 
 
 @register("cat_mlp", aliases=("concat_mlp",))
-class ConcatMLP(Fusion, free_form=True):
+class ConcatMLP(_HiddenLayers, free_form=True):
     r"""Cat+MLP fusion: $y = \mathrm{MLP}([x_1; \dots; x_n])$, the non-bilinear baseline.
 
     Layers ``sum(input_dims) -> dimensions[0] -> ... -> dimensions[-1] -> output_dim``, with the
@@ -47,29 +46,12 @@ class ConcatMLP(Fusion, free_form=True):
     dimensions: tuple[int, ...] = options.sizes(
         default=(500, 500), doc="hidden widths; () for a single linear layer", examples=((), (12,), (12, 7))
     )
-    activ_hidden: str | None = options.activation(
-        default="relu",
-        doc="activation after each hidden layer",
-        role="hidden_activation",
-        renamed_from=("activation",),
-    )
-    dropout_hidden: float = options.probability(
-        default=0.0,
-        doc="dropout after each hidden activation",
-        role="hidden_dropout",
-        renamed_from=("dropout",),
-    )
 
     small_config = {"input_dims": (6, 9), "output_dim": 5, "dimensions": (12, 7), "dropout_hidden": 0.1}
     benchmark_settings = {"beef": {"dimensions": (256, 256)}, "vqa": {"dimensions": (500, 500)}}
 
     def build(self, *, device: torch.device | str | None, dtype: torch.dtype | None) -> None:
-        widths = (sum(self.input_dims), *self.dimensions, self.output_dim)
-        self.linears = nn.ModuleList(
-            nn.Linear(i, o, device=device, dtype=dtype) for i, o in itertools.pairwise(widths)
-        )
-        self.hidden_activation = layers.activation(self.activ_hidden)
-        self.hidden_dropout = layers.dropout(self.dropout_hidden)
+        self.build_layers(sum(self.input_dims), device=device, dtype=dtype)
 
     def _first_layer(self, first: nn.Linear, inputs: list[Tensor]) -> Tensor:
         if torch.compiler.is_compiling():

@@ -6,7 +6,6 @@ index the slowest), ``h`` hidden features.
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -15,10 +14,10 @@ import torch
 from torch import Tensor, nn
 
 from .. import layers, options
-from .._base import Fusion
 from .._registry import register
 from ..analytics import mlp_flops, mlp_parameters
 from ..plain import apply_mlp, copy_linears
+from ._hidden import _HiddenLayers
 
 __all__ = ["TFN", "tensor_fusion"]
 
@@ -54,7 +53,7 @@ _FEW_ROWS = 32
 
 
 @register("tfn")
-class TFN(Fusion):
+class TFN(_HiddenLayers):
     r"""TFN fusion: an MLP on the outer product of the inputs, each extended by a constant 1.
 
     $$z = \mathrm{vec}\big([1; x_1] \otimes \dots \otimes [1; x_n]\big) \in \mathbb{R}^{\prod_i (d_i + 1)},
@@ -86,18 +85,6 @@ class TFN(Fusion):
     dimensions: tuple[int, ...] = options.sizes(
         default=(128, 128), doc="hidden widths after the outer product; () for a single linear layer"
     )
-    activ_hidden: str | None = options.activation(
-        default="relu",
-        doc="activation after each hidden layer",
-        role="hidden_activation",
-        renamed_from=("activation",),
-    )
-    dropout_hidden: float = options.probability(
-        default=0.0,
-        doc="dropout after each hidden activation",
-        role="hidden_dropout",
-        renamed_from=("dropout",),
-    )
 
     small_config = {"input_dims": (3, 4), "output_dim": 5, "dimensions": (6,), "dropout_hidden": 0.1}
     benchmark_settings = {
@@ -106,12 +93,7 @@ class TFN(Fusion):
     }
 
     def build(self, *, device: torch.device | str | None, dtype: torch.dtype | None) -> None:
-        widths = (math.prod(d + 1 for d in self.input_dims), *self.dimensions, self.output_dim)
-        self.linears = nn.ModuleList(
-            nn.Linear(i, o, device=device, dtype=dtype) for i, o in itertools.pairwise(widths)
-        )
-        self.hidden_activation = layers.activation(self.activ_hidden)
-        self.hidden_dropout = layers.dropout(self.dropout_hidden)
+        self.build_layers(math.prod(d + 1 for d in self.input_dims), device=device, dtype=dtype)
 
     absent_inputs = "excluded exactly: an absent input is 0, so [1; x] keeps only the 1 and the outer product is the other inputs' own"
     placeholder_inputs = ()
