@@ -2,10 +2,12 @@
 
 What a user's training loop pays: after warm-up steps, the minor page faults per step (memory glibc
 handed back to the system and the kernel zero-fills again on first touch) and the step's time, for
-fusionlib and its plain formulation. A fresh process per measurement, since glibc's thresholds adapt to
-what the process allocated before (`targets.py` measures in one long process, after other cases).
+fusionlib and its plain formulation. glibc's thresholds adapt to what the process allocated before, so
+each measurement runs in a fresh process that builds *both* modules (the same allocation history) and
+steps only one; and since the count still moves from process to process, each row is ``--repeats``
+processes per formulation, reported as the median and the range.
 
-    python benchmarks/page_faults.py --fusion block --preset vqa --batches 1 16 64
+    python benchmarks/page_faults.py --fusion block --preset vqa --batches 1 16 64 --repeats 5
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import resource
+import statistics
 import subprocess
 import sys
 import time
@@ -30,9 +33,9 @@ def measure(fusion: str, preset: str, batch: int, which: str, warmup: int, steps
 
     torch.set_num_threads(1)
     item = case_for(fusion, preset, batch, FORWARD_BACKWARD)
-    module = bounds.fusion_for(item)
-    if which == "plain":
-        module = reference_for(module)
+    fusion = bounds.fusion_for(item)
+    plain = reference_for(fusion)  # built in both processes, so that their heaps have one history
+    module = plain if which == "plain" else fusion
     step, _ = prepare(module, item)
     for _ in range(warmup):
         step()
@@ -52,25 +55,44 @@ def main() -> None:
     parser.add_argument("--batches", nargs="+", type=int, default=[1, 16, 64])
     parser.add_argument("--warmup", type=int, default=5)
     parser.add_argument("--steps", type=int, default=20)
+    parser.add_argument("--repeats", type=int, default=5, help="fresh processes per formulation and batch")
     parser.add_argument("--child", choices=("fusionlib", "plain"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
         result = measure(args.fusion, args.preset, args.batches[0], args.child, args.warmup, args.steps)
         print(json.dumps(result))
         return
-    print(f"{args.fusion} at {args.preset}, training step, 1 thread, default allocator, a process per row")
-    print("| batch | fusionlib ms | faults/step | plain ms | faults/step | ratio |")
+    print(f"{args.fusion} at {args.preset}, training step, 1 thread, default allocator, "
+          f"{args.repeats} processes per cell: median (lowest-highest)")  # fmt: skip
+    print("| batch | fusionlib ms | faults/step | plain ms | faults/step | ratio of medians |")
     print("|---|---|---|---|---|---|")
     for batch in args.batches:
-        rows = {}
-        for which in ("fusionlib", "plain"):
-            command = [sys.executable, __file__, "--child", which, "--fusion", args.fusion, "--preset", args.preset,
-                       "--batches", str(batch), "--warmup", str(args.warmup), "--steps", str(args.steps)]  # fmt: skip
-            output = subprocess.run(command, check=True, capture_output=True, text=True).stdout
-            rows[which] = json.loads(output.strip().splitlines()[-1])
-        ours, plain = rows["fusionlib"], rows["plain"]
-        print(f"| {batch} | {ours['ms_per_step']:.1f} | {ours['faults_per_step']:.0f} | {plain['ms_per_step']:.1f} | "
-              f"{plain['faults_per_step']:.0f} | {plain['ms_per_step'] / ours['ms_per_step']:.2f}x |", flush=True)  # fmt: skip
+        rows: dict[str, list[dict[str, float]]] = {"fusionlib": [], "plain": []}
+        for _ in range(args.repeats):
+            for which in rows:  # interleaved, so that a drift of the machine falls on both
+                command = [sys.executable, __file__, "--child", which, "--fusion", args.fusion, "--preset", args.preset,
+                           "--batches", str(batch), "--warmup", str(args.warmup), "--steps", str(args.steps)]  # fmt: skip
+                output = subprocess.run(command, check=True, capture_output=True, text=True).stdout
+                rows[which].append(json.loads(output.strip().splitlines()[-1]))
+        cells = {
+            which: {key: _spread([run[key] for run in runs]) for key in runs[0]}
+            for which, runs in rows.items()
+        }
+        ours, plain = cells["fusionlib"], cells["plain"]
+        ratio = plain["ms_per_step"][0] / ours["ms_per_step"][0]
+        print(f"| {batch} | {_cell(ours['ms_per_step'], '.1f')} | {_cell(ours['faults_per_step'], '.0f')} | "
+              f"{_cell(plain['ms_per_step'], '.1f')} | {_cell(plain['faults_per_step'], '.0f')} | {ratio:.2f}x |",
+              flush=True)  # fmt: skip
+
+
+def _spread(values: list[float]) -> tuple[float, float, float]:
+    """Median, lowest and highest."""
+    return statistics.median(values), min(values), max(values)
+
+
+def _cell(spread: tuple[float, float, float], spec: str) -> str:
+    median, low, high = spread
+    return f"{median:{spec}} ({low:{spec}}-{high:{spec}})"
 
 
 if __name__ == "__main__":

@@ -6,7 +6,7 @@
 torch.Size([7])
 """
 
-from . import functional, fusions, layers, options
+from . import functional, fusions, layers, options, tokens
 from ._base import Fusion
 from ._registry import (
     create,
@@ -19,14 +19,16 @@ from ._registry import (
     unregister,
 )
 from .analytics import count_parameters
-from .attention import AttentionPool
 from .fusions import *  # noqa: F403 (the built-in fusions, exported statically there, by class name)
+from .tokens import BAN, AttentionPool, BilinearAttention
 
 __version__ = "0.1.0"
 
 __all__ = [
     *fusions.__all__,
+    "BAN",
     "AttentionPool",
+    "BilinearAttention",
     "Fusion",
     "__version__",
     "count_parameters",
@@ -40,5 +42,6 @@ __all__ = [
     "register",
     "registered_classes",
     "registered_name",
+    "tokens",
     "unregister",
 ]

@@ -53,6 +53,14 @@ def test_pooling_matches_a_loop_over_samples_glimpses_and_valid_tokens(fusion):
     torch.testing.assert_close(pool(query, tokens, mask=mask), loop_reference(pool, query, tokens, mask))
 
 
+def test_integer_masks_and_lengths_mean_the_same_as_bool_masks():
+    pool = make_pool()
+    query, tokens, mask = padded_batch()
+    expected = pool(query, tokens, mask=mask)
+    torch.testing.assert_close(pool(query, tokens, mask=mask.long()), expected, rtol=0, atol=0)
+    torch.testing.assert_close(pool(query, tokens, lengths=mask.sum(-1)), expected, rtol=0, atol=0)
+
+
 def test_without_a_mask_every_token_counts():
     pool = make_pool()
     query, tokens, _ = padded_batch()
@@ -156,10 +164,13 @@ def test_errors_name_the_argument_the_expected_and_the_received():
     with pytest.raises(ValueError, match=r"tokens must have shape \(\*, T, token_dim=7\), got shape \(7,\)"):
         pool(query, tokens[0, 0], mask=mask)
     with pytest.raises(
-        TypeError, match=r"mask must be a bool tensor \(True: a real token\), got dtype torch.int64"
+        TypeError,
+        match=r"mask must be a bool tensor or an integer tensor of 0 and 1 .* got dtype torch.float32",
     ):
-        pool(query, tokens, mask=mask.long())
-    with pytest.raises(ValueError, match=r"mask must have shape \(\*, T\) with T=6 tokens, got \(4, 5\)"):
+        pool(query, tokens, mask=mask.float())
+    with pytest.raises(ValueError, match=r"mask must hold only 0 and 1, got values \[0, 1, 3\]"):
+        pool(query, tokens, mask=mask.long() * torch.tensor([1, 1, 3, 1, 1, 1]))
+    with pytest.raises(ValueError, match=r"mask must have shape \(\*, 6\), got \(4, 5\)"):
         pool(query, tokens, mask=mask[:, :5])
     with pytest.raises(ValueError, match=r"glimpses must be"):
         fl.AttentionPool(QUERY, TOKEN, glimpses=0)

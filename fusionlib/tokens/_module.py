@@ -1,0 +1,83 @@
+"""What every token module shares: a JSON-safe config that rebuilds it, a repr of its options, and a
+scorer given by registry name or as a built fusion."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any, ClassVar
+
+from torch import nn
+
+from .._base import Fusion
+from .._config import json_safe
+from .._registry import create
+
+__all__ = ["TokenModule", "from_config"]
+
+
+class TokenModule(nn.Module):
+    """Base of the token modules. A subclass calls `_record` with its constructor's options, once they
+    are validated; `config` returns them and `from_config` (or ``type(module)(**options)``) rebuilds it."""
+
+    classes: ClassVar[dict[str, type[TokenModule]]] = {}
+    _options: dict[str, Any]
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if not cls.__name__.startswith("_"):
+            TokenModule.classes[cls.__name__] = cls
+
+    def _record(self, **options: Any) -> None:
+        self._options = options
+
+    def config(self) -> dict[str, Any]:
+        """``{"name": <class name>, **options}``, JSON-safe; `fusionlib.tokens.from_config` rebuilds the
+        module (with fresh weights: the weights travel in the ``state_dict``)."""
+        options = {key: _config_value(value) for key, value in self._options.items()}
+        return {"name": type(self).__name__, **options}
+
+    def extra_repr(self) -> str:
+        return ", ".join(f"{key}={_config_value(value)!r}" for key, value in self._options.items())
+
+
+def from_config(config: Mapping[str, Any]) -> TokenModule:
+    """The token module that ``config`` (from ``module.config()``) describes."""
+    if not isinstance(config, Mapping) or "name" not in config:
+        raise TypeError(f"from_config: config must be a mapping with a 'name', got {config!r}")
+    name = config["name"]
+    cls = TokenModule.classes.get(name)
+    if cls is None:
+        known = ", ".join(sorted(TokenModule.classes))
+        raise ValueError(f"from_config: unknown token module {name!r}; known: {known}")
+    return cls(**{key: value for key, value in config.items() if key != "name"})
+
+
+def build_scorer(owner: str, scorer: str | Mapping[str, Any] | Fusion, input_dims: tuple[int, int],
+                 output_dim: int, options: Mapping[str, Any]) -> Fusion:  # fmt: skip
+    """A fusion scoring ``(x, y)`` pairs with ``output_dim`` scores: by registry name (built with
+    ``options``), from a fusion's config, or a built fusion, whose sizes must then match."""
+    if isinstance(scorer, Fusion):
+        if options:
+            raise ValueError(
+                f"{owner}: scorer_options apply to a scorer given by name, not to a built fusion"
+            )
+        fusion = scorer
+    elif isinstance(scorer, Mapping):
+        fusion = create(**scorer)
+    elif isinstance(scorer, str):
+        fusion = create(scorer, input_dims, output_dim, **options)
+    else:
+        raise TypeError(
+            f"{owner}: scorer must be a registry name, a fusion's config or a built fusion, got "
+            f"{type(scorer).__name__}"
+        )
+    if tuple(fusion.input_dims) != input_dims or fusion.output_dim != output_dim:
+        raise ValueError(
+            f"{owner}: the scorer must take input_dims={input_dims} and give output_dim={output_dim}, got "
+            f"input_dims={tuple(fusion.input_dims)}, output_dim={fusion.output_dim}"
+        )
+    return fusion
+
+
+def _config_value(value: Any) -> Any:
+    return value.config() if isinstance(value, Fusion) else json_safe(value)

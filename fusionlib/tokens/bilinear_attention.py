@@ -1,0 +1,213 @@
+r"""Bilinear attention maps between two token sets (BAN: Kim, Jun and Zhang, NeurIPS 2018).
+
+$$\tilde X = \sigma(X W_x^\top + b_x),\qquad \tilde Y = \sigma(Y W_y^\top + b_y),\qquad
+L_{g,i,j} = \sum_c P_{g,c}\, \tilde X_{i,c}\, \tilde Y_{j,c} + p_g,\qquad
+A_g = \operatorname{softmax}_{(i,j)\,:\,m^x_i m^y_j}(L_g)$$
+
+$\tilde X, \tilde Y$ have $kK$ channels (``k · hidden``). The logits are exactly MLB (ReLU on the
+projections, no normalisation, no output activation) with ``mm_dim = k·hidden`` and ``output_dim =
+glimpses``, applied to every pair $(x_i, y_j)$; here they are one matrix product, never the
+``(*, N, M, kK)`` tensor of the pairs.
+
+Axis legend: ``*`` leading dims, ``N`` tokens of x, ``M`` tokens of y, ``G`` glimpses, ``C = k·hidden``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any, Literal
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from .._base import Fusion
+from .._validation import check_activation, check_choice, check_positive_int, check_probability
+from ..layers import ACTIVATIONS
+from ._checks import check_token_pair
+from ._masks import masked_softmax, pair_mask, zero_padding
+from ._module import TokenModule, build_scorer
+
+__all__ = ["BilinearAttention", "bilinear_logits"]
+
+SOFTMAX_CHOICES = ("joint", "row")
+
+
+def bilinear_logits(x: Tensor, y: Tensor, weight: Tensor, bias: Tensor | None = None) -> Tensor:
+    r"""$L_{g,i,j} = \sum_c W_{g,c}\, x_{i,c}\, y_{j,c} + b_g$ as one matrix product.
+
+    The smaller token set is scaled by each glimpse's weights, so the only intermediate is
+    ``(*, G, min(N, M), C)``; the pairs' ``(*, N, M, C)`` is never formed.
+
+    Shape: ``x (*, N, C)``, ``y (*, M, C)`` (leading dims broadcast), ``weight (G, C)``, ``bias (G,)``
+    -> ``(*, G, N, M)``.
+    """
+    if y.shape[-2] <= x.shape[-2]:
+        scaled = y.unsqueeze(-3) * weight.unsqueeze(-2)  # (*, G, M, C)
+        logits = torch.matmul(x.unsqueeze(-3), scaled.transpose(-1, -2))  # (*, G, N, M)
+    else:
+        scaled = x.unsqueeze(-3) * weight.unsqueeze(-2)  # (*, G, N, C)
+        logits = torch.matmul(scaled, y.unsqueeze(-3).transpose(-1, -2))
+    return logits if bias is None else logits + bias[:, None, None]
+
+
+class BilinearAttention(TokenModule):
+    r"""BAN's bilinear attention: ``glimpses`` maps over the pairs of two token sets.
+
+    $$L_{g,i,j} = \sum_c P_{g,c}\,\sigma(W_x x_i + b_x)_c\,\sigma(W_y y_j + b_y)_c + p_g,\qquad
+    A_g = \operatorname{softmax}_{(i,j)\ \mathrm{valid}}(L_g)$$
+
+    The softmax is joint over the valid pairs of a glimpse, as BAN's (``softmax="row"``: over ``j`` for
+    each ``i``, each row of x attending over y). A pair is valid when both tokens are real; padded tokens
+    get weight exactly 0 and their values change nothing; a glimpse with no valid pair is all zeros.
+
+    ``scorer=`` replaces the low-rank bilinear logits by any registered fusion scoring each pair
+    (``create(scorer, (x_dim, y_dim), glimpses, **scorer_options)``), applied by broadcasting: it forms
+    the ``(*, N, M, ·)`` tensors of the pairs, so its memory grows as ``N·M`` times the fusion's width.
+
+    Args:
+        x_dim, y_dim: token widths of the two sets.
+        glimpses: number of attention maps ``G``.
+        hidden: ``K``; the projections have ``k · hidden`` channels.
+        k: rank multiplier of the projections (BAN's 3).
+        softmax: ``"joint"`` over the pairs of a glimpse, or ``"row"`` over ``y`` for each token of ``x``.
+        activation: on the projections (``None`` for none), ReLU as in BAN.
+        dropout: on the projections, in training (openvqa uses 0.5 on x's).
+        scorer: a registry name, a fusion's config or a built fusion, instead of the bilinear logits.
+        scorer_options: the scorer's hyperparameters, where it is given by name.
+
+    Shape:
+        ``x (*, N, x_dim)``, ``y (*, M, y_dim)``, masks ``(*, N)`` and ``(*, M)`` (True: a real token;
+        bool or 0/1 integers; or ``x_lengths``/``y_lengths`` ``(*,)``), leading dims broadcast ->
+        ``(*, glimpses, N, M)``.
+
+    Attributes:
+        x_projection, y_projection: ``nn.Linear(x_dim, k·hidden)``, ``nn.Linear(y_dim, k·hidden)``.
+        glimpse_logits: ``nn.Linear(k·hidden, glimpses)``: $P$ and $p$.
+        scorer: the fusion, when ``scorer=`` is given (then the three layers above are not built).
+
+    Examples:
+        >>> import torch, fusionlib as fl
+        >>> attention = fl.BilinearAttention(2048, 1024, glimpses=8, hidden=1024, k=3)
+        >>> fl.count_parameters(attention)
+        9467912
+        >>> regions, words = torch.randn(2, 36, 2048), torch.randn(2, 14, 1024)
+        >>> maps = attention(regions, words, y_lengths=torch.tensor([14, 9]))
+        >>> maps.shape, maps[1, :, :, 9:].abs().max().item()
+        (torch.Size([2, 8, 36, 14]), 0.0)
+    """
+
+    def __init__(
+        self,
+        x_dim: int,
+        y_dim: int,
+        glimpses: int = 8,
+        hidden: int = 1024,
+        k: int = 3,
+        *,
+        softmax: Literal["joint", "row"] = "joint",
+        activation: str | None = "relu",
+        dropout: float = 0.0,
+        scorer: str | Mapping[str, Any] | Fusion | None = None,
+        scorer_options: Mapping[str, Any] | None = None,
+        device: torch.device | str | None = None,
+        dtype: torch.dtype | None = None,
+    ) -> None:
+        super().__init__()
+        owner = type(self).__name__
+        self.x_dim = check_positive_int(owner, "x_dim", x_dim)
+        self.y_dim = check_positive_int(owner, "y_dim", y_dim)
+        self.glimpses = check_positive_int(owner, "glimpses", glimpses)
+        self.hidden = check_positive_int(owner, "hidden", hidden)
+        self.k = check_positive_int(owner, "k", k)
+        self.softmax = check_choice(owner, "softmax", softmax, SOFTMAX_CHOICES)
+        self.activation = check_activation(owner, "activation", activation, tuple(ACTIVATIONS))
+        self.dropout = check_probability(owner, "dropout", dropout)
+        options = dict(scorer_options or {})
+        if scorer is None:
+            if options:
+                raise ValueError(f"{owner}: scorer_options need a scorer, got {options}")
+            width = self.k * self.hidden
+            self.x_projection = nn.Linear(self.x_dim, width, device=device, dtype=dtype)
+            self.y_projection = nn.Linear(self.y_dim, width, device=device, dtype=dtype)
+            self.glimpse_logits = nn.Linear(width, self.glimpses, device=device, dtype=dtype)
+        else:
+            built = build_scorer(owner, scorer, (self.x_dim, self.y_dim), self.glimpses, options)
+            self.scorer = built.to(device=device, dtype=dtype) if device or dtype else built
+        self._record(x_dim=self.x_dim, y_dim=self.y_dim, glimpses=self.glimpses, hidden=self.hidden, k=self.k,
+                     softmax=self.softmax, activation=self.activation, dropout=self.dropout,
+                     scorer=scorer, scorer_options=options)  # fmt: skip
+
+    def forward(
+        self,
+        x: Tensor,
+        y: Tensor,
+        x_mask: Tensor | None = None,
+        y_mask: Tensor | None = None,
+        *,
+        x_lengths: Tensor | None = None,
+        y_lengths: Tensor | None = None,
+    ) -> Tensor:
+        """The attention maps, ``(*, glimpses, N, M)`` (as `attention`)."""
+        return self.attention(x, y, x_mask, y_mask, x_lengths=x_lengths, y_lengths=y_lengths)
+
+    def attention(
+        self,
+        x: Tensor,
+        y: Tensor,
+        x_mask: Tensor | None = None,
+        y_mask: Tensor | None = None,
+        *,
+        x_lengths: Tensor | None = None,
+        y_lengths: Tensor | None = None,
+    ) -> Tensor:
+        """``(*, glimpses, N, M)``: each glimpse sums to 1 over its valid pairs (``"row"``: each valid row
+        over its valid columns), 0 on every pair with a padded token, 0 where nothing is valid."""
+        logits, mask = self._logits(x, y, x_mask, y_mask, x_lengths, y_lengths)
+        dims = (-2, -1) if self.softmax == "joint" else -1
+        return masked_softmax(logits, mask, dims)
+
+    def logits(
+        self,
+        x: Tensor,
+        y: Tensor,
+        x_mask: Tensor | None = None,
+        y_mask: Tensor | None = None,
+        *,
+        x_lengths: Tensor | None = None,
+        y_lengths: Tensor | None = None,
+    ) -> Tensor:
+        """The logits $L$, ``(*, glimpses, N, M)``, 0 on every pair with a padded token."""
+        logits, mask = self._logits(x, y, x_mask, y_mask, x_lengths, y_lengths)
+        return logits if mask is None else torch.where(mask, logits, 0)
+
+    def _logits(
+        self,
+        x: Tensor,
+        y: Tensor,
+        x_mask: Tensor | None,
+        y_mask: Tensor | None,
+        x_lengths: Tensor | None,
+        y_lengths: Tensor | None,
+    ) -> tuple[Tensor, Tensor | None]:
+        """The raw logits ``(*, G, N, M)`` and the valid pairs ``(*, 1, N, M)`` (``None``: all valid)."""
+        x_mask, y_mask = check_token_pair(
+            type(self).__name__, (self.x_dim, self.y_dim), x, y, x_mask, y_mask, x_lengths, y_lengths
+        )
+        x, y = zero_padding(x, x_mask), zero_padding(y, y_mask)
+        if hasattr(self, "scorer"):
+            scores = self.scorer(x.unsqueeze(-2), y.unsqueeze(-3))  # (*, N, M, G): every pair
+            logits = scores.movedim(-1, -3)
+        else:
+            logits = bilinear_logits(self.projected(x, "x"), self.projected(y, "y"),
+                                     self.glimpse_logits.weight, self.glimpse_logits.bias)  # fmt: skip
+        valid = pair_mask(x_mask, y_mask)
+        return logits, None if valid is None else valid.unsqueeze(-3)
+
+    def projected(self, tokens: Tensor, side: Literal["x", "y"]) -> Tensor:
+        """$\\sigma(W t + b)$ with dropout in training: ``(*, T, dim) -> (*, T, k·hidden)``."""
+        layer = self.x_projection if side == "x" else self.y_projection
+        projected = layer(tokens)
+        if self.activation is not None:
+            projected = ACTIVATIONS[self.activation](projected)
+        return F.dropout(projected, self.dropout, self.training) if self.dropout else projected
