@@ -37,6 +37,7 @@ nav:
       - Overview: fusions/index.md
   - Missing inputs: missing-inputs.md
   - Attention pooling: attention-pooling.md
+  - Token fusion: token-fusion.md
   - Adding a fusion: adding-a-fusion.md
   - Testing kit: testing.md
   - Export and deployment: export.md
@@ -47,6 +48,7 @@ nav:
       - Scaling studies: benchmarks/scaling.md
   - API reference:
       - fusionlib: api/fusionlib.md
+      - fusionlib.tokens: api/tokens.md
       - fusionlib.functional: api/functional.md
       - fusionlib.testing: api/testing.md
       - fusionlib.interop: api/interop.md
@@ -75,6 +77,7 @@ hooks:
   - docs/hooks/fusion_pages.py
 extra_css:
   - stylesheets/math.css
+  - stylesheets/tables.css
 
 plugins:
   - search

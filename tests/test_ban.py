@@ -146,3 +146,27 @@ def test_config_round_trip_and_errors():
         make_ban(readout="mean")
     with pytest.raises(ValueError, match="from_config: unknown token module 'Bann'"):
         from_config({"name": "Bann"})
+
+
+def test_export_with_masks_and_compile_match_eager():
+    import torch._dynamo
+
+    ban = make_ban(readout="sum").float().eval()
+    x, y, x_lengths, y_lengths = padded_pair()
+    x, y = x.float(), y.float()
+    args = (
+        x,
+        y,
+        torch.arange(x.shape[1]) < x_lengths[:, None],
+        torch.arange(y.shape[1]) < y_lengths[:, None],
+    )
+    batch = torch.export.Dim("batch", min=1, max=64)
+    program = torch.export.export(ban, args, dynamic_shapes=({0: batch},) * 4)
+    for size in (1, 3):
+        torch.testing.assert_close(
+            program.module()(*(a[:size] for a in args)), ban(*(a[:size] for a in args))
+        )
+    torch._dynamo.reset()
+    compiled = torch.compile(ban, backend="aot_eager", fullgraph=True)
+    torch.testing.assert_close(compiled(*args), ban(*args))
+    torch._dynamo.reset()

@@ -72,7 +72,8 @@ class BAN(TokenModule):
     zero weight); padded tokens of ``y`` stay zero in the output. ``y_dim`` may differ from ``hidden``.
 
     Args:
-        x_dim, y_dim: token widths (BAN: image regions x, question words y).
+        x_dim: token width of ``x`` (in BAN, the image regions).
+        y_dim: token width of ``y`` (in BAN, the question words), kept by the output.
         glimpses: number of maps and residual steps ``G``.
         hidden: ``K``.
         k: rank multiplier of the attention's projections.

@@ -66,7 +66,8 @@ class BilinearAttention(TokenModule):
     the ``(*, N, M, ·)`` tensors of the pairs, so its memory grows as ``N·M`` times the fusion's width.
 
     Args:
-        x_dim, y_dim: token widths of the two sets.
+        x_dim: token width of the first set ``x``.
+        y_dim: token width of the second set ``y``.
         glimpses: number of attention maps ``G``.
         hidden: ``K``; the projections have ``k · hidden`` channels.
         k: rank multiplier of the projections (BAN's 3).
