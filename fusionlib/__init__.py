@@ -20,7 +20,7 @@ from ._registry import (
 )
 from .analytics import count_parameters
 from .fusions import *  # noqa: F403 (the built-in fusions, exported statically there, by class name)
-from .tokens import BAN, AttentionPool, BilinearAttention
+from .tokens import BAN, AttentionPool, BilinearAttention, CrossAttention, MulT
 
 __version__ = "0.1.0"
 
@@ -29,7 +29,9 @@ __all__ = [
     "BAN",
     "AttentionPool",
     "BilinearAttention",
+    "CrossAttention",
     "Fusion",
+    "MulT",
     "__version__",
     "count_parameters",
     "create",

@@ -11,11 +11,15 @@ from ._module import TokenModule, from_config
 from .attention_pool import AttentionPool
 from .ban import BAN
 from .bilinear_attention import BilinearAttention
+from .cross_attention import CrossAttention
+from .mult import MulT
 
 __all__ = [
     "BAN",
     "AttentionPool",
     "BilinearAttention",
+    "CrossAttention",
+    "MulT",
     "TokenModule",
     "from_config",
     "lengths_mask",
