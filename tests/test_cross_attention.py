@@ -116,7 +116,7 @@ def test_padding_values_nan_included_change_nothing_and_padded_queries_are_zero(
 
 def test_permuting_the_context_with_its_mask_changes_nothing():
     module = make_cross()
-    x, c, x_lengths, c_lengths = padded_streams()
+    x, c, _, c_lengths = padded_streams()
     c_mask = torch.arange(c.shape[1]) < c_lengths[:, None]
     p = torch.randperm(c.shape[1])
     torch.testing.assert_close(
