@@ -20,7 +20,15 @@ from ._registry import (
 )
 from .analytics import count_parameters
 from .fusions import *  # noqa: F403 (the built-in fusions, exported statically there, by class name)
-from .tokens import BAN, AttentionPool, BilinearAttention, CrossAttention, MulT
+from .tokens import (
+    BAN,
+    AttentionPool,
+    BilinearAttention,
+    CoAttention,
+    CrossAttention,
+    MulT,
+    SelfAttentionPool,
+)
 
 __version__ = "0.1.0"
 
@@ -29,9 +37,11 @@ __all__ = [
     "BAN",
     "AttentionPool",
     "BilinearAttention",
+    "CoAttention",
     "CrossAttention",
     "Fusion",
     "MulT",
+    "SelfAttentionPool",
     "__version__",
     "count_parameters",
     "create",

@@ -11,15 +11,19 @@ from ._module import TokenModule, from_config
 from .attention_pool import AttentionPool
 from .ban import BAN
 from .bilinear_attention import BilinearAttention
+from .co_attention import CoAttention
 from .cross_attention import CrossAttention
 from .mult import MulT
+from .self_attention_pool import SelfAttentionPool
 
 __all__ = [
     "BAN",
     "AttentionPool",
     "BilinearAttention",
+    "CoAttention",
     "CrossAttention",
     "MulT",
+    "SelfAttentionPool",
     "TokenModule",
     "from_config",
     "lengths_mask",
