@@ -209,3 +209,38 @@ def test_an_autocast_training_step_gives_the_float32_gradients_within_bfloat16_r
     # magnitude is no scale for their rounding; every parameter's gradient is made of the same terms.
     flat = [torch.cat([g.flatten() for g in grads.values()]) for grads in (got, expected)]
     fusion_tolerance(pool.scorer, torch.bfloat16).assert_close(*flat, "the gradients under autocast")
+
+
+def test_config_round_trips_with_a_name_and_with_a_built_scorer():
+    from fusionlib.tokens import from_config
+
+    query, tokens, mask = padded_batch()
+    built = fl.MLB((QUERY, TOKEN), GLIMPSES, mm_dim=4).double()
+    for pool in (make_pool(), fl.AttentionPool(QUERY, TOKEN, GLIMPSES, fusion=built)):
+        rebuilt = from_config(pool.config()).double()
+        assert rebuilt.config() == pool.config()
+        rebuilt.load_state_dict(pool.state_dict())
+        torch.testing.assert_close(rebuilt(query, tokens, mask), pool(query, tokens, mask), rtol=0, atol=0)
+        assert pool.output_dim == GLIMPSES * TOKEN == pool(query, tokens, mask).shape[-1]
+
+
+def test_an_absent_query_is_scored_as_the_fusion_scores_an_absent_input():
+    pool = make_pool(missing_inputs=True)
+    query, tokens, mask = padded_batch()
+    with torch.no_grad():
+        pool.scorer.placeholders["0"].normal_()  # a trained placeholder, not zeros
+    absent = pool(None, tokens, mask)
+    # The scorer itself, with the query absent: the reference the pooling must follow.
+    scores = pool.scorer(None, torch.where(mask[..., None], tokens, 0))
+    weights = (
+        torch.softmax(torch.where(mask[..., None], scores, torch.finfo(scores.dtype).min), -2)
+        * mask[..., None]
+    )
+    expected = torch.einsum("btg,btd->bgd", weights, torch.where(mask[..., None], tokens, 0)).flatten(-2)
+    torch.testing.assert_close(absent, expected)
+    present = torch.tensor([True, False, True, False])
+    mixed = pool(torch.where(present[:, None], query, float("nan")), tokens, mask, present=present)
+    torch.testing.assert_close(mixed[present], pool(query, tokens, mask)[present])
+    torch.testing.assert_close(mixed[~present], absent[~present])
+    with pytest.raises(ValueError, match=r"an absent query .* needs a scorer built with missing_inputs=True"):
+        make_pool()(None, tokens, mask)
