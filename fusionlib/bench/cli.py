@@ -23,7 +23,8 @@ from .runner import DTYPES, MODES, PASS_ALIASES, PASSES, build_cases
 DESCRIPTION = """Measure fusions side by side on this CPU: parameters, FLOPs, latency, memory, and with
 --compare-naive the ratio against each fusion's plain formulation (nn.Linear modules, a loop over
 chunks) with the same weights. Every fusion registered by fusionlib, or by a module given with
---import, can be measured."""
+--import, can be measured. The token modules (BilinearAttention, BAN, CoAttention, CrossAttention, MulT,
+SelfAttentionPool) are measured by its 'tokens' command: fusionlib-bench tokens --help."""
 
 
 class _DefaultsHelp(argparse.ArgumentDefaultsHelpFormatter):
@@ -153,6 +154,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["tokens"]:  # the token modules: their own cases and presets (fusionlib.bench.tokens)
+        from .tokens import main as tokens_main
+
+        return tokens_main(argv[1:])
     args = build_parser().parse_args(argv)
     try:
         import_modules(args.imports)
