@@ -1,7 +1,8 @@
 """A testing kit for fusions: the generic contract and hypothesis strategies.
 
 ``assert_fusion_contract(factory)`` runs the checks that every fusion must pass (shapes and
-broadcasting, input errors, dtypes, factory kwargs, meta device, repr, pickle, gradients, compile).
+broadcasting, input errors, dtypes, factory kwargs, meta device, repr, pickle, gradients, compile);
+``assert_token_contract(module, spec)`` those of a token module (masks, padding, empty rows, maps).
 The strategies (``fusion_configs``, ``fusion_inputs``, ...) need the ``test`` extra (hypothesis).
 """
 
@@ -11,6 +12,7 @@ from typing import Any
 
 from ._inputs import make_inputs
 from .contract import assert_fusion_contract
+from .token_contract import TokenSpec, assert_token_contract
 
 # The strategies import hypothesis, a test dependency: they load only when asked for (__getattr__).
 _STRATEGIES = (
@@ -22,7 +24,7 @@ _STRATEGIES = (
     "input_dims",
 )
 
-__all__ = ["assert_fusion_contract", "make_inputs", *_STRATEGIES]
+__all__ = ["TokenSpec", "assert_fusion_contract", "assert_token_contract", "make_inputs", *_STRATEGIES]
 
 
 def __getattr__(name: str) -> Any:
