@@ -43,6 +43,7 @@ nav:
   - Export and deployment: export.md
   - Migration from block.bootstrap / MMF / ConfigILM: migration.md
   - The BEEF driving example: driving.md
+  - The VQA example: vqa.md
   - Benchmarks:
       - Benchmarks: benchmarks.md
       - Scaling studies: benchmarks/scaling.md

@@ -170,3 +170,32 @@ def test_export_with_masks_and_compile_match_eager():
     compiled = torch.compile(ban, backend="aot_eager", fullgraph=True)
     torch.testing.assert_close(compiled(*args), ban(*args))
     torch._dynamo.reset()
+
+
+@pytest.mark.parametrize(
+    ("peer", "expected"),
+    # Measured by building each peer's own modules on torch 2.13: openvqa's BAN (configs ban_8, ban_4) and
+    # ban-vqa's BiAttention with its 8 BCNet and q_prj layers.
+    [("openvqa", 93_411_363), ("openvqa-4", 51_427_347), ("ban-vqa", 60_034_595)],
+)
+def test_peer_configurations_have_the_peers_parameter_counts(peer, expected):
+    ban = fl.BAN.like(peer)
+    settings = fl.tokens.ban.PEERS[peer]
+    x, y, g, h, k, kp = (settings[key] for key in ("x_dim", "y_dim", "glimpses", "hidden", "k", "k_pool"))
+    # The closed form: each weight-normed layer has one scalar more than its nn.Linear.
+    attention = (x + 1) * k * h + 1 + (y + 1) * k * h + 1 + (k * h + 1) * g + 1
+    glimpse = (x + 1) * kp * h + 1 + (y + 1) * kp * h + 1 + (h + 1) * y + 1
+    assert fl.count_parameters(ban) == attention + g * glimpse == expected
+
+
+def test_weight_norm_keeps_the_values_it_reparametrises():
+    torch.manual_seed(0)
+    ban = make_ban(weight_norm=True)
+    x, y, x_lengths, y_lengths = padded_pair()
+    out = ban(x, y, x_lengths=x_lengths, y_lengths=y_lengths)
+    torch.testing.assert_close(out, loop_reference(ban, x, y, x_lengths, y_lengths))
+    layer = ban.glimpse_layers[0].output
+    g, v = layer.parametrizations.weight.original0, layer.parametrizations.weight.original1
+    torch.testing.assert_close(layer.weight, g * v / v.norm())
+    with pytest.raises(ValueError, match=r"BAN\.like: unknown peer 'mcan'"):
+        fl.BAN.like("mcan")

@@ -15,22 +15,36 @@ Axis legend: ``*`` leading dims, ``N`` tokens of x, ``M`` tokens of y, ``G`` gli
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .._validation import check_activation, check_choice, check_positive_int, check_probability
+from .._validation import check_activation, check_bool, check_choice, check_positive_int, check_probability
 from ..layers import ACTIVATIONS
 from ._checks import check_token_pair
 from ._masks import zero_padding
 from ._module import TokenModule
-from .bilinear_attention import SOFTMAX_CHOICES, BilinearAttention
+from .bilinear_attention import SOFTMAX_CHOICES, BilinearAttention, normalize_weight
 
-__all__ = ["BAN", "attended_pool"]
+__all__ = ["BAN", "PEERS", "attended_pool"]
 
 READOUTS = ("tokens", "sum")
+
+PEERS: dict[str, dict[str, Any]] = {
+    # ban-vqa's BanModel: BiAttention(2048, 1280, 1280, 8), per glimpse BCNet(2048, 1280, 1280, k=1) and
+    # q_prj FCNet([1280, 1280]); dropout .2 before each layer and .5 on the attention's regions.
+    "ban-vqa": {"x_dim": 2048, "y_dim": 1280, "glimpses": 8, "hidden": 1280, "k": 3, "k_pool": 1,
+                "weight_norm": True, "dropout": 0.2, "attention_dropout": 0.5},
+    # openvqa's BAN (configs/vqa/ban_8.yml): HIDDEN_SIZE 1024, K_TIMES 3, GLIMPSE 8.
+    "openvqa": {"x_dim": 2048, "y_dim": 1024, "glimpses": 8, "hidden": 1024, "k": 3, "k_pool": 3,
+                "weight_norm": True, "dropout": 0.2, "attention_dropout": 0.5},
+    "openvqa-4": {"x_dim": 2048, "y_dim": 1024, "glimpses": 4, "hidden": 1024, "k": 3, "k_pool": 3,
+                  "weight_norm": True, "dropout": 0.2, "attention_dropout": 0.5},
+}  # fmt: skip
+"""The peers' configurations `BAN.like` builds; their dropouts sit after each projection here, where the
+peers put them before it."""
 
 
 def attended_pool(x: Tensor, y: Tensor, attention: Tensor, k: int) -> Tensor:
@@ -83,6 +97,10 @@ class BAN(TokenModule):
         activation: on every projection, ReLU as in BAN.
         attention_dropout: dropout on the attention's projections (openvqa: 0.5 on x's).
         dropout: dropout on each glimpse's projections.
+        weight_norm: every layer's weight as $g\,V/\lVert V\rVert$ with one scalar $g$, as ban-vqa and
+            openvqa (`BilinearAttention`).
+
+    `BAN.like` builds the configurations of ban-vqa and openvqa (`PEERS`), with their parameter counts.
 
     Shape:
         ``x (*, N, x_dim)``, ``y (*, M, y_dim)``, masks ``(*, N)``, ``(*, M)`` (or lengths ``(*,)``),
@@ -118,11 +136,13 @@ class BAN(TokenModule):
         activation: str | None = "relu",
         attention_dropout: float = 0.0,
         dropout: float = 0.0,
+        weight_norm: bool = False,
         device: torch.device | str | None = None,
         dtype: torch.dtype | None = None,
     ) -> None:
         super().__init__()
         owner = type(self).__name__
+        weight_norm = check_bool(owner, "weight_norm", weight_norm)
         self.x_dim = check_positive_int(owner, "x_dim", x_dim)
         self.y_dim = check_positive_int(owner, "y_dim", y_dim)
         self.glimpses = check_positive_int(owner, "glimpses", glimpses)
@@ -136,14 +156,28 @@ class BAN(TokenModule):
         self.dropout = check_probability(owner, "dropout", dropout)
         self.attention = BilinearAttention(self.x_dim, self.y_dim, self.glimpses, self.hidden, self.k,
                                            softmax=softmax, activation=self.activation, dropout=attention_dropout,
-                                           device=device, dtype=dtype)  # fmt: skip
+                                           weight_norm=weight_norm, device=device, dtype=dtype)  # fmt: skip
         self.glimpse_layers = nn.ModuleList(
             _Glimpse(self.x_dim, self.y_dim, self.hidden, self.k_pool, device=device, dtype=dtype)
             for _ in range(self.glimpses)
         )
+        if weight_norm:
+            for layers in self._glimpses():
+                for layer in (layers.x_projection, layers.y_projection, layers.output):
+                    normalize_weight(layer)
         self._record(x_dim=self.x_dim, y_dim=self.y_dim, glimpses=self.glimpses, hidden=self.hidden, k=self.k,
                      k_pool=self.k_pool, readout=self.readout, softmax=softmax, activation=self.activation,
-                     attention_dropout=attention_dropout, dropout=self.dropout)  # fmt: skip
+                     attention_dropout=attention_dropout, dropout=self.dropout, weight_norm=weight_norm)  # fmt: skip
+
+    @classmethod
+    def like(cls, peer: str, **overrides: Any) -> BAN:
+        """The BAN of a peer's configuration (`PEERS`): ``"ban-vqa"`` (hidden 1280, ``k_pool=1``) or
+        ``"openvqa"`` (hidden 1024, ``k_pool=3``; ``"openvqa-4"`` with 4 glimpses), weight norm on, the
+        same parameters as the peer's attention and glimpse layers (its word embedding, counter and
+        classifier are not part of ``fl.BAN``). ``overrides`` change any option."""
+        if peer not in PEERS:
+            raise ValueError(f"BAN.like: unknown peer {peer!r}; known: {', '.join(PEERS)}")
+        return cls(**{**PEERS[peer], **overrides})
 
     def forward(
         self,
@@ -162,14 +196,16 @@ class BAN(TokenModule):
         )
         x, y = zero_padding(x, x_mask), zero_padding(y, y_mask)
         maps = self.attention(x, y, x_mask, y_mask)  # (*, G, N, M), from the initial y
-        glimpses: list[_Glimpse] = list(self.glimpse_layers)  # type: ignore[arg-type]
-        for glimpse, layers in enumerate(glimpses):
+        for glimpse, layers in enumerate(self._glimpses()):
             x_hat = self._projected(layers.x_projection, x)
             y_hat = self._projected(layers.y_projection, y)
             pooled = attended_pool(x_hat, y_hat, maps.select(-3, glimpse), self.k_pool)  # (*, hidden)
             y = zero_padding(y + layers.output(pooled).unsqueeze(-2), y_mask)  # to every real token
         out = y.sum(-2) if self.readout == "sum" else y
         return (out, maps) if return_attention else out
+
+    def _glimpses(self) -> list[_Glimpse]:
+        return list(self.glimpse_layers)  # type: ignore[arg-type]
 
     def _projected(self, layer: nn.Linear, tokens: Tensor) -> Tensor:
         projected = layer(tokens)

@@ -22,13 +22,13 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .._base import Fusion
-from .._validation import check_activation, check_choice, check_positive_int, check_probability
+from .._validation import check_activation, check_bool, check_choice, check_positive_int, check_probability
 from ..layers import ACTIVATIONS
 from ._checks import check_token_pair
 from ._masks import masked_softmax, pair_mask, zero_padding
 from ._module import TokenModule, build_scorer
 
-__all__ = ["BilinearAttention", "bilinear_logits"]
+__all__ = ["BilinearAttention", "bilinear_logits", "normalize_weight"]
 
 SOFTMAX_CHOICES = ("joint", "row")
 
@@ -49,6 +49,13 @@ def bilinear_logits(x: Tensor, y: Tensor, weight: Tensor, bias: Tensor | None = 
         scaled = x.unsqueeze(-3) * weight.unsqueeze(-2)  # (*, G, N, C)
         logits = torch.matmul(scaled, y.unsqueeze(-3).transpose(-1, -2))
     return logits if bias is None else logits + bias[:, None, None]
+
+
+def normalize_weight(layer: nn.Linear) -> nn.Linear:
+    r"""``layer`` with its weight reparametrised as $g\,V/\lVert V\rVert$, one scalar $g$ (BAN's
+    ``weight_norm(..., dim=None)``, through the parametrizations API, which scripts and exports)."""
+    # dim=None norms the whole weight (torch's documented behaviour; its annotation says int).
+    return torch.nn.utils.parametrizations.weight_norm(layer, dim=None)  # type: ignore[arg-type]
 
 
 class BilinearAttention(TokenModule):
@@ -74,6 +81,9 @@ class BilinearAttention(TokenModule):
         softmax: ``"joint"`` over the pairs of a glimpse, or ``"row"`` over ``y`` for each token of ``x``.
         activation: on the projections (``None`` for none), ReLU as in BAN.
         dropout: on the projections, in training (openvqa uses 0.5 on x's).
+        weight_norm: reparametrise each layer's weight as $g\,V/\lVert V\rVert$ with one scalar $g$
+            (``torch.nn.utils.parametrizations.weight_norm``, ``dim=None``), as BAN's peers do; one
+            parameter more per layer.
         scorer: a registry name, a fusion's config or a built fusion, instead of the bilinear logits.
         scorer_options: the scorer's hyperparameters, where it is given by name.
 
@@ -111,6 +121,7 @@ class BilinearAttention(TokenModule):
         dropout: float = 0.0,
         scorer: str | Mapping[str, Any] | Fusion | None = None,
         scorer_options: Mapping[str, Any] | None = None,
+        weight_norm: bool = False,
         device: torch.device | str | None = None,
         dtype: torch.dtype | None = None,
     ) -> None:
@@ -124,6 +135,7 @@ class BilinearAttention(TokenModule):
         self.softmax = check_choice(owner, "softmax", softmax, SOFTMAX_CHOICES)
         self.activation = check_activation(owner, "activation", activation, tuple(ACTIVATIONS))
         self.dropout = check_probability(owner, "dropout", dropout)
+        self.weight_norm = check_bool(owner, "weight_norm", weight_norm)
         options = dict(scorer_options or {})
         if scorer is None:
             if options:
@@ -132,12 +144,17 @@ class BilinearAttention(TokenModule):
             self.x_projection = nn.Linear(self.x_dim, width, device=device, dtype=dtype)
             self.y_projection = nn.Linear(self.y_dim, width, device=device, dtype=dtype)
             self.glimpse_logits = nn.Linear(width, self.glimpses, device=device, dtype=dtype)
+            if self.weight_norm:
+                for layer in (self.x_projection, self.y_projection, self.glimpse_logits):
+                    normalize_weight(layer)
         else:
+            if self.weight_norm:
+                raise ValueError(f"{owner}: weight_norm applies to the bilinear logits, not to a scorer")
             built = build_scorer(owner, scorer, (self.x_dim, self.y_dim), self.glimpses, options)
             self.scorer = built.to(device=device, dtype=dtype) if device or dtype else built
         self._record(x_dim=self.x_dim, y_dim=self.y_dim, glimpses=self.glimpses, hidden=self.hidden, k=self.k,
                      softmax=self.softmax, activation=self.activation, dropout=self.dropout,
-                     scorer=scorer, scorer_options=options)  # fmt: skip
+                     scorer=scorer, scorer_options=options, weight_norm=self.weight_norm)  # fmt: skip
 
     def forward(
         self,
