@@ -36,18 +36,22 @@ SOFTMAX_CHOICES = ("joint", "row")
 def bilinear_logits(x: Tensor, y: Tensor, weight: Tensor, bias: Tensor | None = None) -> Tensor:
     r"""$L_{g,i,j} = \sum_c W_{g,c}\, x_{i,c}\, y_{j,c} + b_g$ as one matrix product.
 
-    The smaller token set is scaled by each glimpse's weights, so the only intermediate is
-    ``(*, G, min(N, M), C)``; the pairs' ``(*, N, M, C)`` is never formed.
+    The smaller token set is scaled by each glimpse's weights and its glimpses stacked along its tokens,
+    so that one product against the other set does every glimpse: ``(*, N, C) @ (*, C, G·M)``. The only
+    intermediate is ``(*, G·min(N, M), C)``; the pairs' ``(*, N, M, C)`` is never formed. (A product per
+    glimpse, ``(*, G, N, C) @ (*, G, C, M)``, is as many GEMMs of ``M`` columns: 5x slower at 100 x 14.)
 
     Shape: ``x (*, N, C)``, ``y (*, M, C)`` (leading dims broadcast), ``weight (G, C)``, ``bias (G,)``
     -> ``(*, G, N, M)``.
     """
+    glimpses = weight.shape[0]
     if y.shape[-2] <= x.shape[-2]:
-        scaled = y.unsqueeze(-3) * weight.unsqueeze(-2)  # (*, G, M, C)
-        logits = torch.matmul(x.unsqueeze(-3), scaled.transpose(-1, -2))  # (*, G, N, M)
+        scaled = (y.unsqueeze(-3) * weight.unsqueeze(-2)).flatten(-3, -2)  # (*, G·M, C), glimpse-major
+        logits = torch.matmul(x, scaled.transpose(-1, -2))  # (*, N, G·M)
+        logits = logits.unflatten(-1, (glimpses, -1)).movedim(-2, -3)  # (*, G, N, M)
     else:
-        scaled = x.unsqueeze(-3) * weight.unsqueeze(-2)  # (*, G, N, C)
-        logits = torch.matmul(scaled, y.unsqueeze(-3).transpose(-1, -2))
+        scaled = (x.unsqueeze(-3) * weight.unsqueeze(-2)).flatten(-3, -2)  # (*, G·N, C)
+        logits = torch.matmul(scaled, y.transpose(-1, -2)).unflatten(-2, (glimpses, -1))  # (*, G, N, M)
     return logits if bias is None else logits + bias[:, None, None]
 
 
