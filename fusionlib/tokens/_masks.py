@@ -103,7 +103,9 @@ def pair_mask(x_mask: Tensor | None, y_mask: Tensor | None) -> Tensor | None:
     return rows & columns
 
 
-def masked_softmax(scores: Tensor, mask: Tensor | None, dim: int | Sequence[int]) -> Tensor:
+def masked_softmax(
+    scores: Tensor, mask: Tensor | None, dim: int | Sequence[int], *, zero_empty: bool = True
+) -> Tensor:
     r"""Softmax over ``dim`` (one dim, or several trailing dims taken jointly) where ``mask`` is True.
 
     $$a_k = \frac{m_k\, e^{s_k}}{\sum_l m_l\, e^{s_l}}$$
@@ -111,6 +113,11 @@ def masked_softmax(scores: Tensor, mask: Tensor | None, dim: int | Sequence[int]
     Exactly 0 where ``mask`` is False, and 0 over a whole slice with no True (instead of the NaN of a
     softmax over nothing). ``mask`` broadcasts to ``scores``. In float16 and bfloat16 the exponentials and
     their sum are taken in float32 and the result cast back.
+
+    With ``zero_empty=False`` a slice with no True keeps the finite uniform weights of its fill (one
+    product fewer): for weights that only pool values already zeroed on padding, whose sum is then 0.
+    A slice with a True has exactly 0 on its padding either way (``exp`` of the lowest finite value
+    minus a real score underflows to 0).
     """
     dims = (dim,) if isinstance(dim, int) else tuple(dim)
     dtype = scores.dtype
@@ -121,9 +128,9 @@ def masked_softmax(scores: Tensor, mask: Tensor | None, dim: int | Sequence[int]
         # which the product with the mask sets to exactly 0.
         scores = torch.where(mask, scores, torch.finfo(scores.dtype).min)
     weights = torch.softmax(scores, dims[0]) if len(dims) == 1 else _joint_softmax(scores, dims)
-    if mask is not None:
+    if mask is not None and zero_empty:
         weights = weights * mask
-    return weights.to(dtype)
+    return weights if weights.dtype == dtype else weights.to(dtype)
 
 
 def _joint_softmax(scores: Tensor, dims: tuple[int, ...]) -> Tensor:

@@ -112,7 +112,7 @@ class AttentionPool(TokenModule):
     ) -> Tensor:
         """``(*, query_dim)``, ``(*, T, token_dim)``, ``(*, T)`` mask or ``(*,)`` lengths ->
         ``(*, glimpses * token_dim)``."""
-        weights, tokens = self._weights(query, tokens, mask, lengths, present)
+        weights, tokens = self._weights(query, tokens, mask, lengths, present, maps=False)
         pooled = torch.matmul(weights, tokens)  # (*, G, T) @ (*, T, D) -> (*, G, D)
         return pooled.flatten(-2)  # "... g d -> ... (g d)"
 
@@ -127,7 +127,7 @@ class AttentionPool(TokenModule):
     ) -> Tensor:
         """The attention weights, ``(*, glimpses, T)``: each glimpse sums to 1 over the valid tokens
         (to 0 where a row has none), 0 on padding."""
-        return self._weights(query, tokens, mask, lengths, present)[0]
+        return self._weights(query, tokens, mask, lengths, present, maps=True)[0]
 
     def _weights(
         self,
@@ -136,8 +136,10 @@ class AttentionPool(TokenModule):
         mask: Tensor | None,
         lengths: Tensor | None,
         present: Tensor | None,
+        maps: bool,
     ) -> tuple[Tensor, Tensor]:
-        """The weights ``(*, G, T)`` and the tokens with padding zeroed, broadcast to the same leading dims."""
+        """The weights ``(*, G, T)`` and the tokens with padding zeroed, broadcast to the same leading dims.
+        Only ``maps`` zeroes the weights of an empty row: pooled, they meet zeroed tokens and give 0."""
         mask = self._check(query, tokens, mask, lengths, present)
         tokens = zero_padding(tokens, mask)  # torch.where broadcasts both ways, unlike masked_fill
         if query is None:
@@ -148,7 +150,7 @@ class AttentionPool(TokenModule):
                 pairs = torch.stack([present, torch.ones_like(present)], -1).unsqueeze(-2)
             scores = self.scorer(query.unsqueeze(-2), tokens, present=pairs)  # (*, T, G)
         column = None if mask is None else mask.unsqueeze(-1)  # (*, T, 1)
-        weights = masked_softmax(scores, column, dim=-2).transpose(-1, -2)  # (*, G, T)
+        weights = masked_softmax(scores, column, -2, zero_empty=maps).transpose(-1, -2)  # (*, G, T)
         leading = weights.shape[:-2]
         return weights, tokens.expand(*leading, *tokens.shape[-2:])
 

@@ -14,6 +14,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .._validation import check_positive_int, check_probability
+from ..layers import linear_call
 from ._checks import check_tokens
 from ._masks import masked_softmax, token_mask, zero_padding
 from ._module import TokenModule
@@ -78,24 +79,28 @@ class SelfAttentionPool(TokenModule):
 
     def forward(self, tokens: Tensor, mask: Tensor | None = None, *, lengths: Tensor | None = None) -> Tensor:
         """``(*, T, token_dim)`` -> ``(*, output_dim)``."""
-        weights, tokens = self._weights(tokens, mask, lengths)
+        weights, tokens = self._weights(tokens, mask, lengths, maps=False)
         pooled = torch.matmul(weights, tokens)  # (*, G, T) @ (*, T, D) -> (*, G, D)
-        return self.output(pooled.flatten(-2))
+        return linear_call(self.output, pooled.flatten(-2))
 
     def attention(
         self, tokens: Tensor, mask: Tensor | None = None, *, lengths: Tensor | None = None
     ) -> Tensor:
         """``(*, glimpses, T)``: each glimpse sums to 1 over the real tokens, 0 on padding and on empty rows."""
-        return self._weights(tokens, mask, lengths)[0]
+        return self._weights(tokens, mask, lengths, maps=True)[0]
 
-    def _weights(self, tokens: Tensor, mask: Tensor | None, lengths: Tensor | None) -> tuple[Tensor, Tensor]:
+    def _weights(
+        self, tokens: Tensor, mask: Tensor | None, lengths: Tensor | None, maps: bool
+    ) -> tuple[Tensor, Tensor]:
+        """The weights ``(*, G, T)`` and the zero-padded tokens. Only ``maps`` zeroes the weights of an
+        empty row: for pooling, its weights meet only zeroed tokens, and pool exactly 0 anyway."""
         owner = type(self).__name__
         tokens = check_tokens(owner, "tokens", tokens, self.token_dim)
         mask = token_mask(owner, "mask", mask, lengths, tokens.shape[-2])
         tokens = zero_padding(tokens, mask)
-        hidden = F.relu(self.score_hidden(tokens))
+        hidden = F.relu(linear_call(self.score_hidden, tokens))
         hidden = F.dropout(hidden, self.dropout, self.training) if self.dropout else hidden
-        scores = self.score_out(hidden)  # (*, T, G)
+        scores = linear_call(self.score_out, hidden)  # (*, T, G)
         column = None if mask is None else mask.unsqueeze(-1)
-        weights = masked_softmax(scores, column, -2).transpose(-1, -2)  # (*, G, T)
+        weights = masked_softmax(scores, column, -2, zero_empty=maps).transpose(-1, -2)  # (*, G, T)
         return weights, tokens.expand(*weights.shape[:-2], *tokens.shape[-2:])
