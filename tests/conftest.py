@@ -5,6 +5,15 @@ from __future__ import annotations
 import importlib
 import os
 import shutil
+import tempfile
+
+# torch.compile caches the C++ it generates for this CPU's vector ISA; run again with another CPU's
+# kernels (ATEN_CPU_CAPABILITY), it must not reuse that code, which the other ISA's headers cannot build.
+# One inductor cache per capability (inductor reads the variable each time it opens its cache).
+if "ATEN_CPU_CAPABILITY" in os.environ and "TORCHINDUCTOR_CACHE_DIR" not in os.environ:
+    os.environ["TORCHINDUCTOR_CACHE_DIR"] = os.path.join(
+        tempfile.gettempdir(), f"torchinductor-{os.environ['ATEN_CPU_CAPABILITY']}-{os.getuid()}"
+    )
 
 import pytest
 import torch
