@@ -37,7 +37,12 @@ nav:
       - Overview: fusions/index.md
   - Missing inputs: missing-inputs.md
   - Attention pooling: attention-pooling.md
-  - Token fusion: token-fusion.md
+  - Token fusion:
+      - Overview: tokens/index.md
+      - BilinearAttention: tokens/bilinear-attention.md
+      - BAN: tokens/ban.md
+      - CrossAttention and MulT: tokens/cross-attention.md
+      - CoAttention and SelfAttentionPool: tokens/co-attention.md
   - Adding a fusion: adding-a-fusion.md
   - Testing kit: testing.md
   - Export and deployment: export.md

@@ -169,6 +169,9 @@ def run_token_case(case: TokenCase, min_run_time: float = 0.3) -> dict[str, Any]
             rounds[slot].append(timed(step, case.threads, min_run_time / 3))
     (median, iqr), (plain_median, plain_iqr) = (sorted(r)[1] for r in rounds)
     existing = list(module.parameters())
+    # Peak memory in float32 only: under autocast, the dispatch-level tracker meets the casts autocast
+    # inserts above it, and BAN's einsum then multiplies a float32 weight by a bfloat16 input.
+    measure_memory = case.dtype == "float32"
     return {
         **asdict(case),
         "parameters": count_parameters(module),
@@ -177,8 +180,10 @@ def run_token_case(case: TokenCase, min_run_time: float = 0.3) -> dict[str, Any]
         "plain_median_ms": plain_median * 1e3,
         "plain_iqr_ms": plain_iqr * 1e3,
         "speedup": plain_median / median,
-        "peak_mb": peak_step_memory(ours[0], existing + ours[1]) / 2**20,
-        "plain_peak_mb": peak_step_memory(theirs[0], existing + theirs[1]) / 2**20,
+        "peak_mb": peak_step_memory(ours[0], existing + ours[1]) / 2**20 if measure_memory else None,
+        "plain_peak_mb": peak_step_memory(theirs[0], existing + theirs[1]) / 2**20
+        if measure_memory
+        else None,
     }
 
 
@@ -203,9 +208,10 @@ def token_cases(modules: Sequence[str], presets: Sequence[str] | None, batches: 
 
 
 def format_row(row: dict[str, Any]) -> str:
+    memory = "-" if row["peak_mb"] is None else f"{row['peak_mb']:.1f} / {row['plain_peak_mb']:.1f}"
     return (f"| {row['module']} | {row['preset']} | {row['batch']} | {row['pass_name']} | {row['dtype']} | "
             f"{row['median_ms']:.3f} ± {row['iqr_ms']:.3f} | {row['plain_median_ms']:.3f} ± {row['plain_iqr_ms']:.3f} | "
-            f"{row['speedup']:.2f}x | {row['peak_mb']:.1f} / {row['plain_peak_mb']:.1f} |")  # fmt: skip
+            f"{row['speedup']:.2f}x | {memory} |")  # fmt: skip
 
 
 HEADER = ("| module | preset | batch | pass | dtype | fusionlib ms (IQR) | peer ms (IQR) | ratio | peak MB, fusionlib / peer |\n"
