@@ -16,7 +16,7 @@ from pathlib import Path
 import torch
 
 from .data import COLOURS, make_split
-from .models import MODELS
+from .models import MODELS, VQAModel
 from .pictures import draw_attention
 from .train import evaluate, fit
 
@@ -36,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(min(2, torch.get_num_threads()))
     test = make_split(args.test, seed=10_000)
     results: dict[str, list[dict[str, float | None]]] = {name: [] for name in MODELS}
-    last_models = {}
+    last_models: dict[str, VQAModel] = {}
     started = time.perf_counter()
     for seed in args.seeds:
         train = make_split(args.train, seed=seed)
@@ -72,7 +72,7 @@ def table_of(results: dict[str, list[dict[str, float | None]]], seeds: list[int]
              "| model | test accuracy | attention on the asked-about region |", "|---|---|---|"]  # fmt: skip
     for name, runs in results.items():
         masses = [run["target_mass"] for run in runs if run["target_mass"] is not None]
-        mass = _spread(masses) if masses else "(no attention)"  # type: ignore[arg-type]
+        mass = _spread(masses) if masses else "(no attention)"
         lines.append(f"| {name} | {_spread([run['accuracy'] for run in runs])} | {mass} |")  # type: ignore[misc]
     return "\n".join(lines)
 

@@ -6,12 +6,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import torch
-from torch import nn
 
 from .data import MAX_REGIONS, Batch
+from .models import VQAModel
 
 
-def draw_attention(models: dict[str, nn.Module], test: Batch, path: Path, questions: int = 4) -> None:
+def draw_attention(models: dict[str, VQAModel], test: Batch, path: Path, questions: int = 4) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -25,6 +25,8 @@ def draw_attention(models: dict[str, nn.Module], test: Batch, path: Path, questi
         model.eval()
         with torch.no_grad():
             where = model.where(part.regions, part.region_mask, part.words, part.word_mask)
+        if where is None:  # a model that does not attend has no row here
+            continue
         for column in range(questions):
             axis = axes[row, column]
             count = int(part.region_mask[column].sum())

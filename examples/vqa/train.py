@@ -5,13 +5,13 @@ from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
-from torch import nn
 
 from .data import Batch
+from .models import VQAModel
 
 
 def fit(
-    model: nn.Module, train: Batch, *, epochs: int, seed: int, batch_size: int = 64, lr: float = 3e-3
+    model: VQAModel, train: Batch, *, epochs: int, seed: int, batch_size: int = 64, lr: float = 3e-3
 ) -> None:
     generator = torch.Generator().manual_seed(seed)
     optimizer = torch.optim.Adam(model.parameters(), lr=lr)
@@ -27,7 +27,7 @@ def fit(
 
 
 @torch.no_grad()
-def evaluate(model: nn.Module, test: Batch) -> dict[str, float | None]:
+def evaluate(model: VQAModel, test: Batch) -> dict[str, float | None]:
     """Test accuracy, and the mean attention weight on the asked-about region (``None``: no attention)."""
     model.eval()
     logits = model(test.regions, test.region_mask, test.words, test.word_mask)
