@@ -142,7 +142,7 @@ def test_config_round_trip_and_errors():
     rebuilt.load_state_dict(ban.state_dict())
     x, y, _, _ = padded_pair()
     torch.testing.assert_close(rebuilt.eval()(x, y), ban.eval()(x, y), rtol=0, atol=0)
-    with pytest.raises(ValueError, match="BAN: readout must be one of 'tokens', 'sum', got 'mean'"):
+    with pytest.raises(ValueError, match="BAN: readout must be one of 'tokens', 'sum', 'pooled', got 'mean'"):
         make_ban(readout="mean")
     with pytest.raises(ValueError, match="from_config: unknown token module 'Bann'"):
         from_config({"name": "Bann"})
@@ -199,3 +199,55 @@ def test_weight_norm_keeps_the_values_it_reparametrises():
     torch.testing.assert_close(layer.weight, g * v / v.norm())
     with pytest.raises(ValueError, match=r"BAN\.like: unknown peer 'mcan'"):
         fl.BAN.like("mcan")
+
+
+def test_drugbans_shared_layer_count():
+    # 200,197: DrugBAN's weight_norm(BANLayer(128, 128, 256, h_out=2), name="h_mat") built from its code.
+    ban = fl.BAN.like("drugban")
+    width = 3 * 256
+    projections = 2 * ((128 + 1) * width + 1)
+    maps = 2 * width + 1 + 2  # DrugBAN's h_mat (weight-normed) and h_bias: our glimpse_logits
+    assert fl.count_parameters(ban) == projections + maps + 2 * 256 == 200_197
+
+
+@pytest.mark.parametrize("softmax", ["none", "joint"])
+def test_shared_layer_matches_a_loop_over_samples_glimpses_and_pairs(softmax):
+    torch.manual_seed(0)
+    ban = fl.BAN(
+        X_DIM, Y_DIM, glimpses=2, hidden=2, k=3, shared=True, batch_norm=True, softmax=softmax
+    ).double()
+    with torch.no_grad():
+        ban.norm.running_mean.uniform_()
+        ban.norm.running_var.uniform_(0.5, 2)
+    ban.eval()
+    x, y, x_lengths, y_lengths = padded_pair()
+    out, maps = ban(x, y, x_lengths=x_lengths, y_lengths=y_lengths, return_attention=True)
+    attention = ban.attention
+    weight, bias = attention.glimpse_logits.weight, attention.glimpse_logits.bias
+    for b in range(x.shape[0]):
+        n, m = int(x_lengths[b]), int(y_lengths[b])
+        xs = torch.relu(attention.x_projection(x[b, :n]))
+        ys = torch.relu(attention.y_projection(y[b, :m]))
+        channels = torch.zeros(6, dtype=torch.float64)
+        for g in range(2):
+            logits = torch.stack([torch.stack([(weight[g] * xs[i] * ys[j]).sum() + bias[g] for j in range(m)])
+                                  for i in range(n)]) if n and m else torch.zeros(n, m, dtype=torch.float64)  # fmt: skip
+            weights = (
+                logits
+                if softmax == "none" or not logits.numel()
+                else torch.softmax(logits.flatten(), 0).view(n, m)
+            )
+            torch.testing.assert_close(maps[b, g, :n, :m], weights)
+            for i in range(n):
+                for j in range(m):
+                    channels += weights[i, j] * xs[i] * ys[j]
+        pooled = channels.view(2, 3).sum(-1)
+        expected = (pooled - ban.norm.running_mean) / torch.sqrt(ban.norm.running_var + ban.norm.eps)
+        torch.testing.assert_close(out[b], expected * ban.norm.weight + ban.norm.bias)
+
+
+def test_shared_layer_options_are_checked():
+    with pytest.raises(ValueError, match="readout='pooled' goes with shared=True"):
+        fl.BAN(X_DIM, Y_DIM, readout="sum", shared=True)
+    with pytest.raises(ValueError, match="batch_norm applies to the pooled vector of shared=True"):
+        fl.BAN(X_DIM, Y_DIM, batch_norm=True)

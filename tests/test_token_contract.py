@@ -49,14 +49,23 @@ SPECS = {
 }  # fmt: skip
 
 
+# DrugBAN's shared layer is a second path through BAN: the contract runs it too.
+VARIANTS = {
+    "BAN shared (DrugBAN)": (
+        lambda: fl.BAN(3, 4, glimpses=2, hidden=2, k=2, shared=True, batch_norm=True, softmax="none"),
+        TokenSpec((3, 4), pair(), (None,)),
+    ),
+}
+
+
 def test_every_registered_token_module_has_a_contract_spec():
     assert set(SPECS) == set(TokenModule.classes)
 
 
-@pytest.mark.parametrize("name", sorted(SPECS))
+@pytest.mark.parametrize("name", sorted(SPECS) + sorted(VARIANTS))
 def test_token_contract(name):
     torch.manual_seed(0)
-    factory, spec = SPECS[name]
+    factory, spec = {**SPECS, **VARIANTS}[name]
     assert_token_contract(factory(), spec)
 
 

@@ -24,13 +24,13 @@ from torch import Tensor, nn
 from .._validation import check_activation, check_bool, check_choice, check_positive_int, check_probability
 from ..layers import ACTIVATIONS
 from ._checks import check_token_pair
-from ._masks import zero_padding
+from ._masks import pair_mask, zero_padding
 from ._module import TokenModule
-from .bilinear_attention import SOFTMAX_CHOICES, BilinearAttention, normalize_weight
+from .bilinear_attention import SOFTMAX_CHOICES, BilinearAttention, bilinear_logits, normalize_weight
 
 __all__ = ["BAN", "PEERS", "attended_pool"]
 
-READOUTS = ("tokens", "sum")
+READOUTS = ("tokens", "sum", "pooled")
 
 PEERS: dict[str, dict[str, Any]] = {
     # ban-vqa's BanModel: BiAttention(2048, 1280, 1280, 8), per glimpse BCNet(2048, 1280, 1280, k=1) and
@@ -42,6 +42,11 @@ PEERS: dict[str, dict[str, Any]] = {
                 "weight_norm": True, "dropout": 0.2, "attention_dropout": 0.5},
     "openvqa-4": {"x_dim": 2048, "y_dim": 1024, "glimpses": 4, "hidden": 1024, "k": 3, "k_pool": 3,
                   "weight_norm": True, "dropout": 0.2, "attention_dropout": 0.5},
+    # DrugBAN's BANLayer(v_dim=128, q_dim=128, h_dim=256, h_out=2, k=3) as DrugBAN builds it: one layer,
+    # the pooling shares the attention's projections, the glimpses summed, then BatchNorm1d(256); its
+    # forward applies no softmax to the maps. x: the drug's atoms, y: the protein's residues.
+    "drugban": {"x_dim": 128, "y_dim": 128, "glimpses": 2, "hidden": 256, "k": 3, "shared": True,
+                "batch_norm": True, "softmax": "none", "weight_norm": True, "attention_dropout": 0.2},
 }  # fmt: skip
 """The peers' configurations `BAN.like` builds; their dropouts sit after each projection here, where the
 peers put them before it."""
@@ -92,7 +97,13 @@ class BAN(TokenModule):
         hidden: ``K``.
         k: rank multiplier of the attention's projections.
         k_pool: rank multiplier of each glimpse's projections ``k'`` (sum-pooled back to ``hidden``).
-        readout: ``"tokens"`` (``(*, M, y_dim)``) or ``"sum"``, their masked sum (``(*, y_dim)``).
+        readout: ``"tokens"`` (``(*, M, y_dim)``) or ``"sum"``, their masked sum (``(*, y_dim)``); with
+            ``shared``, ``"pooled"`` (``(*, hidden)``), its default and only readout.
+        shared: DrugBAN's single layer instead of the residual stack: each glimpse pools the attention's
+            own projections ($\tilde X, \tilde Y$, ``k`` as its ``k_pool``), the glimpses are summed,
+            $f = \sum_g \mathrm{SumPool}_k(\sum_{i,j} A_{g,i,j} \tilde X_i \odot \tilde Y_j)$; no glimpse
+            layers, and ``y`` is not updated.
+        batch_norm: with ``shared``, ``nn.BatchNorm1d(hidden)`` on the pooled vector, as DrugBAN.
         softmax: the attention's softmax, ``"joint"`` over pairs (BAN) or ``"row"``.
         activation: on every projection, ReLU as in BAN.
         attention_dropout: dropout on the attention's projections (openvqa: 0.5 on x's).
@@ -130,8 +141,10 @@ class BAN(TokenModule):
         hidden: int = 1024,
         k: int = 3,
         k_pool: int = 3,
-        readout: Literal["tokens", "sum"] = "tokens",
+        readout: Literal["tokens", "sum", "pooled"] | None = None,
         *,
+        shared: bool = False,
+        batch_norm: bool = False,
         softmax: Literal["joint", "row"] = "joint",
         activation: str | None = "relu",
         attention_dropout: float = 0.0,
@@ -149,7 +162,17 @@ class BAN(TokenModule):
         self.hidden = check_positive_int(owner, "hidden", hidden)
         self.k = check_positive_int(owner, "k", k)
         self.k_pool = check_positive_int(owner, "k_pool", k_pool)
+        self.shared = check_bool(owner, "shared", shared)
+        batch_norm = check_bool(owner, "batch_norm", batch_norm)
+        readout = ("pooled" if self.shared else "tokens") if readout is None else readout
         self.readout = check_choice(owner, "readout", readout, READOUTS)
+        if (self.readout == "pooled") != self.shared:
+            raise ValueError(
+                f"{owner}: readout='pooled' goes with shared=True (DrugBAN's single layer), and shared=True "
+                f"with readout='pooled'; got readout={self.readout!r}, shared={self.shared}"
+            )
+        if batch_norm and not self.shared:
+            raise ValueError(f"{owner}: batch_norm applies to the pooled vector of shared=True")
         check_choice(owner, "softmax", softmax, SOFTMAX_CHOICES)
         self.activation = check_activation(owner, "activation", activation, tuple(ACTIVATIONS))
         attention_dropout = check_probability(owner, "attention_dropout", attention_dropout)
@@ -159,22 +182,25 @@ class BAN(TokenModule):
                                            weight_norm=weight_norm, device=device, dtype=dtype)  # fmt: skip
         self.glimpse_layers = nn.ModuleList(
             _Glimpse(self.x_dim, self.y_dim, self.hidden, self.k_pool, device=device, dtype=dtype)
-            for _ in range(self.glimpses)
+            for _ in range(0 if self.shared else self.glimpses)
         )
+        self.norm = nn.BatchNorm1d(self.hidden, device=device, dtype=dtype) if batch_norm else None
         if weight_norm:
             for layers in self._glimpses():
                 for layer in (layers.x_projection, layers.y_projection, layers.output):
                     normalize_weight(layer)
         self._record(x_dim=self.x_dim, y_dim=self.y_dim, glimpses=self.glimpses, hidden=self.hidden, k=self.k,
                      k_pool=self.k_pool, readout=self.readout, softmax=softmax, activation=self.activation,
-                     attention_dropout=attention_dropout, dropout=self.dropout, weight_norm=weight_norm)  # fmt: skip
+                     attention_dropout=attention_dropout, dropout=self.dropout, weight_norm=weight_norm,
+                     shared=self.shared, batch_norm=batch_norm)  # fmt: skip
 
     @classmethod
     def like(cls, peer: str, **overrides: Any) -> BAN:
         """The BAN of a peer's configuration (`PEERS`): ``"ban-vqa"`` (hidden 1280, ``k_pool=1``) or
-        ``"openvqa"`` (hidden 1024, ``k_pool=3``; ``"openvqa-4"`` with 4 glimpses), weight norm on, the
-        same parameters as the peer's attention and glimpse layers (its word embedding, counter and
-        classifier are not part of ``fl.BAN``). ``overrides`` change any option."""
+        ``"openvqa"`` (hidden 1024, ``k_pool=3``; ``"openvqa-4"`` with 4 glimpses), or ``"drugban"`` (its
+        single shared layer), weight norm on, the same parameters as the peer's attention and glimpse
+        layers (a VQA model's word embedding, counter and classifier are not part of ``fl.BAN``).
+        ``overrides`` change any option."""
         if peer not in PEERS:
             raise ValueError(f"BAN.like: unknown peer {peer!r}; known: {', '.join(PEERS)}")
         return cls(**{**PEERS[peer], **overrides})
@@ -195,6 +221,8 @@ class BAN(TokenModule):
             type(self).__name__, (self.x_dim, self.y_dim), x, y, x_mask, y_mask, x_lengths, y_lengths
         )
         x, y = zero_padding(x, x_mask), zero_padding(y, y_mask)
+        if self.shared:
+            return self._shared_layer(x, y, x_mask, y_mask, return_attention)
         maps = self.attention(x, y, x_mask, y_mask)  # (*, G, N, M), from the initial y
         for glimpse, layers in enumerate(self._glimpses()):
             x_hat = self._projected(layers.x_projection, x)
@@ -203,6 +231,21 @@ class BAN(TokenModule):
             y = zero_padding(y + layers.output(pooled).unsqueeze(-2), y_mask)  # to every real token
         out = y.sum(-2) if self.readout == "sum" else y
         return (out, maps) if return_attention else out
+
+    def _shared_layer(self, x: Tensor, y: Tensor, x_mask: Tensor | None, y_mask: Tensor | None,
+                      return_attention: bool) -> Tensor | tuple[Tensor, Tensor]:  # fmt: skip
+        """DrugBAN's layer: the maps and the pooling from the same projections, the glimpses summed."""
+        attention = self.attention
+        x_hat, y_hat = attention.projected(x, "x"), attention.projected(y, "y")
+        logits = bilinear_logits(x_hat, y_hat, attention.glimpse_logits.weight, attention.glimpse_logits.bias)
+        valid = pair_mask(x_mask, y_mask)
+        maps = attention.normalized(logits, None if valid is None else valid.unsqueeze(-3))  # (*, G, N, M)
+        pooled = torch.stack(
+            [attended_pool(x_hat, y_hat, maps.select(-3, g), self.k) for g in range(self.glimpses)]
+        ).sum(0)
+        if self.norm is not None:
+            pooled = self.norm(pooled.reshape(-1, self.hidden)).view(pooled.shape)
+        return (pooled, maps) if return_attention else pooled
 
     def _glimpses(self) -> list[_Glimpse]:
         return list(self.glimpse_layers)  # type: ignore[arg-type]

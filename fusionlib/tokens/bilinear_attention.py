@@ -30,7 +30,7 @@ from ._module import TokenModule, build_scorer
 
 __all__ = ["BilinearAttention", "bilinear_logits", "normalize_weight"]
 
-SOFTMAX_CHOICES = ("joint", "row")
+SOFTMAX_CHOICES = ("joint", "row", "none")
 
 
 def bilinear_logits(x: Tensor, y: Tensor, weight: Tensor, bias: Tensor | None = None) -> Tensor:
@@ -82,7 +82,9 @@ class BilinearAttention(TokenModule):
         glimpses: number of attention maps ``G``.
         hidden: ``K``; the projections have ``k · hidden`` channels.
         k: rank multiplier of the projections (BAN's 3).
-        softmax: ``"joint"`` over the pairs of a glimpse, or ``"row"`` over ``y`` for each token of ``x``.
+        softmax: ``"joint"`` over the pairs of a glimpse, ``"row"`` over ``y`` for each token of ``x``, or
+            ``"none"``: the logits themselves, 0 on every invalid pair (DrugBAN's default, which pools with
+            unnormalised logits).
         activation: on the projections (``None`` for none), ReLU as in BAN.
         dropout: on the projections, in training (openvqa uses 0.5 on x's).
         weight_norm: reparametrise each layer's weight as $g\,V/\lVert V\rVert$ with one scalar $g$
@@ -120,7 +122,7 @@ class BilinearAttention(TokenModule):
         hidden: int = 1024,
         k: int = 3,
         *,
-        softmax: Literal["joint", "row"] = "joint",
+        softmax: Literal["joint", "row", "none"] = "joint",
         activation: str | None = "relu",
         dropout: float = 0.0,
         scorer: str | Mapping[str, Any] | Fusion | None = None,
@@ -186,8 +188,14 @@ class BilinearAttention(TokenModule):
         """``(*, glimpses, N, M)``: each glimpse sums to 1 over its valid pairs (``"row"``: each valid row
         over its valid columns), 0 on every pair with a padded token, 0 where nothing is valid."""
         logits, mask = self._logits(x, y, x_mask, y_mask, x_lengths, y_lengths)
+        return self.normalized(logits, mask)
+
+    def normalized(self, logits: Tensor, valid: Tensor | None) -> Tensor:
+        """The maps from the raw logits ``(*, G, N, M)`` and the valid pairs ``(*, 1, N, M)``."""
+        if self.softmax == "none":
+            return logits if valid is None else torch.where(valid, logits, 0)
         dims = (-2, -1) if self.softmax == "joint" else -1
-        return masked_softmax(logits, mask, dims)
+        return masked_softmax(logits, valid, dims)
 
     def logits(
         self,
