@@ -46,19 +46,20 @@ def allowed_pairs(
     return allowed
 
 
-def attend(q: Tensor, k: Tensor, v: Tensor, allowed: Tensor | None, dropout: float, need_weights: bool
-           ) -> tuple[Tensor, Tensor | None]:  # fmt: skip
+def attend(q: Tensor, k: Tensor, v: Tensor, allowed: Tensor | None, has_key: Tensor | None, dropout: float,
+           need_weights: bool) -> tuple[Tensor, Tensor | None]:  # fmt: skip
     """Scaled dot-product attention of ``q (*, h, q, e)`` over ``k``, ``v (*, h, k, e)``: the output
-    ``(*, h, q, e)``, and the weights ``(*, h, q, k)`` where ``need_weights`` (``None`` otherwise)."""
+    ``(*, h, q, e)``, and the weights ``(*, h, q, k)`` where ``need_weights`` (``None`` otherwise).
+    ``has_key`` is ``allowed.any(-1, keepdim=True)``, the queries that may attend a key (given with
+    ``allowed``, which the caller also needs it for)."""
     if need_weights:
         scores = torch.matmul(q, k.transpose(-1, -2)) * q.shape[-1] ** -0.5
         weights = masked_softmax(scores, allowed, -1)
         dropped = F.dropout(weights, dropout) if dropout else weights
         return torch.matmul(dropped, v), weights
-    if allowed is None:
+    if allowed is None or has_key is None:
         return F.scaled_dot_product_attention(q, k, v, dropout_p=dropout), None
     # SDPA gives NaN for a row that may attend nothing: such rows attend everything, then are zeroed.
-    has_key = allowed.any(-1, keepdim=True)
     out = F.scaled_dot_product_attention(q, k, v, attn_mask=allowed | ~has_key, dropout_p=dropout)
     return out * has_key, None
 
@@ -105,8 +106,9 @@ class MultiHeadAttention(nn.Module):
             for layer, source in ((self.query, x), (self.key, context), (self.value, context))
         )
         dropout = self.dropout if self.training else 0.0
-        heads, weights = attend(q, k, v, allowed, dropout, need_weights)
+        has_key = None if allowed is None else allowed.any(-1, keepdim=True)  # (*, 1, q, 1)
+        heads, weights = attend(q, k, v, allowed, has_key, dropout, need_weights)
         out = self.output(rearrange(heads, "... h t e -> ... t (h e)"))
-        if allowed is not None:  # a query with no key gets 0, not the output layer's bias
-            out = out * allowed.any(-1).squeeze(-2).unsqueeze(-1)
+        if has_key is not None:  # a query with no key gets 0, not the output layer's bias
+            out = out * has_key.squeeze(-3)
         return out, weights

@@ -18,7 +18,6 @@ from __future__ import annotations
 from typing import Any, Literal
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .._validation import check_activation, check_bool, check_choice, check_positive_int, check_probability
@@ -26,7 +25,7 @@ from ..layers import ACTIVATIONS
 from ._checks import check_token_pair
 from ._masks import pair_mask, zero_padding
 from ._module import TokenModule
-from .bilinear_attention import SOFTMAX_CHOICES, BilinearAttention, bilinear_logits, normalize_weight
+from .bilinear_attention import SOFTMAX_CHOICES, BilinearAttention, bilinear_logits, normalize_weight, project
 
 __all__ = ["BAN", "PEERS", "attended_pool"]
 
@@ -225,8 +224,8 @@ class BAN(TokenModule):
             return self._shared_layer(x, y, x_mask, y_mask, return_attention)
         maps = self.attention(x, y, x_mask, y_mask)  # (*, G, N, M), from the initial y
         for glimpse, layers in enumerate(self._glimpses()):
-            x_hat = self._projected(layers.x_projection, x)
-            y_hat = self._projected(layers.y_projection, y)
+            x_hat = project(layers.x_projection, x, self.activation, self.dropout, self.training)
+            y_hat = project(layers.y_projection, y, self.activation, self.dropout, self.training)
             pooled = attended_pool(x_hat, y_hat, maps.select(-3, glimpse), self.k_pool)  # (*, hidden)
             y = zero_padding(y + layers.output(pooled).unsqueeze(-2), y_mask)  # to every real token
         out = y.sum(-2) if self.readout == "sum" else y
@@ -249,9 +248,3 @@ class BAN(TokenModule):
 
     def _glimpses(self) -> list[_Glimpse]:
         return list(self.glimpse_layers)  # type: ignore[arg-type]
-
-    def _projected(self, layer: nn.Linear, tokens: Tensor) -> Tensor:
-        projected = layer(tokens)
-        if self.activation is not None:
-            projected = ACTIVATIONS[self.activation](projected)
-        return F.dropout(projected, self.dropout, self.training) if self.dropout else projected

@@ -28,7 +28,7 @@ from ._checks import check_token_pair
 from ._masks import masked_softmax, pair_mask, zero_padding
 from ._module import TokenModule, build_scorer
 
-__all__ = ["BilinearAttention", "bilinear_logits", "normalize_weight"]
+__all__ = ["BilinearAttention", "bilinear_logits", "normalize_weight", "project"]
 
 SOFTMAX_CHOICES = ("joint", "row", "none")
 
@@ -39,7 +39,8 @@ def bilinear_logits(x: Tensor, y: Tensor, weight: Tensor, bias: Tensor | None = 
     The smaller token set is scaled by each glimpse's weights and its glimpses stacked along its tokens,
     so that one product against the other set does every glimpse: ``(*, N, C) @ (*, C, G·M)``. The only
     intermediate is ``(*, G·min(N, M), C)``; the pairs' ``(*, N, M, C)`` is never formed. (A product per
-    glimpse, ``(*, G, N, C) @ (*, G, C, M)``, is as many GEMMs of ``M`` columns: 5x slower at 100 x 14.)
+    glimpse, ``(*, G, N, C) @ (*, G, C, M)``, is as many GEMMs of ``M`` columns; BAN's ``einsum`` is
+    5.6x slower at 100 x 14: ``benchmarks/token_kernels.py``.)
 
     Shape: ``x (*, N, C)``, ``y (*, M, C)`` (leading dims broadcast), ``weight (G, C)``, ``bias (G,)``
     -> ``(*, G, N, M)``.
@@ -53,6 +54,16 @@ def bilinear_logits(x: Tensor, y: Tensor, weight: Tensor, bias: Tensor | None = 
         scaled = (x.unsqueeze(-3) * weight.unsqueeze(-2)).flatten(-3, -2)  # (*, G·N, C)
         logits = torch.matmul(scaled, y.transpose(-1, -2)).unflatten(-2, (glimpses, -1))  # (*, G, N, M)
     return logits if bias is None else logits + bias[:, None, None]
+
+
+def project(
+    layer: nn.Module, tokens: Tensor, activation: str | None, dropout: float, training: bool
+) -> Tensor:
+    """BAN's projection of a token set: ``layer``, the activation (by name), dropout in training."""
+    projected = layer(tokens)
+    if activation is not None:
+        projected = ACTIVATIONS[activation](projected)
+    return F.dropout(projected, dropout, training) if dropout else projected
 
 
 def normalize_weight(layer: nn.Linear) -> nn.Linear:
@@ -237,7 +248,4 @@ class BilinearAttention(TokenModule):
     def projected(self, tokens: Tensor, side: Literal["x", "y"]) -> Tensor:
         """$\\sigma(W t + b)$ with dropout in training: ``(*, T, dim) -> (*, T, k·hidden)``."""
         layer = self.x_projection if side == "x" else self.y_projection
-        projected = layer(tokens)
-        if self.activation is not None:
-            projected = ACTIVATIONS[self.activation](projected)
-        return F.dropout(projected, self.dropout, self.training) if self.dropout else projected
+        return project(layer, tokens, self.activation, self.dropout, self.training)

@@ -23,6 +23,7 @@ from torch import Tensor, nn
 
 from ..layers import ACTIVATIONS
 from ._attention import MultiHeadAttention
+from ._masks import pair_mask
 from .ban import BAN
 from .bilinear_attention import BilinearAttention
 from .self_attention_pool import SelfAttentionPool
@@ -36,15 +37,6 @@ __all__ = [
 ]
 
 _PEER_FILL = -1e9  # MCAN's and openvqa's fill for a masked score
-
-
-def _peer_masks(x: Tensor, y: Tensor, x_mask: Tensor | None, y_mask: Tensor | None) -> Tensor | None:
-    """``(B, 1, N, M)`` True where a pair is padding, as the peers build it (``None``: no padding)."""
-    if x_mask is None and y_mask is None:
-        return None
-    rows = torch.ones(x.shape[:-1], dtype=torch.bool) if x_mask is None else x_mask
-    columns = torch.ones(y.shape[:-1], dtype=torch.bool) if y_mask is None else y_mask
-    return ~(rows[:, None, :, None] & columns[:, None, None, :])
 
 
 class PeerBilinearAttention(nn.Module):
@@ -66,9 +58,9 @@ class PeerBilinearAttention(nn.Module):
             logits = (pairs @ weight.T + bias).permute(0, 3, 1, 2)
         else:
             logits = torch.einsum("gc,bnc,bmc->bgnm", weight, x_hat, y_hat) + bias[None, :, None, None]
-        padding = _peer_masks(x, y, x_mask, y_mask)
-        if padding is not None:
-            logits = logits.masked_fill(padding, float("-inf"))
+        valid = pair_mask(x_mask, y_mask)
+        if valid is not None:
+            logits = logits.masked_fill(~valid.unsqueeze(1), float("-inf"))
         batch, glimpses, n, m = logits.shape
         return torch.softmax(logits.reshape(batch, glimpses, n * m), -1).view(batch, glimpses, n, m)
 
