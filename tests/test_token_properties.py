@@ -16,8 +16,10 @@ def pair(module, sets, masks):
 
 
 def builders(x_dim, y_dim, heads, glimpses):
-    """Each registered token module at drawn sizes, with how to call it (``dim`` a multiple of ``heads``)."""
-    dim = 2 * heads
+    """Each registered token module at drawn sizes, with how to call it (``dim`` a multiple of ``heads``).
+    At least 4 features per LayerNorm: over 2, a LayerNorm's output is +-1 whatever its input, and float64
+    rounding is amplified past any fixed bound (3.6e-8 seen, rows alone against the batch)."""
+    dim = 4 * heads
     return {
         "AttentionPool": (fl.AttentionPool(y_dim, x_dim, glimpses, fusion="mlb", mm_dim=3),
                           TokenSpec((y_dim, x_dim), lambda m, s, k: m(s[0][:, 0], s[1], k[1]), (None,))),
