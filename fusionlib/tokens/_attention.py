@@ -31,17 +31,21 @@ def allowed_pairs(
     """``(*, 1, queries, keys)`` bool: True where a query may attend a key (``None``: everywhere).
 
     ``causal`` is MulT's cross-length mask: query ``i`` sees key ``j`` only when ``j <= i + |keys -
-    queries|``. A padded query row keeps its keys (its output is zeroed afterwards), so that only keys
+    queries|``, with ranks and counts taken over each row's real tokens. A padded query row keeps its keys (its output is zeroed afterwards), so that only keys
     decide what is attended.
     """
     allowed = None if key_mask is None else key_mask[..., None, None, :]
     if causal:
-        offset = abs(keys - queries)
-        device = key_mask.device if key_mask is not None else None
-        rows = torch.arange(queries, device=device)[:, None]
-        future = (torch.arange(keys, device=device)[None, :] <= rows + offset)[
-            None
-        ]  # (1, q, k): the head axis
+        # Counted over each row's real tokens, so that padding moves neither the ranks nor the offset.
+        device = (
+            key_mask.device if key_mask is not None else query_mask.device if query_mask is not None else None
+        )
+        q_rank = torch.arange(queries, device=device) if query_mask is None else query_mask.cumsum(-1) - 1
+        k_rank = torch.arange(keys, device=device) if key_mask is None else key_mask.cumsum(-1) - 1
+        q_count = torch.tensor(queries, device=device) if query_mask is None else query_mask.sum(-1)
+        k_count = torch.tensor(keys, device=device) if key_mask is None else key_mask.sum(-1)
+        offset = (k_count - q_count).abs()[..., None, None]
+        future = (k_rank[..., None, :] <= q_rank[..., :, None] + offset).unsqueeze(-3)  # (*, 1, q, k)
         allowed = future if allowed is None else allowed & future
     return allowed
 
