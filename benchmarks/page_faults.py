@@ -19,12 +19,14 @@ import statistics
 import subprocess
 import sys
 import time
+from typing import Any
 
 import torch
 
 
-def measure(fusion: str, preset: str, batch: int, which: str, warmup: int, steps: int) -> dict[str, float]:
-    """One module's steps in this process: milliseconds and minor page faults per step."""
+def measure(fusion: str, preset: str, batch: int, which: str, warmup: int, steps: int) -> dict[str, Any]:
+    """One module's steps in this process: milliseconds and minor page faults per step, and each step's
+    count of faults."""
     import bounds  # benchmarks/bounds.py, beside this script
     from bounds import case_for
 
@@ -39,13 +41,13 @@ def measure(fusion: str, preset: str, batch: int, which: str, warmup: int, steps
     step, _ = prepare(module, item)
     for _ in range(warmup):
         step()
-    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-    started = time.perf_counter()
+    faults, elapsed = [], 0.0
     for _ in range(steps):
+        before, started = resource.getrusage(resource.RUSAGE_SELF).ru_minflt, time.perf_counter()
         step()
-    elapsed = time.perf_counter() - started
-    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults
-    return {"ms_per_step": elapsed / steps * 1e3, "faults_per_step": faults / steps}
+        elapsed += time.perf_counter() - started
+        faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+    return {"ms_per_step": elapsed / steps * 1e3, "faults_per_step": sum(faults) / steps, "each_step": faults}
 
 
 def main() -> None:
@@ -56,6 +58,9 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=5)
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--repeats", type=int, default=5, help="fresh processes per formulation and batch")
+    parser.add_argument(
+        "--each-step", action="store_true", help="also print every process's faults, step by step"
+    )
     parser.add_argument("--child", choices=("fusionlib", "plain"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
@@ -67,7 +72,7 @@ def main() -> None:
     print("| batch | fusionlib ms | faults/step | plain ms | faults/step | ratio of medians |")
     print("|---|---|---|---|---|---|")
     for batch in args.batches:
-        rows: dict[str, list[dict[str, float]]] = {"fusionlib": [], "plain": []}
+        rows: dict[str, list[dict[str, Any]]] = {"fusionlib": [], "plain": []}
         for _ in range(args.repeats):
             for which in rows:  # interleaved, so that a drift of the machine falls on both
                 command = [sys.executable, __file__, "--child", which, "--fusion", args.fusion, "--preset", args.preset,
@@ -75,7 +80,7 @@ def main() -> None:
                 output = subprocess.run(command, check=True, capture_output=True, text=True).stdout
                 rows[which].append(json.loads(output.strip().splitlines()[-1]))
         cells = {
-            which: {key: _spread([run[key] for run in runs]) for key in runs[0]}
+            which: {key: _spread([run[key] for run in runs]) for key in ("ms_per_step", "faults_per_step")}
             for which, runs in rows.items()
         }
         ours, plain = cells["fusionlib"], cells["plain"]
@@ -83,6 +88,10 @@ def main() -> None:
         print(f"| {batch} | {_cell(ours['ms_per_step'], '.1f')} | {_cell(ours['faults_per_step'], '.0f')} | "
               f"{_cell(plain['ms_per_step'], '.1f')} | {_cell(plain['faults_per_step'], '.0f')} | {ratio:.2f}x |",
               flush=True)  # fmt: skip
+        if args.each_step:
+            for which, runs in rows.items():
+                for run in runs:
+                    print(f"  batch {batch}, {which}, faults step by step: {run['each_step']}")
 
 
 def _spread(values: list[float]) -> tuple[float, float, float]:
