@@ -10,7 +10,7 @@ checks (`fusionlib._input_checks`), the memory check (`fusionlib._memory`) and t
 from __future__ import annotations
 
 import inspect
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import InitVar
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -32,6 +32,7 @@ from ._declaration import (
 from ._input_checks import check_each
 from ._memory import check_fits
 from ._missing import AbsentInputs
+from ._names import call_inputs, ordered_inputs, split_input_dims
 from ._validation import check_bool, check_dtype, check_input_dims, check_positive_int, check_probability
 from .functional import power_normalize
 from .layers import InputProjections, linear_call
@@ -62,12 +63,19 @@ class Fusion(nn.Module, AbsentInputs, ClosedForms, metaclass=FusionMeta):
     resolved options), `plain_formulation`, `migrate_state_dict`, `reset_parameters` (call ``super()``).
 
     **Calls**, for users and tools: ``forward``, `config`, `hyperparameters`, `num_parameters`, `flops`,
-    `resolve_hyperparameters`, `hyperparameter_names`, `slot_value`, `checked_inputs`, `check_each`,
+    `resolve_hyperparameters`, `hyperparameter_names`, `declared_input_dims`, `slot_value`,
+    `ordered_inputs`, `checked_inputs`, `check_each`,
     `checked_presence`, `batch_shape`, `placeholder_indices`, `placeholder_parameters`. Anything else
     (names with ``_``) is internal.
 
+    **Named modalities.** Declared as a mapping, ``input_dims={"video": 256, "trajectory": 26}``, the
+    inputs keep their names (`input_names`, in the mapping's order: the order of positional calls, of the
+    weights and of ``present``'s columns). A call then takes them by name, ``fusion({"video": v,
+    "trajectory": t})`` or ``fusion(video=v, trajectory=t)``, in any order, or by position.
+
     Attributes:
         input_dims: the last dimension of each input, a tuple of ints.
+        input_names: the inputs' names, a tuple of strings, where ``input_dims`` was a mapping; else ``None``.
         output_dim: the last dimension of the output.
         max_inputs: class attribute, the most inputs the math allows (``None``: any number >= 2).
         options: class attribute, the declared options by name (`fusionlib.options.Option`).
@@ -91,7 +99,8 @@ class Fusion(nn.Module, AbsentInputs, ClosedForms, metaclass=FusionMeta):
     if TYPE_CHECKING:
         # The constructor's own arguments, as type checkers read them (`fusionlib._declaration.FusionMeta`):
         # each subclass adds its options after these.
-        input_dims: Sequence[int] = argument(kw_only=False)  # stored as a tuple
+        # input_dims: sizes or {name: size} when constructed, the sizes as a tuple once stored.
+        declared_dims: Sequence[int] | Mapping[str, int] = argument(kw_only=False, alias="input_dims")
         output_dim: int = argument(kw_only=False)
         missing_inputs: bool = argument(default=False)
         modality_dropout: float = argument(default=0.0)
@@ -101,6 +110,8 @@ class Fusion(nn.Module, AbsentInputs, ClosedForms, metaclass=FusionMeta):
         projections: InputProjections | None = built()
         linear_out: nn.Linear | None = built()
         _forwards: tuple[Callable[[Any, tuple[Any, ...]], Tensor], ...] = built()
+        input_dims: tuple[int, ...] = built()
+        input_names: tuple[str, ...] | None = built()
 
     def __init_subclass__(cls, *, free_form: bool | None = None, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -115,7 +126,7 @@ class Fusion(nn.Module, AbsentInputs, ClosedForms, metaclass=FusionMeta):
 
     def __init__(
         self,
-        input_dims: Sequence[int],
+        input_dims: Sequence[int] | Mapping[str, int],
         output_dim: int,
         *,
         missing_inputs: bool = False,
@@ -128,6 +139,7 @@ class Fusion(nn.Module, AbsentInputs, ClosedForms, metaclass=FusionMeta):
         cls = type(self)
         owner = cls.__name__
         dtype = check_dtype(owner, dtype)
+        self.input_names, input_dims = split_input_dims(owner, input_dims)
         self.input_dims = check_input_dims(owner, input_dims, cls.max_inputs, _n_ary_fusions)
         self.output_dim = check_positive_int(owner, "output_dim", output_dim)
         self.missing_inputs = check_bool(owner, "missing_inputs", missing_inputs)
@@ -240,14 +252,23 @@ class Fusion(nn.Module, AbsentInputs, ClosedForms, metaclass=FusionMeta):
         return fused
 
     # -------------------------------------------------------------------------------------- forward
-    def forward(self, *inputs: Tensor | Sequence[Tensor] | None, present: Tensor | None = None) -> Tensor:
+    def forward(
+        self,
+        *inputs: Tensor | Sequence[Tensor] | Mapping[str, Tensor | None] | None,
+        present: Tensor | Mapping[str, Tensor] | None = None,
+        **named: Tensor | None,
+    ) -> Tensor:
         """Check the inputs, then fuse them: ``(*, input_dims[i])`` for each i -> ``(*, output_dim)``.
 
         ``fusion(x, y)`` and ``fusion([x, y])`` are the same call: block.bootstrap.pytorch and MMF models
-        pass their fusion one list of inputs. Built with ``missing_inputs=True``, an input may be
-        ``None`` (absent from the whole batch) and ``present`` a bool tensor broadcastable to
-        ``(*, n_inputs)`` (False: that input is absent from that sample); see `fuse_absent`.
+        pass their fusion one list of inputs. A fusion declared with names also takes
+        ``fusion({"video": v, "trajectory": t})`` and ``fusion(video=v, trajectory=t)``, in any order.
+        Built with ``missing_inputs=True``, an input may be ``None`` or, by name, left out (absent from
+        the whole batch), and ``present`` a bool tensor broadcastable to ``(*, n_inputs)`` (False: that
+        input is absent from that sample) or, by name, ``{name: bool (*,)}``; see `fuse_absent`.
         """
+        if named:
+            inputs = call_inputs(type(self).__name__, inputs, named)
         if present is None and not self.missing_inputs:
             if self.free_form:
                 return self.fusion_forward(*self.checked_inputs(inputs))
@@ -263,7 +284,7 @@ class Fusion(nn.Module, AbsentInputs, ClosedForms, metaclass=FusionMeta):
         return self._forwards[1](self, inputs)
 
     def check_inputs(self, inputs: Sequence[Any]) -> None:
-        """Raise ``ValueError``/``TypeError`` unless ``inputs`` match ``input_dims``."""
+        """Raise ``ValueError``/``TypeError`` unless ``inputs`` (in the declared order) match ``input_dims``."""
         dims = self.input_dims
         if len(inputs) == 2 == len(dims):
             # The commonest call, two tensors with the same leading dims, in one expression (the
@@ -276,18 +297,31 @@ class Fusion(nn.Module, AbsentInputs, ClosedForms, metaclass=FusionMeta):
                     return
                 if a and b and a[-1] == dims[0] and b[-1] == dims[1] and a[:-1] == b[:-1]:
                     return
-        check_each(type(self).__name__, dims, inputs)
+        check_each(type(self).__name__, dims, inputs, self.input_names)
 
     def check_each(self, inputs: Sequence[Any]) -> None:
         """`check_inputs` input by input, each refusal naming the input, the expected and the received value."""
-        check_each(type(self).__name__, self.input_dims, inputs)
+        check_each(type(self).__name__, self.input_dims, inputs, self.input_names)
+
+    def ordered_inputs(self, inputs: Sequence[Any]) -> tuple[Any, ...]:
+        """The call's inputs as a tuple in the declared order: one list or tuple of them unpacked, one
+        mapping put in the order of `input_names` (a name it leaves out is ``None`` where the fusion
+        takes absent inputs; an unknown or, otherwise, a missing name is an error that names it)."""
+        if len(inputs) == 1:
+            first = inputs[0]
+            if isinstance(first, (list, tuple)):
+                return tuple(first)
+            if isinstance(first, Mapping):
+                owner = type(self).__name__
+                return ordered_inputs(owner, self.input_names, first, missing_inputs=self.missing_inputs)
+        return tuple(inputs)
 
     def checked_inputs(self, inputs: Sequence[Any]) -> tuple[Tensor, ...]:
-        """The call's inputs (one list or tuple of them unpacked), checked by `check_inputs`."""
-        if len(inputs) == 1 and isinstance(inputs[0], (list, tuple)):
-            inputs = tuple(inputs[0])
+        """The call's inputs (one list, tuple or mapping of them unpacked: `ordered_inputs`), checked by
+        `check_inputs`."""
+        inputs = self.ordered_inputs(inputs)
         self.check_inputs(inputs)
-        return tuple(inputs)
+        return inputs
 
     # ----------------------------------------------------------------------------------- validation
     @classmethod
@@ -317,6 +351,7 @@ class Fusion(nn.Module, AbsentInputs, ClosedForms, metaclass=FusionMeta):
     ) -> tuple[tuple[int, ...], int, dict[str, Any]]:
         """Fill in defaults and validate, exactly as the constructor would, without building anything."""
         owner = cls.__name__
+        input_dims = split_input_dims(owner, input_dims)[1]
         if cls.options:
             check_option_names(cls, hyperparameters)
             resolved = declared_values(cls, hyperparameters)
@@ -341,7 +376,7 @@ class Fusion(nn.Module, AbsentInputs, ClosedForms, metaclass=FusionMeta):
         self.reset_placeholders()
 
     def extra_repr(self) -> str:
-        items = [f"input_dims={self.input_dims}", f"output_dim={self.output_dim}"]
+        items = [f"input_dims={self.declared_input_dims()}", f"output_dim={self.output_dim}"]
         items += [f"{name}={value!r}" for name, value in self._hyperparameters.items()]
         return ", ".join(items)
 
@@ -352,9 +387,15 @@ class Fusion(nn.Module, AbsentInputs, ClosedForms, metaclass=FusionMeta):
             return dict(self._hyperparameters)
         return {**self._hyperparameters, "missing_inputs": True, "modality_dropout": self.modality_dropout}
 
+    def declared_input_dims(self) -> tuple[int, ...] | dict[str, int]:
+        """``input_dims`` as declared: ``{name: size}`` where the inputs have names, else the sizes."""
+        if self.input_names is None:
+            return tuple(self.input_dims)
+        return dict(zip(self.input_names, self.input_dims))
+
     def config(self) -> dict[str, Any]:
-        """A JSON-safe dict that ``fusionlib.create(**config)`` turns back into this fusion."""
-        return fusion_config(type(self), tuple(self.input_dims), self.output_dim, self.hyperparameters())
+        """A JSON-safe dict that ``fusionlib.create(**config)`` turns back into this fusion (names included)."""
+        return fusion_config(type(self), self.declared_input_dims(), self.output_dim, self.hyperparameters())
 
     def migrate_state_dict(self, state_dict: dict[str, Any], prefix: str) -> None:
         """Rewrite, in place, the keys under ``prefix`` that an earlier fusionlib saved in another layout.

@@ -2,17 +2,21 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 __all__ = ["fusion_config", "json_safe"]
 
 
 def fusion_config(
-    cls: type, input_dims: tuple[int, ...], output_dim: int, hyperparameters: Mapping[str, Any]
+    cls: type,
+    input_dims: Sequence[int] | Mapping[str, int],
+    output_dim: int,
+    hyperparameters: Mapping[str, Any],
 ) -> dict[str, Any]:
-    """``{"name": <registry name>, "input_dims": [...], "output_dim": ..., **hyperparameters}``; a class
-    that is not registered (`fusionlib.register` sets ``registry_name`` on it) has no config."""
+    """``{"name": <registry name>, "input_dims": [...] or {name: size}, "output_dim": ...,
+    **hyperparameters}``; a class that is not registered (`fusionlib.register` sets ``registry_name`` on
+    it) has no config."""
     name = vars(cls).get("registry_name")
     if name is None:
         raise ValueError(
@@ -21,7 +25,7 @@ def fusion_config(
         )
     return {
         "name": name,
-        "input_dims": list(input_dims),
+        "input_dims": dict(input_dims) if isinstance(input_dims, Mapping) else list(input_dims),
         "output_dim": output_dim,
         **{key: json_safe(value) for key, value in hyperparameters.items()},
     }

@@ -35,8 +35,11 @@ FACTORY_KWARGS = ("device", "dtype")
 ABSENT_KWARGS = ("missing_inputs", "modality_dropout")
 
 
-def argument(*, default: Any = None, kw_only: bool = True, init: bool = True) -> Any:
-    """A constructor argument of `Fusion` itself, as type checkers read it (never evaluated at run time)."""
+def argument(
+    *, default: Any = None, kw_only: bool = True, init: bool = True, alias: str | None = None
+) -> Any:
+    """A constructor argument of `Fusion` itself, as type checkers read it (never evaluated at run time);
+    ``alias``: the argument's name, where the attribute of the field's name has another type."""
     return default
 
 

@@ -8,15 +8,21 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from ._names import labels
+
 __all__ = ["check_each"]
 
 
-def check_each(owner: str, input_dims: Sequence[int], inputs: Sequence[Any]) -> None:
+def check_each(
+    owner: str, input_dims: Sequence[int], inputs: Sequence[Any], names: Sequence[str] | None = None
+) -> None:
     """The count, each input's type and last dimension, then whether the leading dims broadcast; each
-    refusal names the input, the expected and the received value."""
+    refusal names the input (by its name where the fusion declared names), the expected and the
+    received value."""
     if len(inputs) != len(input_dims):
+        declared = list(input_dims) if names is None else dict(zip(names, input_dims))
         raise ValueError(
-            f"{owner}: expected {len(input_dims)} inputs (input_dims={list(input_dims)}), got {len(inputs)}"
+            f"{owner}: expected {len(input_dims)} inputs (input_dims={declared}), got {len(inputs)}"
         )
     # This runs on every call the fast check does not take: one cheap pass; the messages and
     # broadcast_shapes only when it fails.
@@ -24,7 +30,7 @@ def check_each(owner: str, input_dims: Sequence[int], inputs: Sequence[Any]) -> 
     same = True
     for x, dim in zip(inputs, input_dims):
         if not isinstance(x, Tensor) or not x.shape or x.shape[-1] != dim:
-            _raise_input_error(owner, input_dims, inputs)
+            _raise_input_error(owner, input_dims, inputs, names)
         if first is None:
             first = x.shape[:-1]
         elif same and x.shape[:-1] != first:
@@ -40,18 +46,21 @@ def check_each(owner: str, input_dims: Sequence[int], inputs: Sequence[Any]) -> 
         ) from None
 
 
-def _raise_input_error(owner: str, input_dims: Sequence[int], inputs: Sequence[Any]) -> None:
+def _raise_input_error(
+    owner: str, input_dims: Sequence[int], inputs: Sequence[Any], names: Sequence[str] | None
+) -> None:
     """The error of the first input that is not a tensor of the right last dimension."""
-    for index, (x, dim) in enumerate(zip(inputs, input_dims)):
+    for index, (label, x, dim) in enumerate(zip(labels(names, len(input_dims)), inputs, input_dims)):
         if x is None:
             raise ValueError(
-                f"{owner}: input {index} is None; an absent input needs the fusion built with "
+                f"{owner}: {label} is None; an absent input needs the fusion built with "
                 "missing_inputs=True (fl.create(..., missing_inputs=True))"
             )
         if not isinstance(x, Tensor):
-            raise TypeError(f"{owner}: input {index} must be a Tensor, got {type(x).__name__}")
+            raise TypeError(f"{owner}: {label} must be a Tensor, got {type(x).__name__}")
         if x.dim() == 0 or x.shape[-1] != dim:
+            key = index if names is None else repr(names[index])
             raise ValueError(
-                f"{owner}: input {index} must have last dimension {dim} (input_dims[{index}]), "
+                f"{owner}: {label} must have last dimension {dim} (input_dims[{key}]), "
                 f"got shape {tuple(x.shape)}"
             )

@@ -10,12 +10,13 @@ backward.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import torch
 from torch import Tensor, nn
 
+from ._names import ordered_present
 from ._validation import check_mask_broadcasts
 
 __all__ = ["AbsentInputs", "column", "drop_inputs", "presence", "zero_absent"]
@@ -38,7 +39,10 @@ class AbsentInputs:
         training: bool
         _modules: dict[str, nn.Module | None]
 
+        input_names: tuple[str, ...] | None
+
         def check_inputs(self, inputs: Sequence[Any]) -> None: ...
+        def ordered_inputs(self, inputs: Sequence[Any]) -> tuple[Any, ...]: ...
         def checked_inputs(self, inputs: Sequence[Any]) -> tuple[Tensor, ...]: ...
         def fusion_forward(self, *inputs: Tensor) -> Tensor: ...
 
@@ -62,8 +66,9 @@ class AbsentInputs:
         """The call's inputs, checked, and the mask ``(*, n)`` of the present ones: ``None`` when every
         input is present (and ``drop`` draws no modality dropout), each ``None`` input then zeros. A
         fusion built without ``missing_inputs=True`` refuses absent inputs, saying how to allow them."""
-        if len(inputs) == 1 and isinstance(inputs[0], (list, tuple)):
-            inputs = tuple(inputs[0])
+        inputs = self.ordered_inputs(inputs)
+        if isinstance(present, Mapping):
+            present = ordered_present(type(self).__name__, self.input_names, present)
         dropping = drop and self.modality_dropout > 0
         if present is None and not dropping and all(x is not None for x in inputs):
             return self.checked_inputs(inputs), None

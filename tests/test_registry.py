@@ -55,7 +55,7 @@ def test_names_and_aliases_are_normalised(name, cls):
 
 def test_unknown_names_list_the_choices_and_close_matches():
     with pytest.raises(
-        ValueError, match=r"unknown fusion 'blok'; choose one of bilinear, block, .*did you mean 'block'"
+        ValueError, match=r"unknown fusion 'blok'; choose one of .*bilinear, block, .*did you mean 'block'"
     ):
         fl.create("blok", (3, 4), 2)
 

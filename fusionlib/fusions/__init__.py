@@ -6,9 +6,11 @@ constructor (``tests/test_declaration.py`` checks that these are exactly the reg
 papers (capitals where the paper writes them: BLOCK, MUTAN, MLB, FiLM), descriptive ones are CapWords.
 """
 
+from .attention_sum import AttentionSum
 from .bilinear import Bilinear
 from .block import BLOCK, Block, BlockTucker
 from .cat_mlp import ConcatMLP
+from .deepset import Deepset
 from .film import FiLM
 from .gmu import GMU
 from .lmf import LMF
@@ -31,10 +33,12 @@ __all__ = [
     "MLB",
     "MUTAN",
     "TFN",
+    "AttentionSum",
     "Bilinear",
     "Block",
     "BlockTucker",
     "ConcatMLP",
+    "Deepset",
     "FiLM",
     "LinearSum",
     "Mutan",

@@ -5,7 +5,7 @@ Axis legend: ``*`` broadcast leading dims, ``n`` inputs, ``o`` output units (``o
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import torch
@@ -14,10 +14,12 @@ from torch import Tensor, nn
 from .. import options
 from .._base import Fusion
 from .._missing import zero_absent
+from .._names import call_inputs
 from .._registry import register
 from ..analytics import linear_flops, linear_parameters
-from ..layers import InputProjections, linear_call
+from ..layers import InputProjections
 from ..plain import apply_activation, copy_linear, copy_linears
+from ._weighting import concatenated_linear, present_softmax, weighted_sum
 
 __all__ = [
     "GMU",
@@ -30,19 +32,11 @@ __all__ = [
 
 
 def gate_logits(hidden: Sequence[Tensor], gate: nn.Linear) -> Tensor:
-    r"""$W_z [h_1; \dots; h_n] (+ b_z)$: ``o`` logits for two inputs, ``n * o`` for more.
-
-    Inputs of one leading shape are concatenated for one matrix multiply; with different leading shapes
-    each is multiplied by its slice of the weight and the results broadcast when summed, so that none is
-    expanded. Shape: ``hidden[i] (*_i, o)`` -> ``(*, o)`` or ``(*, n * o)``.
+    r"""$W_z [h_1; \dots; h_n] (+ b_z)$: ``o`` logits for two inputs, ``n * o`` for more, never expanding
+    inputs of different leading shapes (`concatenated_linear`). Shape: ``hidden[i] (*_i, o)`` -> ``(*, o)``
+    or ``(*, n * o)``.
     """
-    leading = hidden[0].shape[:-1]
-    if all(h.shape[:-1] == leading for h in hidden[1:]):
-        return linear_call(gate, torch.cat(list(hidden), dim=-1))
-    slices = torch.split(gate.weight, hidden[0].shape[-1], dim=1)
-    partial = [torch.nn.functional.linear(h, w) for h, w in zip(hidden, slices)]
-    logits = sum(partial[1:], partial[0])
-    return logits if gate.bias is None else logits + gate.bias
+    return concatenated_linear(hidden, gate)
 
 
 def gate_weights(hidden: Sequence[Tensor], gate: nn.Linear) -> Tensor:
@@ -73,13 +67,7 @@ def present_gate_weights(hidden: Sequence[Tensor], gate: nn.Linear, present: Ten
         scores = torch.stack([logits, torch.zeros_like(logits)], dim=-2)
     else:
         scores = logits.unflatten(-1, (len(hidden), hidden[0].shape[-1]))
-    work = torch.promote_types(scores.dtype, torch.float32)
-    mask = present.unsqueeze(-1)
-    # Absent inputs get the most negative finite number, not -inf: a row with no input present then
-    # has finite (uniform) weights and gradients before it is zeroed.
-    masked = torch.where(mask, scores.to(work), torch.finfo(work).min)
-    weights = torch.softmax(masked, dim=-2) * mask.any(dim=-2, keepdim=True)
-    return weights.to(scores.dtype)
+    return present_softmax(scores, present.unsqueeze(-1), dim=-2)
 
 
 def gated_mix(hidden: Sequence[Tensor], gate: nn.Linear) -> Tensor:
@@ -91,15 +79,6 @@ def gated_mix(hidden: Sequence[Tensor], gate: nn.Linear) -> Tensor:
     if len(hidden) == 2:
         return torch.lerp(hidden[1], hidden[0], torch.sigmoid(gate_logits(hidden, gate)))
     return weighted_sum(hidden, gate_weights(hidden, gate))
-
-
-def weighted_sum(hidden: Sequence[Tensor], weights: Tensor) -> Tensor:
-    r"""$\sum_i w_i \odot h_i$ without stacking the ``h_i`` (their leading dims may differ).
-
-    Shape: ``hidden[i] (*_i, o)``, ``weights (*, n, o)`` -> ``(*, o)``.
-    """
-    mixed = [weights.select(-2, index) * h for index, h in enumerate(hidden)]
-    return sum(mixed[1:], mixed[0])
 
 
 @register("gmu")
@@ -173,10 +152,16 @@ class GMU(Fusion):
         hidden = self.input_stage(zero_absent(inputs, present))
         return self.output_stage(weighted_sum(hidden, present_gate_weights(hidden, self.gate, present)))
 
-    def gates(self, *inputs: Tensor | Sequence[Tensor] | None, present: Tensor | None = None) -> Tensor:
+    def gates(
+        self,
+        *inputs: Tensor | Sequence[Tensor] | Mapping[str, Tensor | None] | None,
+        present: Tensor | Mapping[str, Tensor] | None = None,
+        **named: Tensor | None,
+    ) -> Tensor:
         """The gate of each input in each output unit, ``(*, n, output_dim)``, summing to 1 over the inputs
         (over the present ones, with ``missing_inputs=True``: 0 for an absent input; eval mode gives the
-        weights without dropout on the projections)."""
+        weights without dropout on the projections); called as the fusion is (by position or by name)."""
+        inputs = call_inputs(type(self).__name__, inputs, named)
         filled, mask = self.checked_presence(inputs, present, drop=False)
         if mask is None:
             return gate_weights(self.input_stage(filled), self.gate)

@@ -38,3 +38,7 @@ def build(name: str) -> fl.Fusion:
 head = VQAHead(12, 20, 5)
 logits = head(torch.randn(2, 12), torch.randn(2, 20))
 mixer: fl.Fusion = fl.ConcatMLP((12, 20), 5, dimensions=(8,), activ_hidden="relu")
+named = fl.AttentionSum({"video": 12, "trajectory": 20}, 5)
+by_name: Tensor = named(video=torch.randn(2, 12), trajectory=torch.randn(2, 20))
+first_width: int = named.input_dims[0]
+names: tuple[str, ...] | None = named.input_names
