@@ -40,6 +40,16 @@ def test_contract_with_missing_inputs_and_no_dropout(name):
     )
 
 
+@pytest.mark.parametrize("name", fl.list_fusions())
+def test_contract_with_named_inputs(name):
+    # Every check with the inputs declared by name: errors name them, configs carry them, calls by name.
+    named = dict(zip(("video", "trajectory"), SMALL[name]["input_dims"]))
+    config = {**SMALL[name], "input_dims": named}
+    assert_fusion_contract(
+        functools.partial(fl.create, name, **config, missing_inputs=True), skip=("compile",)
+    )
+
+
 @pytest.mark.parametrize("name", sorted(set(fl.list_fusions()) - BINARY))
 def test_contract_three_inputs(name):
     assert_fusion_contract(functools.partial(fl.create, name, **three_inputs(name)), skip=("compile",))

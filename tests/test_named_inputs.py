@@ -189,3 +189,21 @@ def test_onnx_graph_inputs_carry_the_modality_names(name, tmp_path):
         expected = fusion(inputs)
     tolerance = fl.testing.tolerances.fusion_tolerance(fusion, torch.float32)
     tolerance.assert_close(torch.from_numpy(out), expected, "onnxruntime")
+
+
+def test_interop_names_a_reference_fusions_inputs_and_converts_a_named_one_back():
+    from fusionlib import interop
+
+    options = {"type": "block", "input_dims": [7, 5], "output_dim": 3, "mm_dim": 20, "chunks": 5, "rank": 3}
+    plain = interop.from_reference(options)
+    _, state = interop.to_reference(plain)
+    named_fusion = interop.from_reference(options, state, input_names=("question", "image"))
+    assert named_fusion.input_names == ("question", "image")
+    q, v = torch.randn(2, 7), torch.randn(2, 5)
+    plain.eval(), named_fusion.eval()
+    assert torch.equal(named_fusion(image=v, question=q), plain(q, v))
+    options_back, state_back = interop.to_reference(named_fusion)
+    assert options_back["input_dims"] == [7, 5]
+    assert all(torch.equal(state_back[key], value) for key, value in state.items())
+    with pytest.raises(interop.InteropError, match=r"input_names must name each of the 2 inputs"):
+        interop.from_reference(options, state, input_names=("question",))

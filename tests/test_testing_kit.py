@@ -164,6 +164,41 @@ def test_configs_for_fixed_unequal_dims_build_and_never_share(config):
     assert fl.get_fusion_class(config["name"]).max_inputs is None  # binary fusions are not drawn
 
 
+@settings(max_examples=40, deadline=None)
+@given(st.data(), fusion_configs(named=True))
+def test_named_configs_build_fusions_that_take_their_inputs_by_name(data, config):
+    names = list(config["input_dims"])
+    assert len(set(names)) == len(names) >= 2
+    assert all(name.isidentifier() for name in names)
+    fusion = fl.create(**config).eval()
+    assert fusion.input_names == tuple(names)
+    inputs = data.draw(fusion_inputs(fusion))
+    backwards = dict(reversed(list(zip(names, inputs))))
+    assert torch.equal(fusion(**backwards), fusion(*inputs))
+
+
+@settings(max_examples=20, deadline=None)
+@given(fusion_configs(input_dims={"video": 6, "trajectory": 9}, output_dim=5))
+def test_configs_for_fixed_named_dims_keep_the_names(config):
+    assert config["input_dims"] == {"video": 6, "trajectory": 9}
+    assert fl.create(**config).input_names == ("video", "trajectory")
+
+
+def test_the_named_inputs_check_fails_a_fusion_that_reads_a_mapping_in_sorted_order():
+    class Sorted(fl.MLB):
+        def ordered_inputs(self, inputs):
+            if len(inputs) == 1 and isinstance(inputs[0], dict):
+                return tuple(inputs[0][key] for key in sorted(inputs[0]))
+            return super().ordered_inputs(inputs)
+
+    # Equal widths, so that the wrong order runs (and computes another function) instead of failing a check.
+    factory = functools.partial(Sorted, {"video": 6, "audio": 6}, 4, mm_dim=8)
+    with pytest.raises(
+        AssertionError, match=r"'named_inputs' failed: .*a call by mapping, in reversed order"
+    ):
+        assert_fusion_contract(factory, skip=NO_COMPILE)
+
+
 @settings(max_examples=30, deadline=None)
 @given(st.data())
 def test_fusion_hyperparameters_are_valid_for_the_given_dims(data):

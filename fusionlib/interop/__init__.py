@@ -30,7 +30,7 @@ Examples:
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import torch
@@ -87,6 +87,7 @@ def from_reference(
     *,
     source: str = "block",
     prefix: str = "",
+    input_names: Sequence[str] | None = None,
     device: torch.device | str | None = None,
     dtype: torch.dtype | None = None,
 ) -> Fusion:
@@ -98,6 +99,8 @@ def from_reference(
         source: ``"block"``, ``"mmf"`` or ``"configilm"``.
         prefix: take the fusion's entries from under this prefix of a whole model's state dict and
             ignore the rest.
+        input_names: names for the inputs, in the reference's order (the fusion then takes its inputs
+            by name as well, `fusionlib.Fusion`); ``None``: by position only, as the reference.
         device: where to build the fusion (the weights are copied in).
         dtype: the fusion's floating-point dtype (the weights are cast to it).
 
@@ -110,6 +113,13 @@ def from_reference(
             f"state_dict must be a mapping of names to tensors (or None), got {type(state_dict).__name__}"
         )
     config = spec.fusion_config()
+    if input_names is not None:
+        names, dims = tuple(input_names), config["input_dims"]
+        if len(names) != len(dims):
+            raise InteropError(
+                f"input_names must name each of the {len(dims)} inputs (input_dims={list(dims)}), got {list(names)}"
+            )
+        config["input_dims"] = dict(zip(names, dims))
     fusion = create(config.pop("name"), **config, device=device, dtype=dtype)
     if state_dict is not None:
         own = {key: value for key, value in state_dict.items() if key.startswith(prefix)}

@@ -136,12 +136,41 @@ def check_input_errors(factory: Factory) -> None:
     for count in (len(dims) - 1, len(dims) + 1):
         wrong = (inputs + inputs)[:count]
         _expect_value_error(fusion, wrong, f"expected {len(dims)} inputs")
+    names = getattr(fusion, "input_names", None)
     for index, dim in enumerate(dims):
         wrong = list(inputs)
         wrong[index] = torch.randn(2, dim + 1)
-        _expect_value_error(fusion, wrong, f"input {index} must have last dimension {dim}")
+        label = index if names is None else repr(names[index])
+        _expect_value_error(fusion, wrong, f"input {label} must have last dimension {dim}")
     leading = make_inputs(fusion, [(2, 3)] + [(4,)] * (len(dims) - 1))
     _expect_value_error(fusion, leading, "broadcast")
+
+
+def check_named_inputs(factory: Factory) -> None:
+    """Inputs declared by name (``input_names``) are taken by mapping and by keyword in any order, bit for
+    bit the positional call, and an unknown name is a ValueError naming it; a fusion without names refuses
+    a mapping (TypeError) rather than reading it in some order."""
+    fusion = _eval(factory())
+    inputs = make_inputs(fusion, (3,))
+    names = getattr(fusion, "input_names", None)
+    if names is None:
+        try:
+            fusion({str(index): x for index, x in enumerate(inputs)})
+        except TypeError:
+            return
+        raise AssertionError("a fusion declared without names accepted its inputs as a mapping")
+    expected = fusion(*inputs)
+    backwards = dict(reversed(list(zip(names, inputs))))
+    _same(fusion(backwards), expected, "a call by mapping, in reversed order")
+    if all(name.isidentifier() for name in names):
+        _same(fusion(**backwards), expected, "a call by keyword, in reversed order")
+    unknown = "_".join(names) + "_unknown"
+    try:
+        fusion({**backwards, unknown: inputs[0]})
+    except ValueError as error:
+        assert repr(unknown) in str(error), f"the error of an unknown input does not name it: {error}"
+    else:
+        raise AssertionError(f"an unknown input {unknown!r} was accepted")
 
 
 def check_empty_batch(factory: Factory) -> None:
@@ -484,6 +513,7 @@ CHECKS: dict[str, Callable[[Factory], None]] = {
     "dtypes": check_dtypes,  # before 'shapes', which computes in float64
     "shapes": check_shapes_and_broadcasting,
     "input_errors": check_input_errors,
+    "named_inputs": check_named_inputs,
     "empty_batch": check_empty_batch,
     "input_dtypes": check_input_dtypes,
     "meta": check_meta_device,

@@ -17,7 +17,7 @@ def test_output_shape(data, config):
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import torch
@@ -26,6 +26,7 @@ from hypothesis import strategies as st
 from torch import Tensor, nn
 
 from .. import Fusion, create, get_fusion_class, list_fusions, registered_name
+from .._names import RESERVED_NAMES
 from ._inputs import make_inputs
 
 __all__ = [
@@ -130,9 +131,10 @@ def fusion_configs(
     names: Sequence[str] | None = None,
     max_dim: int = 12,
     max_inputs: int = 3,
-    input_dims: Sequence[int] | None = None,
+    input_dims: Sequence[int] | Mapping[str, int] | None = None,
     output_dim: int | None = None,
     hyperparameters: HyperparameterDraws | None = None,
+    named: bool | None = False,
 ) -> st.SearchStrategy[dict[str, Any]]:
     """Config dicts for ``fusionlib.create(**config)``: a registered name, sizes and small hyperparameters.
 
@@ -141,10 +143,16 @@ def fusion_configs(
         max_dim: the largest drawn feature size.
         max_inputs: the most inputs drawn (binary fusions get two).
         input_dims: fix the input sizes (a model's): only the fusions that take that many inputs are
-            drawn, with hyperparameters valid for those sizes (see `fusion_hyperparameters`).
+            drawn, with hyperparameters valid for those sizes (see `fusion_hyperparameters`). A mapping
+            fixes the inputs' names too.
         output_dim: fix the output size.
         hyperparameters: draws to use instead of the declared options' by registry name.
+        named: ``True``: the inputs are declared by name (``input_dims`` a dict of drawn modality names);
+            ``None``: by name or not, drawn; ``False``: sizes only. A mapping ``input_dims`` keeps its names.
     """
+    fixed_names = tuple(input_dims) if isinstance(input_dims, Mapping) else None
+    if isinstance(input_dims, Mapping):
+        input_dims = tuple(input_dims.values())
     fixed = None if input_dims is None else tuple(int(d) for d in input_dims)
     pool = sorted(names) if names is not None else list_fusions()
     if fixed is not None:
@@ -156,7 +164,30 @@ def fusion_configs(
                 f"fusion_configs: none of {pool} takes {len(fixed)} inputs (input_dims={list(fixed)})"
             )
         pool = fits
-    return _fusion_configs(pool, max_dim, max_inputs, fixed, output_dim, hyperparameters)
+    config = _fusion_configs(pool, max_dim, max_inputs, fixed, output_dim, hyperparameters)
+    if fixed_names is not None:
+        return config.map(lambda drawn: {**drawn, "input_dims": dict(zip(fixed_names, drawn["input_dims"]))})
+    if named is False:
+        return config
+    return _named_configs(config, named)
+
+
+MODALITY_NAMES = st.from_regex(r"[a-z][a-z0-9_]{0,9}", fullmatch=True).filter(
+    lambda name: name not in RESERVED_NAMES
+)
+"""Names a modality can take (identifiers, so that a call by keyword works too)."""
+
+
+@st.composite
+def _named_configs(
+    draw: Draw, configs: st.SearchStrategy[dict[str, Any]], named: bool | None
+) -> dict[str, Any]:
+    config = draw(configs)
+    if named is None and not draw(st.booleans()):
+        return config
+    dims = config["input_dims"]
+    modalities = draw(st.lists(MODALITY_NAMES, min_size=len(dims), max_size=len(dims), unique=True))
+    return {**config, "input_dims": dict(zip(modalities, dims))}
 
 
 @st.composite
