@@ -113,8 +113,9 @@ class FusionExplainer(Explainer):
     ) -> None:
         super().__init__()
         self.layer, self.detach_trajectory = layer, detach_trajectory
-        dims = (2 * POINTS, layer_dim)
-        fixed = fl.get_fusion_class(fusion).required_output_dim(dims)
+        # The inputs by name: the trajectory first (BEEF's m_t), then the layer it explains with.
+        dims = {"trajectory": 2 * POINTS, layer: layer_dim}
+        fixed = fl.get_fusion_class(fusion).required_output_dim(tuple(dims.values()))
         width = len(CAUSES) if fixed is None else fixed
         self.fusion = fl.create(fusion, dims, width, **{**settings_for(fusion), **options})
         self.head = None if width == len(CAUSES) else nn.Linear(width, len(CAUSES))
@@ -126,7 +127,8 @@ class FusionExplainer(Explainer):
         if self.detach_trajectory:
             trajectory = trajectory.detach()
         flat = rearrange(trajectory, "b k xy -> b (k xy)")
-        fused = self.fusion(flat, outputs[self.layer], present=outputs.get("present"))
+        inputs = {"trajectory": flat, self.layer: outputs[self.layer]}
+        fused = self.fusion(inputs, present=outputs.get("present"))
         return fused if self.head is None else self.head(fused)
 
 
