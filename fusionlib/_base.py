@@ -311,7 +311,7 @@ class Fusion(nn.Module, AbsentInputs, ClosedForms, metaclass=FusionMeta):
             first = inputs[0]
             if isinstance(first, (list, tuple)):
                 return tuple(first)
-            if isinstance(first, Mapping):
+            if type(first) is dict or isinstance(first, Mapping):  # the ABC's check costs 0.3 us
                 owner = type(self).__name__
                 return ordered_inputs(owner, self.input_names, first, missing_inputs=self.missing_inputs)
         return tuple(inputs)

@@ -65,6 +65,12 @@ def ordered_inputs(
             f"input_dims={{'video': 256, 'trajectory': 26}}; this fusion was built with sizes only, "
             f"got names {sorted(map(str, given))}"
         )
+    if len(given) == len(names):
+        # The commonest call, every name once: as many keys as names, each found, leaves no unknown one.
+        try:
+            return tuple([given[name] for name in names])
+        except KeyError:
+            pass
     unknown = [key for key in given if key not in names]
     if unknown:
         raise ValueError(
