@@ -1,18 +1,27 @@
 """A short tour of fusionlib: every fusion at the BEEF paper's sizes, then BLOCK learning a bilinear rule.
 
-Run with ``python -m examples.quickstart``.
+Run with ``python examples/quickstart.py`` (or ``python -m examples.quickstart`` from the clone): it needs
+nothing but fusionlib.
 """
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 
 import fusionlib as fl
-
-from .fusion_settings import SETTINGS, settings_for
+from fusionlib.bench import PRESETS
 
 # The BEEF explanation module fuses a 26-d trajectory with a 256-d feature into 7 cause logits.
 INPUT_DIMS, OUTPUT_DIM = (26, 256), 7
+# Each fusion's settings at those sizes (fusionlib.bench's "beef" preset), with a 64-wide Tucker core.
+SETTINGS = {**PRESETS["beef"].settings, "tucker": {"mm_dim": 64}}
+
+
+def settings_for(name: str) -> dict[str, Any]:
+    """The settings above for ``name`` (a copy); a fusion not listed gets its defaults."""
+    return dict(SETTINGS.get(name, {}))
 
 
 def print_table() -> None:
@@ -29,22 +38,27 @@ def print_table() -> None:
         print(f"{name:<13}{fl.count_parameters(fusion):>12,}{flops:>11.2f}  {n_ary:<5}  {tuple(out.shape)}")
 
 
-def train_block(steps: int = 600) -> None:
-    """BLOCK learns which of 7 classes a bilinear rule of (trajectory, feature) picks."""
+def train_block(steps: int = 300, rank: int = 4) -> None:
+    """BLOCK learns which of 7 classes a bilinear rule of (trajectory, feature) picks: the argmax of
+    ``sum_r c_r (a_r . x)(b_r . v)``, a rule of rank ``rank`` that no sum of the inputs can express."""
     generator = torch.Generator().manual_seed(0)
-    teacher = torch.randn(OUTPUT_DIM, *INPUT_DIMS, generator=generator)
-    fusion = fl.BLOCK(INPUT_DIMS, OUTPUT_DIM, **SETTINGS["block"])
+    factors = [torch.randn(rank, d, generator=generator) for d in (*INPUT_DIMS, OUTPUT_DIM)]
+
+    def rule(x: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        return torch.einsum("ri,rj,ro,bi,bj->bo", *factors, x, v).argmax(-1)
+
+    torch.manual_seed(0)
+    fusion = fl.BLOCK(INPUT_DIMS, OUTPUT_DIM, **settings_for("block"))
     optimizer = torch.optim.Adam(fusion.parameters(), lr=1e-2)
     test_x, test_v = torch.randn(512, 26, generator=generator), torch.randn(512, 256, generator=generator)
-    test_y = torch.einsum("oij,bi,bj->bo", teacher, test_x, test_v).argmax(-1)
+    test_y = rule(test_x, test_v)
     for step in range(steps + 1):
         x, v = torch.randn(64, 26, generator=generator), torch.randn(64, 256, generator=generator)
-        y = torch.einsum("oij,bi,bj->bo", teacher, x, v).argmax(-1)
-        loss = torch.nn.functional.cross_entropy(fusion(x, v), y)
+        loss = torch.nn.functional.cross_entropy(fusion(x, v), rule(x, v))
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
-        if step % 150 == 0:
+        if step % 75 == 0:
             with torch.no_grad():
                 accuracy = (fusion(test_x, test_v).argmax(-1) == test_y).float().mean()
             print(

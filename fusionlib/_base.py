@@ -29,7 +29,7 @@ from ._declaration import (
     declared_values,
     unknown_options_message,
 )
-from ._input_checks import check_each
+from ._input_checks import check_each, dtype_mismatch
 from ._memory import check_fits
 from ._missing import AbsentInputs
 from ._names import call_inputs, ordered_inputs, split_input_dims
@@ -269,12 +269,18 @@ class Fusion(nn.Module, AbsentInputs, ClosedForms, metaclass=FusionMeta):
         """
         if named:
             inputs = call_inputs(type(self).__name__, inputs, named)
-        if present is None and not self.missing_inputs:
-            if self.free_form:
-                return self.fusion_forward(*self.checked_inputs(inputs))
-            return self._forwards[0](self, inputs)
-        filled, mask = self.checked_presence(inputs, present, drop=self.training)
-        return self.fusion_forward(*filled) if mask is None else self.fuse_absent(filled, mask)
+        try:  # free when nothing is raised (Python 3.11); the dtype check runs only after a failure
+            if present is None and not self.missing_inputs:
+                if self.free_form:
+                    return self.fusion_forward(*self.checked_inputs(inputs))
+                return self._forwards[0](self, inputs)
+            filled, mask = self.checked_presence(inputs, present, drop=self.training)
+            return self.fusion_forward(*filled) if mask is None else self.fuse_absent(filled, mask)
+        except RuntimeError as error:
+            mismatch = dtype_mismatch(self, self.ordered_inputs(inputs))
+            if mismatch is None:
+                raise
+            raise TypeError(mismatch) from error
 
     def fusion_forward(self, *inputs: Tensor) -> Tensor:
         """The fusion on inputs that `check_inputs` accepted: the skeleton's stages around `merge`, or a
@@ -378,7 +384,7 @@ class Fusion(nn.Module, AbsentInputs, ClosedForms, metaclass=FusionMeta):
     def extra_repr(self) -> str:
         items = [f"input_dims={self.declared_input_dims()}", f"output_dim={self.output_dim}"]
         items += [f"{name}={value!r}" for name, value in self._hyperparameters.items()]
-        return ", ".join(items)
+        return wrapped(items)
 
     def hyperparameters(self) -> dict[str, Any]:
         """The validated hyperparameters the fusion was built with, by name (sizes excepted); with
@@ -414,6 +420,18 @@ class Fusion(nn.Module, AbsentInputs, ClosedForms, metaclass=FusionMeta):
         copies of this fusion's weights; ``fusionlib.bench --compare-naive`` times it side by side.
         ``None``: the fusion has none."""
         return None
+
+
+def wrapped(items: Sequence[str], width: int = 88) -> str:
+    """``items`` joined by ", " into lines of at most ``width`` characters (one item longer stands alone):
+    ``nn.Module``'s repr indents each line."""
+    lines: list[str] = []
+    for item in items:
+        if lines and len(lines[-1]) + len(item) + 2 <= width:
+            lines[-1] += f", {item}"
+        else:
+            lines.append(item)
+    return ",\n".join(lines)
 
 
 def _n_ary_fusions() -> list[str]:

@@ -10,7 +10,7 @@ from torch import Tensor
 
 from ._names import labels
 
-__all__ = ["check_each"]
+__all__ = ["check_each", "dtype_mismatch"]
 
 
 def check_each(
@@ -64,3 +64,22 @@ def _raise_input_error(
                 f"{owner}: {label} must have last dimension {dim} (input_dims[{key}]), "
                 f"got shape {tuple(x.shape)}"
             )
+
+
+def dtype_mismatch(fusion: Any, inputs: Sequence[Any]) -> str | None:
+    """Why a call failed, where an input's dtype is not the fusion's (torch's own error names neither the
+    input nor the fix), else ``None``. Run after the call raised, so that a valid call pays nothing."""
+    parameter = next(fusion.parameters(), None)
+    if parameter is None or torch.is_autocast_enabled(parameter.device.type):
+        return None
+    names = getattr(fusion, "input_names", None)
+    for label, x in zip(labels(names, len(inputs)), inputs):
+        if isinstance(x, Tensor) and x.dtype != parameter.dtype:
+            owner, wanted = type(fusion).__name__, parameter.dtype
+            if not x.is_floating_point():
+                return f"{owner}: {label} has dtype {x.dtype}; fusions take floating-point inputs (x.to({wanted}))"
+            return (
+                f"{owner}: {label} has dtype {x.dtype}, the fusion's parameters {wanted}; convert the inputs "
+                f"(x.to({wanted})) or the fusion (fusion.to({x.dtype}))"
+            )
+    return None

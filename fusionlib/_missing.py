@@ -17,7 +17,7 @@ import torch
 from torch import Tensor, nn
 
 from ._names import ordered_present
-from ._validation import check_mask_broadcasts
+from ._validation import check_mask_broadcasts, describe_mask
 
 __all__ = ["AbsentInputs", "column", "drop_inputs", "presence", "zero_absent"]
 
@@ -78,7 +78,8 @@ class AbsentInputs:
                 self.check_inputs(inputs)  # names the None input and the option
             raise ValueError(
                 f"{owner}: present= marks absent inputs, which needs the fusion built with "
-                f"missing_inputs=True (fl.create(..., missing_inputs=True)); got present={present!r}"
+                "missing_inputs=True (fl.create(..., missing_inputs=True)); got present= "
+                f"{describe_mask('present', present) if isinstance(present, Tensor) else type(present).__name__}"
             )
         filled, mask = presence(owner, inputs, present, self.input_dims)
         self.check_inputs(filled)
@@ -130,8 +131,9 @@ def presence(
     if present is None:
         return filled, columns
     if not isinstance(present, Tensor) or present.dtype != torch.bool:
-        kind = f"dtype {present.dtype}" if isinstance(present, Tensor) else type(present).__name__
-        raise TypeError(f"{owner}: present must be a bool tensor of shape (*, {count}), got {kind}")
+        raise TypeError(
+            f"{owner}: present must be a bool tensor of shape (*, {count}), got {describe_mask('present', present)}"
+        )
     if present.dim() == 0 or present.shape[-1] != count:
         raise ValueError(
             f"{owner}: present must have shape (*, {count}), one column per input, got {tuple(present.shape)}"

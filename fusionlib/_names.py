@@ -16,6 +16,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from ._validation import describe_mask
+
 __all__ = ["RESERVED_NAMES", "call_inputs", "labels", "ordered_inputs", "ordered_present", "split_input_dims"]
 
 RESERVED_NAMES = frozenset({"present"})
@@ -100,8 +102,10 @@ def ordered_present(owner: str, names: tuple[str, ...] | None, present: Mapping[
         )
     for name, mask in present.items():
         if not isinstance(mask, Tensor) or mask.dtype != torch.bool:
-            kind = f"dtype {mask.dtype}" if isinstance(mask, Tensor) else type(mask).__name__
-            raise TypeError(f"{owner}: present[{name!r}] must be a bool tensor of shape (*,), got {kind}")
+            described = describe_mask(f"present[{name!r}]", mask)
+            raise TypeError(
+                f"{owner}: present[{name!r}] must be a bool tensor of shape (*,), got {described}"
+            )
     masks = list(present.values())
     if not masks:
         raise ValueError(f"{owner}: present is an empty mapping; leave it out when every input is present")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import difflib
+import fnmatch
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any, TypeVar
 
@@ -86,9 +87,17 @@ def unregister(name: str) -> None:
         del _ALIASES[alias]
 
 
-def list_fusions(*, include_aliases: bool = False) -> list[str]:
-    """The registered names, sorted; with ``include_aliases`` every accepted name."""
-    return sorted(_ALIASES if include_aliases else _CLASSES)
+def list_fusions(pattern: str | None = None, *, include_aliases: bool = False) -> list[str]:
+    """The registered names, sorted; with ``include_aliases`` every accepted name. ``pattern``, a shell-style
+    wildcard (``"*block*"``, ``"m?b"``), keeps the names it matches, case-insensitively."""
+    names = sorted(_ALIASES if include_aliases else _CLASSES)
+    if pattern is None:
+        return names
+    if not isinstance(pattern, str):
+        raise TypeError(
+            f"list_fusions: pattern must be a string such as '*block*', got {type(pattern).__name__}"
+        )
+    return [name for name in names if fnmatch.fnmatchcase(name, pattern.lower())]
 
 
 def registered_classes() -> list[type[Fusion]]:
@@ -117,12 +126,21 @@ def registered_name(cls: type[Fusion]) -> str:
     )
 
 
-def create(name: str | type[Fusion] | Fusion, *args: Any, **kwargs: Any) -> Fusion:
+def create(name: str | type[Fusion] | Fusion | None = None, *args: Any, **kwargs: Any) -> Fusion:
     """Build the fusion registered under ``name`` (a registry name, an alias or a class name).
 
     ``create(**fusion.config())`` rebuilds a fusion; a class is instantiated directly and an instance
     passes through unchanged (with no arguments).
     """
+    if name is None:
+        if "type" in kwargs:
+            raise TypeError(
+                f"create: the fusion is named by name=, got type={kwargs['type']!r} (the key of "
+                "block.bootstrap.pytorch and MMF configs, whose defaults differ from fusionlib's): build "
+                "such a config with fl.create(**fusionlib.interop.fusion_config(config)), or pass "
+                f"name={kwargs['type']!r}"
+            )
+        raise TypeError(f"create: missing the fusion's name, one of {', '.join(list_fusions())}")
     if isinstance(name, Fusion):
         if args or kwargs:
             raise TypeError("create: a fusion instance passes through and takes no arguments")
@@ -155,7 +173,9 @@ def options_for(fusion: str | type[Fusion], options: Mapping[str, Any]) -> dict[
 
 
 def _unknown_message(name: object) -> str:
-    choices = list_fusions(include_aliases=True)
-    close = difflib.get_close_matches(normalize_name(str(name)), choices, n=3, cutoff=0.5)
-    hint = f"; did you mean {', '.join(repr(c) for c in close)}?" if close else ""
-    return f"unknown fusion {name!r}; choose one of {', '.join(choices)}{hint}"
+    """The registered names (not every alias), and the closest ones: an alias that is close counts for
+    the name it stands for."""
+    close = difflib.get_close_matches(normalize_name(str(name)), list(_ALIASES), n=6, cutoff=0.5)
+    meant = list(dict.fromkeys(_ALIASES[alias] for alias in close))[:3]
+    hint = f"; did you mean {', '.join(repr(c) for c in meant)}?" if meant else ""
+    return f"unknown fusion {name!r}; choose one of {', '.join(list_fusions())}{hint}"

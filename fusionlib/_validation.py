@@ -32,6 +32,17 @@ def _describe(value: Any) -> str:
     return f"{value!r} (type {type(value).__name__})"
 
 
+def describe_mask(name: str, value: Any) -> str:
+    """What a mask argument that is not a bool tensor is, without printing its values: its type, or its
+    dtype and shape, and for a tensor of 0s and 1s (Hugging Face's attention masks) how to convert it."""
+    if not isinstance(value, Tensor):
+        return f"{type(value).__name__}"
+    described = f"a tensor of dtype {str(value.dtype).removeprefix('torch.')} and shape {tuple(value.shape)}"
+    if value.dtype != torch.bool and not value.is_complex():
+        return f"{described}; a mask of 0 and 1 converts with {name}.bool()"
+    return described
+
+
 def _is_bool(value: Any) -> bool:
     # numpy.bool_ is no subclass of bool; its type (named "bool" in numpy 2, "bool_" before) is how to
     # know it without importing numpy.

@@ -165,7 +165,23 @@ class InputProjections(nn.Module):
         return [linear_call(linear, x) for linear, x in zip(self.linears, inputs)]
 
 
-class ChunkedLinear(nn.Module):
+class _Chunked(nn.Module):
+    """What the chunked layers share: a repr that says what the chunks are, not the parameter lists'
+    ``Parameter containing: [...]`` (which it would print for each group)."""
+
+    groups: tuple[tuple[int, int], ...]
+    weights: nn.ParameterList
+
+    def __repr__(self) -> str:
+        return f"{self._get_name()}({self.extra_repr()})"
+
+    def extra_repr(self) -> str:
+        chunks = ", ".join(f"{count} of size {size}" for count, size in self.groups)
+        weights = ", ".join("x".join(map(str, weight.shape)) for weight in self.weights)
+        return f"chunks=[{chunks}], weights=[{weights}]"
+
+
+class ChunkedLinear(_Chunked):
     r"""Per-chunk affine maps $s_c \to \text{expansion}\cdot s_c$, one batched contraction per chunk size.
 
     Attributes:
@@ -197,7 +213,7 @@ class ChunkedLinear(nn.Module):
         return [grouped_linear(p, w, b) for p, w, b in zip(parts, self.weights, self.biases)]
 
 
-class ChunkedBilinear(nn.Module):
+class ChunkedBilinear(_Chunked):
     r"""Per-chunk full bilinear cores $z_{c,j} = x_c^\top W_{c,j} y_c + b_{c,j}$, batched per chunk size.
 
     Attributes:

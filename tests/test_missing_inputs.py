@@ -259,9 +259,16 @@ def test_without_missing_inputs_absent_inputs_are_refused_and_counts_unchanged()
         fl.create("block", (26, 256), 7, modality_dropout=0.2)
     missing = fl.create("mlb", (26, 256), 7, mm_dim=8, missing_inputs=True)
     with pytest.raises(
-        TypeError, match=r"present must be a bool tensor of shape \(\*, 2\), got dtype torch.int64"
+        TypeError,
+        match=r"present must be a bool tensor of shape \(\*, 2\), got a tensor of dtype int64 and shape \(2,\); "
+        r"a mask of 0 and 1 converts with present.bool\(\)$",
     ):
         missing(x, y, present=torch.tensor([1, 0]))
+    big = torch.zeros(1000, 2, dtype=torch.bool)
+    with pytest.raises(
+        ValueError, match=r"missing_inputs=True.*got present= a tensor of dtype bool and shape \(1000, 2\)$"
+    ):
+        fl.create("mlb", (26, 256), 7, mm_dim=8)(x, y, present=big)  # the values are not printed
     with pytest.raises(
         ValueError, match=r"present must have shape \(\*, 2\), one column per input, got \(2, 3\)"
     ):

@@ -26,7 +26,7 @@ from torch import Tensor
 
 from .._base import Fusion
 from .._registry import get_fusion_class
-from .._validation import check_mask_broadcasts, check_positive_int
+from .._validation import check_mask_broadcasts, check_positive_int, describe_mask
 from ._masks import masked_softmax, token_mask, zero_padding
 from ._module import TokenModule, build_scorer
 
@@ -169,7 +169,9 @@ class AttentionPool(TokenModule):
                 f"missing_inputs=True, e.g. AttentionPool(..., missing_inputs=True)"
             )
         if present is not None and (not isinstance(present, Tensor) or present.dtype != torch.bool):
-            raise TypeError(f"{owner}: present must be a bool tensor of shape (*,), got {present!r}")
+            raise TypeError(
+                f"{owner}: present must be a bool tensor of shape (*,), got {describe_mask('present', present)}"
+            )
         if query is None:
             query = tokens.new_zeros(self.query_dim)  # shape checks only: nothing reads it
         if not isinstance(query, Tensor) or query.dim() == 0 or query.shape[-1] != self.query_dim:
