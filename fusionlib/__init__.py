@@ -30,7 +30,7 @@ from .tokens import (
     SelfAttentionPool,
 )
 
-__version__ = "0.1.0"
+__version__ = "0.2.0.dev0"
 
 __all__ = [
     *fusions.__all__,

@@ -17,7 +17,7 @@ from typing import Any, dataclass_transform
 
 from . import options as declared_options
 from ._roles import ROLES, looks_like_a_slot
-from ._warnings import warn_at_user_code
+from ._warnings import deprecated
 from .options import Built, Option
 
 __all__ = [
@@ -112,11 +112,10 @@ def _inferred_roles(owner: str, name: str) -> tuple[str, ...]:
     named = tuple(role.name for role in ROLES.values() if role.option == name)
     if named:
         declaration = repr(named[0]) if len(named) == 1 else repr(named)
-        warn_at_user_code(
+        deprecated(
             f"{owner}: the option {name!r} declares no role; it fills {declaration} as its name says. "
             f"Declare role={declaration} (or role=() for an option of the fusion's own): the skeleton "
-            "reads roles, and will stop reading names",
-            DeprecationWarning,
+            "reads roles, and will stop reading names"
         )
         return named
     if looks_like_a_slot(name):
@@ -145,10 +144,9 @@ def _check_kind(cls: Any, free_form: bool | None) -> None:
                 f"{owner} writes fusion_forward, which replaces the skeleton's stages: declare it "
                 f"class {cls.__name__}(..., free_form=True), or write merge instead"
             )
-        warn_at_user_code(
+        deprecated(
             f"{owner} writes fusion_forward without declaring class {cls.__name__}(..., free_form=True); "
-            "it is taken as free-form (the skeleton's stages are not built), as in fusionlib 0.1",
-            DeprecationWarning,
+            "it is taken as free-form (the skeleton's stages are not built), as in fusionlib 0.1"
         )
         cls.free_form = True
         return  # 0.1 applied no slot to such a fusion: its options are left as they were
@@ -164,10 +162,9 @@ def _check_kind(cls: Any, free_form: bool | None) -> None:
 def _wrap_count(cls: Any, name: str, hook: str) -> None:
     """A ``num_parameters`` or ``flops`` written whole (fusionlib 0.1), kept working: it is given the
     options without ``missing_inputs``/``modality_dropout``, and the placeholders are counted for it."""
-    warn_at_user_code(
+    deprecated(
         f"{cls.__qualname__} defines {name}; define the classmethod {hook}(dims, out, hp"
-        f"{', batch' if name == 'flops' else ''}) instead: the options arrive resolved and checked",
-        DeprecationWarning,
+        f"{', batch' if name == 'flops' else ''}) instead: the options arrive resolved and checked"
     )
     function = vars(cls)[name].__func__
 
@@ -253,10 +250,7 @@ def declared_values(cls: Any, given: Mapping[str, Any]) -> dict[str, Any]:
                 continue
             if name in values:
                 raise TypeError(f"{owner}: {old!r} is the former name of {name!r}; give only {name!r}")
-            warn_at_user_code(
-                f"{owner}: the option {old!r} is now called {name!r}; the old name will be removed",
-                DeprecationWarning,
-            )
+            deprecated(f"{owner}: the option {old!r} is now called {name!r}")
             values[name] = values.pop(old)
     return {
         name: option.validate(owner, values.get(name, option.default)) for name, option in cls.options.items()

@@ -12,7 +12,11 @@ import os
 import sys
 import warnings
 
-__all__ = ["warn_at_user_code"]
+__all__ = ["REMOVED_IN", "deprecated", "warn_at_user_code"]
+
+REMOVED_IN = "0.4"
+"""The release that removes what this one deprecates: a former name keeps working, with a warning, for
+two minor releases (CHANGELOG.md, "Deprecation policy")."""
 
 _PACKAGE = os.path.dirname(os.path.abspath(__file__))
 
@@ -25,3 +29,11 @@ def warn_at_user_code(message: str, category: type[Warning]) -> None:
         frame = frame.f_back  # type: ignore[assignment]
         level += 1
     warnings.warn(message, category, stacklevel=level)
+
+
+def deprecated(message: str) -> None:
+    """A ``DeprecationWarning`` at the user's line, saying which release removes what it warns about."""
+    warn_at_user_code(
+        f"{message} (deprecated in fusionlib 0.2, removed in {REMOVED_IN}; CHANGELOG.md has the policy)",
+        DeprecationWarning,
+    )

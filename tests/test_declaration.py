@@ -143,6 +143,10 @@ def test_a_former_option_name_builds_the_same_fusion_and_warns_at_the_users_line
     with pytest.warns(DeprecationWarning, match=rf"the option {old!r} is now called {new!r}") as caught:
         former = fl.create(name, (3, 4), 5, dimensions=(6,), **{old: value})
     assert [w.filename for w in caught] == [__file__]
+    # The policy: a former name works for two minor releases, and the warning says which one removes it.
+    assert str(caught[0].message).endswith(
+        "(deprecated in fusionlib 0.2, removed in 0.4; CHANGELOG.md has the policy)"
+    )
     torch.manual_seed(0)
     current = fl.create(name, (3, 4), 5, dimensions=(6,), **{new: value})
     assert former.config() == current.config()
