@@ -49,7 +49,7 @@ def not_built(fusion: str) -> str:
 
 def table(beef: Report, vqa: Report) -> str:
     """Markdown: parameters, forward MFLOP per row, and median latencies (ms) per fusion."""
-    rows = beef.rows + vqa.rows
+    rows = beef.results + vqa.results
     lines = [
         "| fusion | parameters, BEEF | parameters, VQA | MFLOP per row, BEEF | MFLOP per row, VQA | "
         "forward, BEEF b=1 | forward, BEEF b=64 | fwd+bwd, BEEF b=64 | forward, VQA b=64 | fwd+bwd, VQA b=64 |",
@@ -57,11 +57,11 @@ def table(beef: Report, vqa: Report) -> str:
     ]
     absent = []
     for fusion in FUSIONS:
-        small = next((r for r in beef.rows if r["fusion"] == fusion), None)
+        small = next((r for r in beef.results if r["fusion"] == fusion), None)
         if small is None:
             absent.append(f"[{fusion}](fusions/{fusion}.md): {PRESETS['beef'].unsupported[fusion]}.")
             continue
-        large = next((r for r in vqa.rows if r["fusion"] == fusion), None)
+        large = next((r for r in vqa.results if r["fusion"] == fusion), None)
         cells = [
             f"[{fusion}](fusions/{fusion}.md)",
             f"{small['parameters']:,}",
@@ -114,7 +114,7 @@ def main() -> None:
             )
             for fusion in fusions
         ]  # fmt: skip
-        report = Report(parts[0].machine, {}, [row for part in parts for row in part.rows])
+        report = Report(parts[0].machine, {}, [row for part in parts for row in part.results])
         report.write_json(args.out / f"{name}.json")
         plot_report(report, args.out / name, sweep=(name, values), against_batch=False)
     (args.out / "machine.md").write_text("".join(f"- {line}\n" for line in beef.header().splitlines()))

@@ -30,9 +30,9 @@ FIELDS = (
 
 
 def markdown(report: Report, title: str) -> str:
-    present = [f for f in FIELDS if any(row.get(f) is not None for row in report.rows)]
+    present = [f for f in FIELDS if any(row.get(f) is not None for row in report.results)]
     lines = [f"### {title}", "", "| " + " | ".join(present) + " |", "|" + "---|" * len(present)]
-    for row in report.rows:
+    for row in report.results:
         cells = []
         for field in present:
             value = row.get(field)
@@ -67,9 +67,11 @@ def sweep(
             fusions, preset=None, input_dims=(26, 256), output_dim=7, batches=[batch], hyperparameters={**base, name: value},
             passes=list(passes), compare_naive=compare_naive, min_run_time=min_run_time, measure_peak=False, progress=False,
         )  # fmt: skip
-        for row in part.rows:
+        for row in part.results:
             row["sweep"], row["sweep_value"] = name, value
-        report = part if report is None else Report(report.machine, report.peaks, report.rows + part.rows)
+        report = (
+            part if report is None else Report(report.machine, report.peaks, report.results + part.results)
+        )
     assert report is not None
     return report
 
@@ -111,13 +113,13 @@ def main() -> None:
             ["block", "mlb", "mutan"], preset=None, input_dims=(26, 256, 128, 64)[:count], output_dim=7, batches=[16],
             hyperparameters={"mm_dim": 256}, compare_naive=True, min_run_time=args.min_run_time, measure_peak=False, progress=False,
         )  # fmt: skip
-        for row in part.rows:
+        for row in part.results:
             row["sweep"], row["sweep_value"] = "inputs", count
         inputs.append(part)
     studies.append(
         (
             "number of inputs (mm_dim 256, batch 16)",
-            Report(inputs[0].machine, {}, [r for p in inputs for r in p.rows]),
+            Report(inputs[0].machine, {}, [r for p in inputs for r in p.results]),
         )
     )
     text = [batch.header(), ""]
@@ -125,7 +127,7 @@ def main() -> None:
         slug = f"study{index}"
         report.write_json(args.out / f"{slug}.json")
         report.write_csv(args.out / f"{slug}.csv")
-        name = report.rows[0].get("sweep")
+        name = report.results[0].get("sweep")
         plot_report(report, args.out / slug, sweep=(name, []) if name else None)
         text.append(markdown(report, title))
     (args.out / "scaling.md").write_text("\n".join(text))

@@ -52,8 +52,8 @@ def test_rows_count_what_the_closed_forms_say():
         ["block", "mlb"], preset="beef", batches=[1, 3], passes=["forward", "forward+backward"],
         compare_naive=True, min_run_time=0.01, measure_peak=False, progress=False,
     )  # fmt: skip
-    assert len(report.rows) == 2 * 2 * 2
-    for row in report.rows:
+    assert len(report.results) == 2 * 2 * 2
+    for row in report.results:
         settings = PRESETS["beef"].hyperparameters(row["fusion"])
         cls = fl.get_fusion_class(row["fusion"])
         flops = cls.flops((26, 256), 7, batch=row["batch"], **settings) * (
@@ -75,8 +75,8 @@ def test_training_mode_forward_and_unsupported_sizes_are_reported():
         ["bilinear", "mlb"], preset="vqa", batches=[1], passes=["forward"], mode="training",
         min_run_time=0.01, measure_peak=False, progress=False,
     )  # fmt: skip
-    assert [row["fusion"] for row in report.rows] == ["mlb"]
-    assert report.rows[0]["mode"] == "training"
+    assert [row["fusion"] for row in report.results] == ["mlb"]
+    assert report.results[0]["mode"] == "training"
     assert "14.7 billion" in report.skipped[0]
 
 
@@ -172,6 +172,6 @@ def test_a_fusion_whose_inputs_fix_its_output_runs_at_the_presets_with_that_outp
         ["film"], preset="beef", batches=[2], passes=["forward"], compare_naive=True,
         min_run_time=0.01, measure_peak=False, progress=False,
     )  # fmt: skip
-    (row,) = report.rows
+    (row,) = report.results
     assert (row["fusion"], row["output_dim"], row["outputs_match"]) == ("film", 26, True)
     assert not report.skipped

@@ -22,7 +22,7 @@ def test_an_option_for_one_fusion_reaches_that_fusion_only():
         ["block", "mutan"], preset="beef", batches=[1], passes=["forward"], hyperparameters={"block.chunks": 4},
         min_run_time=0.01, measure_peak=False, progress=False,
     )  # fmt: skip
-    by_fusion = {row["fusion"]: row["hyperparameters"] for row in report.rows}
+    by_fusion = {row["fusion"]: row["hyperparameters"] for row in report.results}
     assert by_fusion["block"] == {"mm_dim": 256, "chunks": 4, "rank": 5, "pos_norm": "after_cat"}
     assert by_fusion["mutan"] == {"mm_dim": 256, "rank": 5}
     assert by_fusion["block"]["chunks"] == 4
@@ -71,8 +71,8 @@ def test_backward_is_the_former_name_of_forward_and_backward():
         ["mlb"], preset="beef", batches=[1], passes=["backward"], min_run_time=0.01, measure_peak=False,
         progress=False,
     )  # fmt: skip
-    assert report.rows[0]["pass"] == "forward+backward"
-    assert report.rows[0]["mode"] == "training"
+    assert report.results[0]["pass"] == "forward+backward"
+    assert report.results[0]["mode"] == "training"
 
 
 def test_help_names_the_program_as_it_was_started_and_shows_defaults():
@@ -111,7 +111,7 @@ def test_plots_show_every_dtype_thread_count_and_the_plain_curves(tmp_path, monk
     (figure,) = kept
     forward, both = figure.axes
     assert (forward.get_title(), both.get_title()) == ("forward", "forward+backward")
-    labels = {line.get_label() for line in forward.get_lines()}
+    labels = set(forward.get_legend_handles_labels()[1])
     assert labels == {
         f"mlb {dtype} {threads}t{plain}"
         for dtype in ("float32", "float64")
@@ -231,3 +231,49 @@ def test_a_fusion_whose_output_has_the_wrong_shape_is_refused(capsys):
         "halved_for_test: a batch of 2 must give an output of shape (2, 7) ((batch, output_dim)), got (2, 1)"
         in error
     )
+
+
+def test_the_figures_are_titled_read_as_numbers_draw_the_iqr_and_use_canonical_names(tmp_path, monkeypatch):
+    pytest.importorskip("matplotlib")
+    import matplotlib.pyplot as plt
+
+    from fusionlib.bench import plots
+
+    kept = []
+    monkeypatch.setattr(plt, "close", kept.append)
+    sweep = run_benchmark(
+        ["concat_mlp", "Block"], preset="beef", batches=[1, 4], passes=["forward"], compare_naive=True,
+        min_run_time=0.01, measure_peak=False, progress=False,
+    )  # fmt: skip
+    assert [row["fusion"] for row in sweep.results] == ["cat_mlp", "cat_mlp", "block", "block"]
+    plots.plot_report(sweep, tmp_path)
+    (figure,) = kept
+    title = figure._suptitle.get_text()
+    assert "preset beef" in title
+    assert "float32" in title
+    assert "1 thread" in title
+    (axis,) = figure.axes
+    figure.canvas.draw()
+    ticks = [label.get_text() for label in axis.get_yticklabels() if label.get_text()]
+    assert ticks
+    assert all("10^" not in tick and "$" not in tick for tick in ticks), ticks
+    # Each series draws its IQR: an errorbar container whose bars have the IQR's length.
+    containers = [c for c in axis.containers if c.get_label() == "block"]
+    (bars,) = containers[0].lines[2]
+    segments = bars.get_segments()
+    block = [row for row in sweep.results if row["fusion"] == "block"]
+    lengths = sorted(float(segment[1][1] - segment[0][1]) for segment in segments)
+    assert lengths == pytest.approx(sorted(row["iqr_ms"] for row in block))
+
+    kept.clear()
+    one = run_benchmark(
+        ["mlb", "block"], preset="beef", batches=[4], passes=["forward"], compare_naive=True,
+        min_run_time=0.01, measure_peak=False, progress=False,
+    )  # fmt: skip
+    plots.plot_report(one, tmp_path / "one")
+    (figure,) = kept
+    (axis,) = figure.axes
+    assert axis.get_title() == "forward, batch 4"
+    names = [label.get_text() for label in axis.get_yticklabels()]
+    assert sorted(names) == ["block", "block (plain)", "mlb", "mlb (plain)"]
+    assert len(axis.patches) == 4  # a bar each, not a column of dots

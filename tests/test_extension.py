@@ -138,7 +138,7 @@ def test_the_benchmark_picks_it_up(registered, capsys):
         [registered], preset="beef", batches=[2], passes=["forward"], compare_naive=True,
         min_run_time=0.01, measure_peak=False, progress=False,
     )  # fmt: skip
-    (row,) = report.rows
+    (row,) = report.results
     assert row["parameters"] == (26 + 1) * 24 + (256 + 1) * 24 + (24 + 1) * 7  # the preset's (26, 256) -> 7
     assert row["outputs_match"] is True
     assert row["speedup"] > 0

@@ -7,7 +7,7 @@ Examples:
     >>> from fusionlib.bench import run_benchmark
     >>> report = run_benchmark(["mlb"], preset="beef", batches=[2], passes=["forward"], min_run_time=0.01,
     ...                        measure_peak=False, progress=False)
-    >>> report.rows[0]["fusion"], report.rows[0]["parameters"]
+    >>> report.results[0]["fusion"], report.results[0]["parameters"]
     ('mlb', 74503)
 """
 
@@ -103,7 +103,7 @@ def run_benchmark(
         run=run,
     )
     for case in iterate(cases, progress):
-        report.rows.append(
+        report.results.append(
             run_case(case, compare_naive=compare_naive, min_run_time=min_run_time, peaks=peaks)
         )
     return report

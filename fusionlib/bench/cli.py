@@ -286,12 +286,12 @@ def run_from_args(args: argparse.Namespace) -> Any:
     report = None
     for value in values:
         part = run_benchmark(hyperparameters={**settings, name: value}, **common)
-        for row in part.rows:
+        for row in part.results:
             row["sweep"], row["sweep_value"] = name, value
         if report is None:
             report = part
             report.run["sweep"] = {"name": name, "values": list(values)}
             report.run["hyperparameters"] = settings
         else:
-            report.rows += part.rows
+            report.results += part.results
     return report

@@ -9,11 +9,61 @@ from typing import Any
 from .report import Report
 
 
-def _spread_scale(axis: Any, values: list[float]) -> None:
-    # One fusion can cost a hundred times another (Tucker's M^3 core): a linear axis would flatten the rest.
+def _spread_scale(axis: Any, values: list[float], which: str = "y") -> None:
+    """A log scale where one value is more than 30 times another (Tucker's M^3 core beside the rest)."""
     positive = [v for v in values if v > 0]
     if positive and max(positive) > 30 * min(positive):
-        axis.set_yscale("log")
+        _log_axis(axis, which)
+
+
+def _log_axis(axis: Any, which: str, base: int = 10) -> None:
+    """A log scale whose ticks read as numbers (0.2, 0.5, 1, 2, 5, 10 ms; batch 1, 2, 4, ...), not as
+    ``6x10^-1``."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullLocator
+
+    scale = axis.set_yscale if which == "y" else axis.set_xscale
+    scale("log", base=base)
+    side = axis.yaxis if which == "y" else axis.xaxis
+    side.set_major_locator(LogLocator(base=base, subs=(1.0, 2.0, 5.0) if base == 10 else (1.0,)))
+    side.set_major_formatter(FuncFormatter(lambda value, _: _number(value)))
+    side.set_minor_locator(NullLocator())
+
+
+def _number(value: float) -> str:
+    """A tick as a reader writes it: 0.05, 2, 500, 20k, 3M."""
+    for limit, suffix in ((1e9, "G"), (1e6, "M"), (1e3, "k")):
+        if abs(value) >= limit:
+            return f"{value / limit:g}{suffix}"
+    return f"{value:g}"
+
+
+def _legend_below(axis: Any, count: int) -> None:
+    """The legend under the axes, in columns, so that it never hides a curve."""
+    axis.legend(
+        fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2 if count > 4 else 1, frameon=False
+    )
+
+
+def _title(report: Report) -> str:
+    """What a reader needs to know of the run: preset, dtypes, threads, machine."""
+    run, machine = report.run, report.machine
+    dtypes = ", ".join(dict.fromkeys(row["dtype"] for row in report.results))
+    threads = sorted({int(row["threads"]) for row in report.results})
+    thread_text = " and ".join(map(str, threads)) + (" thread" if threads == [1] else " threads")
+    preset = run.get("preset") or "custom sizes"
+    preset_text = f"preset {preset}" if run.get("preset") else preset
+    cpu = machine.get("cpu", "")
+    return f"{preset_text} · {dtypes} · {thread_text} · torch {machine.get('torch', '')} · {cpu}"
+
+
+def _has_plain(report: Report) -> bool:
+    return any(row.get("naive_median_ms") is not None for row in report.results)
+
+
+def _iqr_bars(rows: list[dict[str, Any]], prefix: str = "") -> list[list[float]]:
+    """Error bars of the interquartile range, drawn centred on the median (the report keeps its width)."""
+    half = [(row.get(f"{prefix}iqr_ms") or 0.0) / 2 for row in rows]
+    return [half, half]
 
 
 def plot_report(
@@ -68,7 +118,7 @@ def _series_label(row: dict[str, Any], varying: set[str]) -> str:
 
 
 def _varying(report: Report) -> set[str]:
-    return {key for key in ("dtype", "threads") if len({row[key] for row in report.rows}) > 1}
+    return {key for key in ("dtype", "threads") if len({row[key] for row in report.results}) > 1}
 
 
 def _styles(colors: Any) -> Any:
@@ -82,46 +132,96 @@ def _styles(colors: Any) -> Any:
 def _ordered_passes(report: Report) -> list[str]:
     from .runner import PASSES
 
-    present = {row["pass"] for row in report.rows}
+    present = {row["pass"] for row in report.results}
     return [p for p in PASSES if p in present] + sorted(present - set(PASSES))
 
 
 def _plot_against_batch(report: Report, folder: Path, plt: Any, colors: Any) -> Path:
     passes = _ordered_passes(report)  # forward first, then forward+backward
     varying = _varying(report)
-    figure, axes = plt.subplots(1, len(passes), figsize=(5.5 * len(passes), 4), squeeze=False)
+    batches = sorted({int(row["batch"]) for row in report.results})
+    one_batch = len(batches) == 1
+    entries = len({_series_label(r, varying) for r in report.results}) * (2 if _has_plain(report) else 1)
+    height = 4 + 0.17 * entries / 2 if not one_batch else max(2.5, 0.3 * entries + 1.5)
+    figure, axes = plt.subplots(1, len(passes), figsize=(5.5 * len(passes), height), squeeze=False)
+    # One colour and marker per series in every panel.
+    labels = dict.fromkeys(_series_label(r, varying) for r in report.results)
+    styles = dict(zip(labels, _styles(colors)))
     for axis, pass_name in zip(axes[0], passes):
-        rows = [r for r in report.rows if r["pass"] == pass_name]
-        series = dict.fromkeys(_series_label(r, varying) for r in rows)
-        for (color, marker), label in zip(_styles(colors), series):
-            points = sorted((r for r in rows if _series_label(r, varying) == label), key=lambda r: r["batch"])
-            batches = [r["batch"] for r in points]
-            axis.plot(batches, [r["median_ms"] for r in points], marker=marker, color=color, label=label)
-            if any(r.get("naive_median_ms") is not None for r in points):
-                naive = [
-                    (r["batch"], r["naive_median_ms"]) for r in points if r.get("naive_median_ms") is not None
-                ]
-                axis.plot(*zip(*naive), linestyle="--", marker="x", color=color, label=f"{label} (plain)")
-        axis.set_xscale("log", base=2)
-        axis.set_yscale("log")
-        axis.set_xlabel("batch size")
-        axis.set_ylabel("median latency (ms)")
-        axis.set_title(pass_name)
-        axis.legend(fontsize=7)
+        rows = [r for r in report.results if r["pass"] == pass_name]
+        if one_batch:
+            _latency_bars(axis, rows, varying, styles)
+            axis.set_title(f"{pass_name}, batch {batches[0]}")
+        else:
+            _latency_lines(axis, rows, varying, styles)
+            axis.set_title(pass_name)
+    figure.suptitle(_title(report), fontsize=8)
     figure.tight_layout()
     path = folder / LATENCY_PLOT
-    figure.savefig(path, dpi=120)
+    figure.savefig(path, dpi=150, bbox_inches="tight")
     plt.close(figure)
     return path
 
 
+def _latency_lines(axis: Any, rows: list[dict[str, Any]], varying: set[str], styles: dict[str, Any]) -> None:
+    """Latency against batch size, one line per series, the IQR as error bars; the plain formulation
+    dashed in the same colour."""
+    for label in dict.fromkeys(_series_label(r, varying) for r in rows):
+        color, marker = styles[label]
+        points = sorted((r for r in rows if _series_label(r, varying) == label), key=lambda r: r["batch"])
+        batches = [r["batch"] for r in points]
+        axis.errorbar(
+            batches, [r["median_ms"] for r in points], yerr=_iqr_bars(points), marker=marker, color=color,
+            label=label, capsize=2, markersize=4,
+        )  # fmt: skip
+        plain = [r for r in points if r.get("naive_median_ms") is not None]
+        if plain:
+            axis.errorbar(
+                [r["batch"] for r in plain], [r["naive_median_ms"] for r in plain], yerr=_iqr_bars(plain, "naive_"),
+                linestyle="--", marker="x", color=color, label=f"{label} (plain)", capsize=2, markersize=4,
+            )  # fmt: skip
+    _log_axis(axis, "x", base=2)
+    _log_axis(axis, "y")
+    axis.set_xlabel("batch size")
+    axis.set_ylabel("median latency (ms), bars: IQR")
+    axis.grid(True, which="major", alpha=0.3)
+    _legend_below(axis, len(axis.get_legend_handles_labels()[1]))
+
+
+def _latency_bars(axis: Any, rows: list[dict[str, Any]], varying: set[str], styles: dict[str, Any]) -> None:
+    """One batch size: a bar per series (the plain formulation hatched beside it), fastest first."""
+    ordered = sorted(rows, key=lambda r: r["median_ms"])
+    labels, positions = [], []
+    for index, row in enumerate(ordered):
+        color = styles[_series_label(row, varying)][0]
+        has_plain = row.get("naive_median_ms") is not None
+        top = index * (2.2 if has_plain else 1.2)
+        axis.barh(top, row["median_ms"], xerr=_iqr_bars([row]), color=color, capsize=2, height=0.9)
+        labels.append(_series_label(row, varying))
+        positions.append(top)
+        if has_plain:
+            axis.barh(
+                top + 1, row["naive_median_ms"], xerr=_iqr_bars([row], "naive_"), color="white",
+                edgecolor=color, hatch="//", capsize=2, height=0.9,
+            )  # fmt: skip
+            labels.append(f"{labels[-1]} (plain)")
+            positions.append(top + 1)
+    axis.set_yticks(positions, labels, fontsize=7)
+    axis.invert_yaxis()  # the fastest at the top
+    _spread_scale(axis, [r["median_ms"] for r in rows], "x")
+    axis.set_xlabel("median latency (ms), bars: IQR")
+    axis.grid(True, axis="x", alpha=0.3)
+
+
 def _plot_against_sweep(report: Report, folder: Path, name: str, plt: Any, colors: Any) -> Path:
-    figure, (latency, size) = plt.subplots(1, 2, figsize=(11, 4))
+    figure, (latency, size) = plt.subplots(1, 2, figsize=(11, 4 + 0.17 * len(report.results) / 2))
     varying = _varying(report)
-    keys = dict.fromkeys((r["fusion"], r["pass"], r["batch"], r["dtype"], r["threads"]) for r in report.rows)
+    keys = dict.fromkeys(
+        (r["fusion"], r["pass"], r["batch"], r["dtype"], r["threads"]) for r in report.results
+    )
     for (color, marker), key in zip(_styles(colors), keys):
         rows = [
-            r for r in report.rows if (r["fusion"], r["pass"], r["batch"], r["dtype"], r["threads"]) == key
+            r for r in report.results if (r["fusion"], r["pass"], r["batch"], r["dtype"], r["threads"]) == key
         ]
         values = [r["sweep_value"] for r in rows]
         fusion, pass_name, batch = key[:3]
@@ -134,31 +234,35 @@ def _plot_against_sweep(report: Report, folder: Path, name: str, plt: Any, color
             if r
         )
         label = f"{fusion} {pass_name} b={batch}{extra}"
-        latency.plot(values, [r["median_ms"] for r in rows], marker=marker, color=color, label=label)
-        if any(r.get("naive_median_ms") is not None for r in rows):
-            latency.plot(
-                values,
-                [r.get("naive_median_ms") for r in rows],
-                linestyle="--",
-                marker="x",
-                color=color,
-                label=f"{label} (plain)",
-            )
-    for (color, marker), fusion in zip(_styles(colors), dict.fromkeys(r["fusion"] for r in report.rows)):
+        latency.errorbar(
+            values, [r["median_ms"] for r in rows], yerr=_iqr_bars(rows), marker=marker, color=color,
+            label=label, capsize=2, markersize=4,
+        )  # fmt: skip
+        plain = [r for r in rows if r.get("naive_median_ms") is not None]
+        if plain:
+            latency.errorbar(
+                [r["sweep_value"] for r in plain], [r["naive_median_ms"] for r in plain],
+                yerr=_iqr_bars(plain, "naive_"), linestyle="--", marker="x", color=color,
+                label=f"{label} (plain)", capsize=2, markersize=4,
+            )  # fmt: skip
+    for (color, marker), fusion in zip(_styles(colors), dict.fromkeys(r["fusion"] for r in report.results)):
         first = dict.fromkeys(
-            (r["sweep_value"], r["parameters"]) for r in report.rows if r["fusion"] == fusion
+            (r["sweep_value"], r["parameters"]) for r in report.results if r["fusion"] == fusion
         )
         size.plot([v for v, _ in first], [p for _, p in first], marker=marker, color=color, label=fusion)
-    _spread_scale(latency, [r["median_ms"] for r in report.rows])
-    _spread_scale(size, [r["parameters"] for r in report.rows])
+    _spread_scale(latency, [r["median_ms"] for r in report.results])
+    _spread_scale(size, [r["parameters"] for r in report.results])
     latency.set_xlabel(name)
-    latency.set_ylabel("median latency (ms)")
-    latency.legend(fontsize=7)
+    latency.set_ylabel("median latency (ms), bars: IQR")
+    _legend_below(latency, len(latency.get_legend_handles_labels()[1]))
     size.set_xlabel(name)
     size.set_ylabel("parameters")
-    size.legend(fontsize=7)
+    _legend_below(size, len(size.get_legend_handles_labels()[1]))
+    for axis in (latency, size):
+        axis.grid(True, which="major", alpha=0.3)
+    figure.suptitle(_title(report), fontsize=8)
     figure.tight_layout()
     path = folder / sweep_plot(name)
-    figure.savefig(path, dpi=120)
+    figure.savefig(path, dpi=150, bbox_inches="tight")
     plt.close(figure)
     return path

@@ -8,6 +8,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from .._warnings import deprecated
+
 COLUMNS = (
     ("fusion", "fusion", "{}"),
     ("sweep_value", "", "{}"),  # titled by the swept hyperparameter's name
@@ -36,16 +38,25 @@ class Report:
 
     machine: dict[str, Any]
     peaks: dict[str, float]
-    rows: list[dict[str, Any]] = field(default_factory=list)
+    results: list[dict[str, Any]] = field(default_factory=list)
+    """One dict per case, the ``"results"`` of the JSON file."""
     skipped: list[str] = field(default_factory=list)
     run: dict[str, Any] = field(default_factory=dict)
     """The run's own parameters (fusions, preset, batches, ...), so that a JSON file says how it was made."""
 
+    @property
+    def rows(self) -> list[dict[str, Any]]:
+        """The former name of `results`."""
+        deprecated("Report.rows is now called Report.results, as in the JSON file")
+        return self.results
+
     def table(self) -> str:
-        columns = [column for column in COLUMNS if any(row.get(column[0]) is not None for row in self.rows)]
-        sweep = next((row["sweep"] for row in self.rows if row.get("sweep")), "value")
+        columns = [
+            column for column in COLUMNS if any(row.get(column[0]) is not None for row in self.results)
+        ]
+        sweep = next((row["sweep"] for row in self.results if row.get("sweep")), "value")
         cells = [[title if key != "sweep_value" else sweep for key, title, _ in columns]]
-        for row in self.rows:
+        for row in self.results:
             cells.append(
                 [fmt.format(row[key]) if row.get(key) is not None else "" for key, _, fmt in columns]
             )
@@ -73,7 +84,7 @@ class Report:
             "run": self.run,
             "machine": self.machine,
             "gemm_peak_gflops": self.peaks,
-            "results": self.rows,
+            "results": self.results,
             "skipped": self.skipped,
         }
 
@@ -87,12 +98,12 @@ class Report:
             for key, value in self.machine.items()
         }
         keys: list[str] = []
-        for row in self.rows:
+        for row in self.results:
             keys += [key for key in row if key not in keys]
         with open(path, "w", newline="") as handle:
             writer = csv.DictWriter(handle, fieldnames=[*keys, *machine])
             writer.writeheader()
-            for row in self.rows:
+            for row in self.results:
                 cells = {k: json.dumps(v) if isinstance(v, (dict, list)) else v for k, v in row.items()}
                 writer.writerow({**cells, **machine})
 

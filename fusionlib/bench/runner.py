@@ -258,7 +258,12 @@ def build_cases(
         if not sizes or any(int(size) < 1 for size in sizes):
             raise ValueError(f"{name} sizes must be positive integers, got {list(sizes)}")
     settings = get_preset(preset) if preset else None
-    names = list(fusions) if fusions else list_fusions()
+    # Aliases and class names become the registry's names: the results name each fusion one way.
+    names = (
+        list(dict.fromkeys(registered_name(get_fusion_class(n)) for n in fusions))
+        if fusions
+        else list_fusions()
+    )
     common, per_fusion = split_hyperparameters(hyperparameters or {}, names)
     skipped = []
     cases = []
