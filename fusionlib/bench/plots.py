@@ -25,7 +25,9 @@ def _log_axis(axis: Any, which: str, base: int = 10) -> None:
     scale("log", base=base)
     side = axis.yaxis if which == "y" else axis.xaxis
     side.set_major_locator(LogLocator(base=base, subs=(1.0, 2.0, 5.0) if base == 10 else (1.0,)))
-    side.set_major_formatter(FuncFormatter(lambda value, _: _number(value)))
+    # Batch sizes are counts, written whole (1024); latencies and sizes with a suffix (20k parameters).
+    text = (lambda value, _: f"{value:.0f}") if base == 2 else (lambda value, _: _number(value))
+    side.set_major_formatter(FuncFormatter(text))
     side.set_minor_locator(NullLocator())
 
 
@@ -252,14 +254,24 @@ def _plot_against_sweep(report: Report, folder: Path, name: str, plt: Any, color
         size.plot([v for v, _ in first], [p for _, p in first], marker=marker, color=color, label=fusion)
     _spread_scale(latency, [r["median_ms"] for r in report.results])
     _spread_scale(size, [r["parameters"] for r in report.results])
+    values = sorted(
+        {row["sweep_value"] for row in report.results if isinstance(row.get("sweep_value"), (int, float))}
+    )
+    if 0 < len(values) <= 12:  # ticks at the swept values (3 inputs, not 2.75)
+        for axis in (latency, size):
+            axis.set_xticks(values, [f"{value:g}" for value in values])
     latency.set_xlabel(name)
     latency.set_ylabel("median latency (ms), bars: IQR")
     _legend_below(latency, len(latency.get_legend_handles_labels()[1]))
     size.set_xlabel(name)
     size.set_ylabel("parameters")
     _legend_below(size, len(size.get_legend_handles_labels()[1]))
+    from matplotlib.ticker import FuncFormatter
+
     for axis in (latency, size):
         axis.grid(True, which="major", alpha=0.3)
+        if axis.get_yscale() == "linear":
+            axis.yaxis.set_major_formatter(FuncFormatter(lambda value, _: _number(value)))
     figure.suptitle(_title(report), fontsize=8)
     figure.tight_layout()
     path = folder / sweep_plot(name)
