@@ -186,14 +186,16 @@ def _declared_init(
     """``cls.__init__``: `Fusion.__init__` under the signature the options make, ``(self, input_dims,
     output_dim, *, <options>, device=None, dtype=None)``, which help(), IDEs and the API reference show."""
 
-    def __init__(self: Any, input_dims: Sequence[int], output_dim: int, **kwargs: Any) -> None:
+    def __init__(
+        self: Any, input_dims: Sequence[int] | Mapping[str, int], output_dim: int, **kwargs: Any
+    ) -> None:
         base_init(self, input_dims, output_dim, **kwargs)
 
     positional = inspect.Parameter.POSITIONAL_OR_KEYWORD
     keyword = inspect.Parameter.KEYWORD_ONLY
     parameters = [
         inspect.Parameter("self", positional),
-        inspect.Parameter("input_dims", positional, annotation="Sequence[int]"),
+        inspect.Parameter("input_dims", positional, annotation="Sequence[int] | Mapping[str, int]"),
         inspect.Parameter("output_dim", positional, annotation="int"),
         *(inspect.Parameter(name, keyword, default=option.default) for name, option in declared.items()),
         inspect.Parameter("missing_inputs", keyword, default=False, annotation="bool"),
@@ -216,7 +218,8 @@ def _with_options_section(
         return doc
     lines = [
         "    Args:",
-        f"        input_dims: last dimension of each input ({_input_count(max_inputs)}).",
+        f"        input_dims: last dimension of each input ({_input_count(max_inputs)}), or ``{{name: size}}``"
+        " to take the inputs by name.",
         "        output_dim: last dimension of the output.",
     ]
     lines += [

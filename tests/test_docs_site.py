@@ -1,11 +1,14 @@
-"""The documentation site as a reader sees it offline: built with mkdocs, served on localhost, loaded in
-headless Chromium with its scripts run; no formula may be left as raw TeX."""
+"""The documentation site as a reader sees it offline: built with mkdocs, loaded in headless Chromium with its
+scripts run, served on localhost and opened from disk; no formula left as raw TeX, links and search that
+work from file://, nothing loaded from another host, examples without doctest's machinery."""
 
 from __future__ import annotations
 
 import functools
+import html
 import http.server
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -90,9 +93,15 @@ def _dump(url: str) -> str:
     return finished.stdout
 
 
+def _pages(folder: Path) -> list[str]:
+    """Every page of the built site (``page.html``: the site is built for reading from disk)."""
+    pages = [p.relative_to(folder).as_posix() for p in folder.rglob("*.html")]
+    return sorted(page for page in pages if not page.startswith(("assets/", "404")))
+
+
 def test_no_page_shows_raw_tex_after_its_scripts_run(site):
     folder, base = site
-    pages = sorted(p.relative_to(folder).as_posix() for p in folder.rglob("index.html"))
+    pages = _pages(folder)
     assert len(pages) >= 20, pages
     with ThreadPoolExecutor(max_workers=4) as pool:
         dumps = dict(zip(pages, pool.map(lambda page: _dump(f"{base}/{page}"), pages)))
@@ -107,7 +116,7 @@ def test_no_page_shows_raw_tex_after_its_scripts_run(site):
             raw[page] = text[max(0, at - 60) : at + 60]
     assert raw == {}, f"raw TeX left in the rendered pages: {raw}"
     block = _Text()
-    block.feed(dumps["fusions/block/index.html"])
+    block.feed(dumps["fusions/block.html"])
     assert block.math >= 10, "the BLOCK page rendered almost no formula"
 
 
@@ -140,6 +149,58 @@ def test_every_snippet_is_included(site):
         text = page.read_text()
         assert "--8&lt;--" not in text, f"{page}: a snippet was not included"
         assert "--8 &lt; --" not in text, f"{page}: a snippet was reformatted as Python"
-    adding = (folder / "adding-a-fusion" / "index.html").read_text()
+    adding = (folder / "adding-a-fusion.html").read_text()
     assert "gate_logits" in adding, "the gated sum's module is not on its page"
     assert "PlainGatedSum" in adding
+
+
+def test_the_site_works_opened_from_disk(site):
+    # From file://, a link to a folder opens a directory listing: every navigation link must name a page.
+    folder, _ = site
+    home = _dump((folder / "index.html").as_uri())
+    links = re.findall(r'<a href="([^"#?]+)" class="md-nav__link', home)
+    assert len(links) >= 30, links
+    assert all(link.endswith(".html") and (folder / link).is_file() for link in links), links
+    block = _dump((folder / "fusions" / "block.html").as_uri())  # followed as a reader would
+    assert "<h1" in block
+    assert "BLOCK" in block
+    assert "Index of" not in block
+
+
+def test_the_search_runs_from_disk(site):
+    folder, _ = site
+    dom = _dump((folder / "index.html").as_uri() + "?q=deepset")
+    found = re.search(r'md-search-result__meta">(\d+) matching document', dom)
+    assert found, "the search gave no result from file://"
+    assert int(found.group(1)) >= 1
+    assert "<mark>Deepset</mark>" in dom
+
+
+def test_nothing_is_loaded_from_another_host(site):
+    # Links out are fine (a reader follows them); a script, a style sheet, a font or an image is not.
+    folder, _ = site
+    loaded = re.compile(
+        r'<(?:script|link|img|iframe|source)\b[^>]*?(?:src|href)="(https?:)?//', re.IGNORECASE
+    )
+    for page in folder.rglob("*.html"):
+        text = page.read_text()
+        assert not loaded.search(text), f"{page}: {loaded.search(text).group(0)}"
+    for sheet in folder.rglob("*.css"):
+        assert not re.search(r"(url\(|@import)\s*[\"']?https?://", sheet.read_text()), (
+            f"{sheet} loads from the web"
+        )
+
+
+def test_examples_show_no_doctest_machinery_and_copy_without_prompts(site):
+    folder, _ = site
+    for page in folder.rglob("*.html"):
+        text = page.read_text()
+        assert "# doctest: +" not in text, f"{page}: a doctest directive is shown"
+        assert "Generator object at" not in text, f"{page}: doctest's output of manual_seed is shown"
+    started = (folder / "getting-started.html").read_text()
+    copies = [html.unescape(value) for value in re.findall(r'data-copy="([^"]*)"', started)]
+    assert len(copies) >= 5
+    first = copies[0].splitlines()
+    assert first[0] == "import torch, fusionlib as fl"
+    assert not any(line.startswith((">>>", "...")) for copy in copies for line in copy.splitlines())
+    assert "torch.Size([12, 7])" not in copies[0]  # the output is not copied

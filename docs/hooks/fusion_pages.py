@@ -9,7 +9,8 @@ the navigation (titled by the page's first heading), and replaces two markers in
   does;
 - ``<!-- fusion:options -->`` on a fusion's own page: its constructor's signature and options table;
 - ``<!-- fusions:absent -->``: what an absent input becomes in each fusion (``missing_inputs=True``) and
-  the parameters that adds.
+  the parameters that adds;
+- ``<!-- fusions:api -->``: the API reference of every fusion class (and its former names).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ _TABLE = "<!-- fusions:table -->"
 _OPTIONS = "<!-- fusions:options -->"
 _OWN_OPTIONS = "<!-- fusion:options -->"
 _ABSENT = "<!-- fusions:absent -->"
+_API = "<!-- fusions:api -->"
 
 
 def built_in_fusions() -> list[tuple[str, type]]:
@@ -114,12 +116,37 @@ def own_options(name: str) -> str:
     return "\n".join(rows)
 
 
+def api_entries() -> str:
+    """The API reference of every built-in fusion class, and its former names."""
+    import fusionlib as fl
+    from fusionlib.fusions import ALIASES
+
+    entries = []
+    for _, cls in sorted(built_in_fusions(), key=lambda item: item[1].__name__.lower()):
+        entries += [f"::: fusionlib.{cls.__name__}", "    options:", "      members: false", ""]
+    for alias, name in sorted(ALIASES.items()):
+        assert getattr(fl, alias) is getattr(fl, name)
+        entries.append(f"`fusionlib.{alias}` is `fusionlib.{name}`, under its former name.\n")
+    return "\n".join(entries)
+
+
+def _sections(nav: list[Any]) -> Any:
+    """Every ``{title: [entries]}`` of the navigation, nested ones included."""
+    for entry in nav:
+        if isinstance(entry, dict):
+            for title, items in entry.items():
+                if isinstance(items, list):
+                    yield entry, title, items
+                    yield from _sections(items)
+
+
 def on_config(config: Any) -> Any:
-    for entry in config["nav"]:
-        if isinstance(entry, dict) and SECTION in entry:
-            overview = [item for item in entry[SECTION] if "fusions/index.md" in str(item)]
-            entry[SECTION] = overview + fusion_nav(Path(config["docs_dir"]))
-    return config
+    for entry, title, items in list(_sections(config["nav"])):
+        if title == SECTION:
+            overview = [item for item in items if "fusions/index.md" in str(item)]
+            entry[title] = overview + fusion_nav(Path(config["docs_dir"]))
+            return config
+    raise ValueError(f"mkdocs.yml: the navigation has no section {SECTION!r} for the fusion pages")
 
 
 def on_page_markdown(markdown: str, page: Any, **_: Any) -> str:
@@ -131,4 +158,6 @@ def on_page_markdown(markdown: str, page: Any, **_: Any) -> str:
         markdown = markdown.replace(_OPTIONS, options_table())
     if _ABSENT in markdown:
         markdown = markdown.replace(_ABSENT, absent_table())
+    if _API in markdown:
+        markdown = markdown.replace(_API, api_entries())
     return markdown
