@@ -5,6 +5,7 @@ reprs that fit a screen."""
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -107,3 +108,50 @@ def test_reprs_fit_a_screen_and_say_what_the_chunks_are():
     assert max(len(line) for line in text.splitlines()) <= 100
     assert "rank=5" in text
     assert "input_dims=(26, 256)" in text
+
+
+def _readme_block(heading: str, language: str) -> str:
+    text = (ROOT / "README.md").read_text()
+    section = text.split(f"## {heading}\n", 1)[1].split("\n## ", 1)[0]
+    return section.split(f"```{language}\n", 1)[1].split("```", 1)[0]
+
+
+def test_the_readme_example_runs_as_written(tmp_path):
+    code = _readme_block("In ten lines", "python")
+    assert len(code.strip().splitlines()) <= 12
+    namespace: dict = {}
+    exec(compile(code, "README.md", "exec"), namespace)
+    assert namespace["logits"].shape == (2, 20, 7)
+    assert isinstance(namespace["mutan"], fl.MUTAN)
+    assert namespace["mutan"].input_names == ("trajectory", "layer3")
+
+
+def test_the_readme_is_a_package_page():
+    # On the package index a relative link leads nowhere: the README links only to full addresses.
+    text = (ROOT / "README.md").read_text()
+    links = re.findall(r"\]\(([^)]+)\)", text)
+    assert all(link.startswith("https://") for link in links), links
+    top = text.split("\n## ", 3)
+    assert top[1].startswith("Install\n")
+    assert "pip install torch-fusionlib" in top[1]
+    summary = text.split("\n## ", 1)[0].lower()
+    written = {"ConcatMLP": "Cat+MLP"}  # as the papers and block.bootstrap write it
+    for cls in fl.registered_classes():  # the summary names every fusion
+        assert written.get(cls.__name__, cls.__name__).lower() in summary, cls.__name__
+
+
+def test_the_readme_commands_are_the_ones_ci_runs():
+    commands = [
+        line
+        for line in _readme_block(
+            "From a clone: set up, run the main job, run the tests", "bash"
+        ).splitlines()
+        if not line.startswith("#")
+    ]
+    ci = (ROOT / ".ci" / "run").read_text()
+    setup, main_job, tests = commands
+    for step in setup.split(" && "):
+        assert f"python -m {step}" in ci, step
+    assert main_job in ci
+    assert "\npython -m pytest\n" in ci
+    assert tests == "python -m pytest"
