@@ -7,12 +7,15 @@ from __future__ import annotations
 import functools
 import html
 import http.server
+import json
 import os
 import re
+import signal
 import subprocess
 import sys
 import tempfile
 import threading
+import time
 from concurrent.futures import ThreadPoolExecutor
 from html.parser import HTMLParser
 from pathlib import Path
@@ -167,12 +170,71 @@ def test_the_site_works_opened_from_disk(site):
     assert "Index of" not in block
 
 
-def test_the_search_runs_from_disk(site):
-    folder, _ = site
-    dom = _dump((folder / "index.html").as_uri() + "?q=deepset")
-    found = re.search(r'md-search-result__meta">(\d+) matching document', dom)
-    assert found, "the search gave no result from file://"
-    assert int(found.group(1)) >= 1
+def _evaluate(url: str, expression: str, wait: float = 6.0) -> object:
+    """``expression``'s value in the page at ``url`` after ``wait`` seconds of real time: Chromium driven over
+    its DevTools pipe. (Under --dump-dom's virtual time the search's web worker never answers.)"""
+    commands_read, commands = os.pipe()
+    replies, replies_written = os.pipe()
+    with tempfile.TemporaryDirectory(ignore_cleanup_errors=True) as profile:
+
+        def pipes() -> None:  # Chromium reads the DevTools commands on fd 3 and answers on fd 4
+            os.dup2(commands_read, 3)
+            os.dup2(replies_written, 4)
+
+        browser = subprocess.Popen(
+            ["chromium", *CHROMIUM_FLAGS[:-1], f"--user-data-dir={profile}", "--remote-debugging-pipe", "about:blank"],
+            pass_fds=(3, 4), preexec_fn=pipes, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            start_new_session=True,  # its helper processes in one group, ended together
+        )  # fmt: skip
+        os.close(commands_read)
+        os.close(replies_written)
+        pending = b""
+        counter = iter(range(1, 1000))
+
+        def call(method: str, params: dict, session: str | None = None) -> dict:
+            nonlocal pending
+            number = next(counter)
+            message = {
+                "id": number,
+                "method": method,
+                "params": params,
+                **({"sessionId": session} if session else {}),
+            }
+            os.write(commands, json.dumps(message).encode() + b"\0")
+            while True:
+                while b"\0" in pending:
+                    raw, pending = pending.split(b"\0", 1)
+                    reply = json.loads(raw)
+                    if reply.get("id") == number:
+                        return reply
+                chunk = os.read(replies, 1 << 16)
+                assert chunk, "Chromium closed its DevTools pipe"
+                pending += chunk
+
+        try:
+            target = call("Target.createTarget", {"url": url})["result"]["targetId"]
+            session = call("Target.attachToTarget", {"targetId": target, "flatten": True})["result"][
+                "sessionId"
+            ]
+            time.sleep(wait)
+            value = call("Runtime.evaluate", {"expression": expression, "returnByValue": True}, session)
+            return value["result"]["result"].get("value")
+        finally:
+            os.killpg(browser.pid, signal.SIGKILL)
+            browser.wait()
+            os.close(commands)
+            os.close(replies)
+
+
+SEARCH_RESULT = "document.querySelector('.md-search-result__meta').textContent.trim()"
+
+
+def test_the_search_runs_from_disk_and_over_http(site):
+    folder, base = site
+    for url in ((folder / "index.html").as_uri(), f"{base}/index.html"):
+        shown = _evaluate(f"{url}?q=deepset", SEARCH_RESULT)
+        assert re.fullmatch(r"\d+ matching documents?", str(shown)), f"{url}: the search shows {shown!r}"
+    dom = _dump((folder / "index.html").as_uri() + "?q=deepset")  # from disk, the results are on the page
     assert "<mark>Deepset</mark>" in dom
 
 
