@@ -171,23 +171,30 @@ def _latency_lines(axis: Any, rows: list[dict[str, Any]], varying: set[str], sty
     for label in dict.fromkeys(_series_label(r, varying) for r in rows):
         color, marker = styles[label]
         points = sorted((r for r in rows if _series_label(r, varying) == label), key=lambda r: r["batch"])
-        batches = [r["batch"] for r in points]
-        axis.errorbar(
-            batches, [r["median_ms"] for r in points], yerr=_iqr_bars(points), marker=marker, color=color,
-            label=label, capsize=2, markersize=4,
-        )  # fmt: skip
-        plain = [r for r in points if r.get("naive_median_ms") is not None]
-        if plain:
-            axis.errorbar(
-                [r["batch"] for r in plain], [r["naive_median_ms"] for r in plain], yerr=_iqr_bars(plain, "naive_"),
-                linestyle="--", marker="x", color=color, label=f"{label} (plain)", capsize=2, markersize=4,
-            )  # fmt: skip
+        _series_with_plain(axis, points, "batch", label, color, marker)
     _log_axis(axis, "x", base=2)
     _log_axis(axis, "y")
     axis.set_xlabel("batch size")
     axis.set_ylabel("median latency (ms), bars: IQR")
     axis.grid(True, which="major", alpha=0.3)
     _legend_below(axis, len(axis.get_legend_handles_labels()[1]))
+
+
+def _series_with_plain(
+    axis: Any, rows: list[dict[str, Any]], x: str, label: str, color: Any, marker: str
+) -> None:
+    """One series' medians against ``rows[i][x]`` with their IQR, and the plain formulation's dashed in the
+    same colour where it was measured."""
+    for prefix, style, suffix in (
+        ("", {"marker": marker}, ""),
+        ("naive_", {"marker": "x", "linestyle": "--"}, " (plain)"),
+    ):
+        kept = [r for r in rows if r.get(f"{prefix}median_ms") is not None]
+        if kept:
+            axis.errorbar(
+                [r[x] for r in kept], [r[f"{prefix}median_ms"] for r in kept], yerr=_iqr_bars(kept, prefix),
+                color=color, label=f"{label}{suffix}", capsize=2, markersize=4, **style,
+            )  # fmt: skip
 
 
 def _latency_bars(axis: Any, rows: list[dict[str, Any]], varying: set[str], styles: dict[str, Any]) -> None:
@@ -225,7 +232,6 @@ def _plot_against_sweep(report: Report, folder: Path, name: str, plt: Any, color
         rows = [
             r for r in report.results if (r["fusion"], r["pass"], r["batch"], r["dtype"], r["threads"]) == key
         ]
-        values = [r["sweep_value"] for r in rows]
         fusion, pass_name, batch = key[:3]
         extra = "".join(
             f" {r}"
@@ -236,17 +242,7 @@ def _plot_against_sweep(report: Report, folder: Path, name: str, plt: Any, color
             if r
         )
         label = f"{fusion} {pass_name} b={batch}{extra}"
-        latency.errorbar(
-            values, [r["median_ms"] for r in rows], yerr=_iqr_bars(rows), marker=marker, color=color,
-            label=label, capsize=2, markersize=4,
-        )  # fmt: skip
-        plain = [r for r in rows if r.get("naive_median_ms") is not None]
-        if plain:
-            latency.errorbar(
-                [r["sweep_value"] for r in plain], [r["naive_median_ms"] for r in plain],
-                yerr=_iqr_bars(plain, "naive_"), linestyle="--", marker="x", color=color,
-                label=f"{label} (plain)", capsize=2, markersize=4,
-            )  # fmt: skip
+        _series_with_plain(latency, rows, "sweep_value", label, color, marker)
     for (color, marker), fusion in zip(_styles(colors), dict.fromkeys(r["fusion"] for r in report.results)):
         first = dict.fromkeys(
             (r["sweep_value"], r["parameters"]) for r in report.results if r["fusion"] == fusion
