@@ -86,6 +86,9 @@ class Fusion(nn.Module, AbsentInputs, ClosedForms, metaclass=FusionMeta):
             test suite and the strategies build.
         benchmark_settings: class attribute, the options of each `fusionlib.bench` preset (``"beef"``,
             ``"vqa"``), or the reason (a string) the fusion cannot run at that preset.
+        zero_gradient_parameters: class attribute, the names of parameters whose gradient is 0 in exact
+            arithmetic, kept for a reference's layout (a bias added to every logit of a softmax); the
+            contract checks that their gradient is rounding, where it checks the others' is not zero.
     """
 
     max_inputs: ClassVar[int | None] = None
@@ -95,6 +98,7 @@ class Fusion(nn.Module, AbsentInputs, ClosedForms, metaclass=FusionMeta):
     registry_name: ClassVar[str | None] = None
     small_config: ClassVar[dict[str, Any]] = {"input_dims": (6, 9), "output_dim": 5}
     benchmark_settings: ClassVar[dict[str, dict[str, Any] | str]] = {}
+    zero_gradient_parameters: ClassVar[tuple[str, ...]] = ()
 
     if TYPE_CHECKING:
         # The constructor's own arguments, as type checkers read them (`fusionlib._declaration.FusionMeta`):

@@ -107,16 +107,17 @@ def deepset_reference(fusion, inputs, present=None):
             outputs.append(fusion.linear_out.bias.clone())
             continue
         h = torch.stack(hidden)  # (members, p)
-        if fusion.attention:
-            scores = torch.stack(
-                [fusion.attention_score.weight @ torch.tanh(fusion.attention_hidden.weight @ v + fusion.attention_hidden.bias)
-                 + fusion.attention_score.bias for v in h]
-            )  # fmt: skip
-            h = h * torch.softmax(scores, dim=0)
+        raw = h
         if fusion.norm == "features":
             h = h / h.norm(p=fusion.norm_p, dim=1, keepdim=True).clamp_min(1e-12)
         elif fusion.norm == "inputs":
             h = h / h.norm(p=fusion.norm_p, dim=0, keepdim=True).clamp_min(1e-12)
+        if fusion.attention:  # weights from the projections, applied to their normalised values
+            scores = torch.stack(
+                [fusion.attention_score.weight @ torch.tanh(fusion.attention_hidden.weight @ v + fusion.attention_hidden.bias)
+                 + fusion.attention_score.bias for v in raw]
+            )  # fmt: skip
+            h = h * torch.softmax(scores, dim=0)
         pooled = {"sum": h.sum(0), "mean": h.mean(0), "max": h.max(0).values}[fusion.pooling]
         outputs.append(fusion.linear_out.weight @ pooled + fusion.linear_out.bias)
     return torch.stack(outputs)
@@ -185,3 +186,29 @@ def test_the_plain_formulation_is_torchmultimodals_code_on_the_same_weights(name
     fusion = build(name, **({"attention": True} if name == "deepset" else {}))
     inputs = list(inputs_for(SMALL).values())
     torch.testing.assert_close(fusion.plain_formulation()(*inputs), fusion(*inputs), rtol=1e-12, atol=1e-12)
+
+
+def test_the_deepset_scores_bias_is_gradient_free_as_declared():
+    # Added to every input's score, the softmax over the inputs cancels it: its gradient is rounding.
+    fusion = build("deepset", attention=True).train()
+    inputs = inputs_for(SMALL, (8,))
+    (fusion(inputs) * torch.randn(8, 5, dtype=torch.float64)).sum().backward()
+    assert fusion.zero_gradient_parameters == ("attention_score.bias",)
+    assert float(fusion.attention_score.bias.grad.abs().max()) < 1e-12
+    assert float(fusion.attention_score.weight.grad.abs().max()) > 1e-6  # the weight is not
+
+
+def test_the_deepsets_attention_is_not_divided_out_by_the_feature_normalisation():
+    # TorchMultimodal weights, then normalises along the features: normalize(w h) == normalize(h) for w > 0,
+    # so its attention cancels. fusionlib normalises, then weights: the attention changes the output.
+    fusion = build("deepset", attention=True, norm="features")
+    inputs = inputs_for(SMALL, (6,))
+    stacked = torch.stack([p(inputs[n]) for n, p in zip(fusion.input_names, fusion.projections.linears)], 1)
+    weights = torch.softmax(fusion.attention_score(torch.tanh(fusion.attention_hidden(stacked))), dim=1)
+    normalize = torch.nn.functional.normalize
+    torch.testing.assert_close(
+        normalize(stacked * weights, dim=2), normalize(stacked, dim=2)
+    )  # the cancellation
+    without = build("deepset", attention=False, norm="features")
+    without.load_state_dict(fusion.state_dict(), strict=False)
+    assert (fusion(inputs) - without(inputs)).abs().max() > 1e-3

@@ -261,3 +261,15 @@ def test_the_autocast_check_runs_a_training_step():
 
     with pytest.raises(AssertionError, match=r"received no gradient in an autocast training step"):
         CHECKS["autocast"](ForwardOnlyUnderAutocast)
+
+
+def test_a_parameter_declared_gradient_free_that_is_not_fails_the_gradient_check():
+    class Mislabelled(fl.MLB):
+        zero_gradient_parameters = ("linear_out.bias",)  # the output's bias moves every output
+
+    with pytest.raises(
+        AssertionError, match=r"linear_out.bias is declared gradient-free .* but received a gradient"
+    ):
+        assert_fusion_contract(
+            functools.partial(Mislabelled, (6, 5), 3, mm_dim=8), skip=(*NO_COMPILE, "serialization")
+        )

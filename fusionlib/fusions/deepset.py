@@ -87,11 +87,11 @@ def pool_over_inputs(stacked: Tensor, pooling: str, present: Tensor | None = Non
 
 @register("deepset")
 class Deepset(Fusion):
-    r"""Deepset fusion: the inputs as a set, $y = W_o\, \mathrm{pool}_i\, \mathrm{norm}(w_i h_i) + b_o$.
+    r"""Deepset fusion: the inputs as a set, $y = W_o\, \mathrm{pool}_i\, w_i\, \mathrm{norm}(h_i) + b_o$.
 
     $$h_i = W_i x_i + b_i \in \mathbb{R}^p,\qquad
     w = \mathrm{softmax}_i\big(v^\top \tanh(A h_i + a) + c\big),\qquad
-    y = W_o\, \mathrm{pool}_{i=1}^{n}\, \mathrm{norm}_p(w_i h_i) + b_o$$
+    y = W_o\, \mathrm{pool}_{i=1}^{n}\, w_i\, \mathrm{norm}_p(h_i) + b_o$$
 
     Permutation-invariant over the inputs (weights aside, which belong to each input): each is projected
     to the common width ``p`` (``mm_dim``; by default the smallest input width), optionally weighted by
@@ -100,7 +100,9 @@ class Deepset(Fusion):
     The pooling is always over the input axis: inputs with tokens, ``(B, T, d_i)``, give ``(B, T, o)``,
     every token fused on its own. TorchMultimodal's ``DeepsetFusionModule`` with its ``mlp`` a
     ``Linear(p, output_dim)``: ``project=True`` is its ``use_auto_mapping``, ``norm="inputs"`` its
-    ``modality_normalize``.
+    ``modality_normalize``. One difference: it weights, then normalises, and normalising $w_i h_i$ along
+    the features divides $w_i$ out, so that with its default normalisation its attention changes nothing
+    and learns nothing; fusionlib normalises, then weights.
 
     Shape:
         inputs ``(*, input_dims[i])`` with broadcastable leading dims; output ``(*, output_dim)``.
@@ -163,6 +165,9 @@ class Deepset(Fusion):
     )
 
     small_config = {"input_dims": (6, 9), "output_dim": 5, "attention": True, "dropout_input": 0.1}
+    # The score's bias is added to every input's score: the softmax over the inputs cancels it. It stays for
+    # TorchMultimodal's layout (its Linear(a, 1) has one) and count.
+    zero_gradient_parameters = ("attention_score.bias",)
     benchmark_settings = {"beef": {"attention": True}, "vqa": {"attention": True}}
 
     @classmethod
@@ -214,9 +219,12 @@ class Deepset(Fusion):
         return self.output_stage(self._pooled(stacked, present))
 
     def _pooled(self, stacked: Tensor, present: Tensor | None) -> Tensor:
+        # Normalised first, then weighted: normalising w_i h_i along its features would divide w_i out.
+        normalised = lp_normalize(stacked, self.norm, self.norm_p)
         if self.attention:
-            stacked = stacked * set_attention(stacked, self.attention_hidden, self.attention_score, present)
-        return pool_over_inputs(lp_normalize(stacked, self.norm, self.norm_p), self.pooling, present)
+            weights = set_attention(stacked, self.attention_hidden, self.attention_score, present)
+            normalised = normalised * weights
+        return pool_over_inputs(normalised, self.pooling, present)
 
     def plain_formulation(self) -> nn.Module:
         return PlainDeepset(self)
@@ -255,9 +263,9 @@ def _check_exponent(owner: str, name: str, value: Any) -> float:
 
 
 class PlainDeepset(nn.Module):
-    """TorchMultimodal's formulation: ``nn.Linear`` projections, ``torch.stack`` on dim 1, the attention as an
-    ``nn.Sequential`` ending in a softmax over dim -2, ``F.normalize``, a reduction over dim 1, the output
-    ``nn.Linear``."""
+    """TorchMultimodal's formulation, in fusionlib's order (normalised, then weighted): ``nn.Linear``
+    projections, ``torch.stack`` on dim 1, the attention as an ``nn.Sequential`` ending in a softmax over
+    dim -2, ``F.normalize``, a reduction over dim 1, the output ``nn.Linear``."""
 
     def __init__(self, fusion: Deepset) -> None:
         super().__init__()
@@ -283,10 +291,12 @@ class PlainDeepset(nn.Module):
             list(inputs) if self.projections is None else [p(x) for p, x in zip(self.projections, inputs)]
         )
         stacked = torch.stack(projected, dim=1)
-        if self.attention is not None:
-            stacked = stacked * self.attention(stacked)
+        normalised = stacked
         if self.norm != "none":
-            stacked = F.normalize(stacked, p=self.norm_p, dim=2 if self.norm == "features" else 1)
+            normalised = F.normalize(stacked, p=self.norm_p, dim=2 if self.norm == "features" else 1)
+        if self.attention is not None:
+            normalised = normalised * self.attention(stacked)
+        stacked = normalised
         if self.pooling == "max":
             pooled = torch.amax(stacked, dim=1)
         else:

@@ -292,11 +292,23 @@ def check_gradients(factory: Factory) -> None:
     out = _training_call(fusion, inputs)
     weights = torch.randn(out.shape, generator=torch.Generator().manual_seed(1))
     (out * weights).sum().backward()
+    # A parameter the math makes gradient-free (a softmax's shift) gets rounding: within a small fraction of
+    # the largest gradient. One that is not gradient-free would get a gradient of that gradient's order.
+    invariant = set(getattr(fusion, "zero_gradient_parameters", ()))
+    grads = [p.grad for p in fusion.parameters() if p.requires_grad and p.grad is not None]
+    scale = max((float(g.abs().max()) for g in grads), default=0.0)
     for name, parameter in fusion.named_parameters():
         if parameter.requires_grad:
             assert parameter.grad is not None, f"parameter {name} received no gradient"
             assert torch.isfinite(parameter.grad).all(), f"parameter {name} has a non-finite gradient"
-            assert parameter.grad.abs().sum() > 0, f"parameter {name} received an all-zero gradient"
+            if name in invariant:
+                largest = float(parameter.grad.abs().max())
+                assert largest <= 1e-4 * scale, (
+                    f"parameter {name} is declared gradient-free (zero_gradient_parameters) but received a "
+                    f"gradient of {largest:.3g} against the largest {scale:.3g}"
+                )
+            else:
+                assert parameter.grad.abs().sum() > 0, f"parameter {name} received an all-zero gradient"
     for index, x in enumerate(inputs):
         assert x.grad is not None and torch.isfinite(x.grad).all(), f"input {index} has no finite gradient"
 
