@@ -43,7 +43,6 @@ class AbsentInputs:
 
         def check_inputs(self, inputs: Sequence[Any]) -> None: ...
         def ordered_inputs(self, inputs: Sequence[Any]) -> tuple[Any, ...]: ...
-        def checked_inputs(self, inputs: Sequence[Any]) -> tuple[Tensor, ...]: ...
         def fusion_forward(self, *inputs: Tensor) -> Tensor: ...
 
     @classmethod
@@ -71,15 +70,15 @@ class AbsentInputs:
             present = ordered_present(type(self).__name__, self.input_names, present)
         dropping = drop and self.modality_dropout > 0
         if present is None and not dropping and all(x is not None for x in inputs):
-            return self.checked_inputs(inputs), None
+            self.check_inputs(inputs)
+            return inputs, None
         owner = type(self).__name__
         if not self.missing_inputs:
             if present is None:
                 self.check_inputs(inputs)  # names the None input and the option
             raise ValueError(
                 f"{owner}: present= marks absent inputs, which needs the fusion built with "
-                "missing_inputs=True (fl.create(..., missing_inputs=True)); got present= "
-                f"{describe_mask('present', present) if isinstance(present, Tensor) else type(present).__name__}"
+                f"missing_inputs=True (fl.create(..., missing_inputs=True)); got present= {describe_mask('present', present)}"
             )
         filled, mask = presence(owner, inputs, present, self.input_dims)
         self.check_inputs(filled)

@@ -110,6 +110,21 @@ def size(
     return Option(default, doc, check.check_positive_int, tuple(examples), tuple(renamed_from), _roles(role))
 
 
+def optional_size(
+    doc: str,
+    *,
+    examples: Iterable[int | None] = (None, 8),
+    role: Roles = None,
+    renamed_from: Sequence[str] = (),
+) -> Any:
+    """A positive integer, or ``None`` (the default) for a size the fusion derives (``doc`` says how)."""
+
+    def check_optional(owner: str, name: str, value: Any) -> int | None:
+        return None if value is None else check.check_positive_int(owner, name, value)
+
+    return Option(None, doc, check_optional, tuple(examples), tuple(renamed_from), _roles(role))
+
+
 def sizes(
     default: Sequence[int],
     doc: str,

@@ -145,13 +145,21 @@ def test_the_hook_names_a_formula_it_cannot_render():
         render_math.render_page('<div class="arithmatex">\\[\\nocommand{a}\\]</div>', "page.md")
 
 
+def _assert_no_page_shows(folder: Path, unwanted: dict[str, str]) -> None:
+    """No built page contains any key of ``unwanted``; the failure says the value (what went wrong)."""
+    for page in folder.rglob("*.html"):
+        text = page.read_text()
+        for fragment, problem in unwanted.items():
+            assert fragment not in text, f"{page}: {problem}"
+
+
 def test_every_snippet_is_included(site):
     # A snippet line left as text (or reformatted by a code formatter into "--8 < --") shows as code.
     folder, _ = site
-    for page in folder.rglob("*.html"):
-        text = page.read_text()
-        assert "--8&lt;--" not in text, f"{page}: a snippet was not included"
-        assert "--8 &lt; --" not in text, f"{page}: a snippet was reformatted as Python"
+    _assert_no_page_shows(
+        folder,
+        {"--8&lt;--": "a snippet was not included", "--8 &lt; --": "a snippet was reformatted as Python"},
+    )
     adding = (folder / "adding-a-fusion.html").read_text()
     assert "gate_logits" in adding, "the gated sum's module is not on its page"
     assert "PlainGatedSum" in adding
@@ -255,10 +263,13 @@ def test_nothing_is_loaded_from_another_host(site):
 
 def test_examples_show_no_doctest_machinery_and_copy_without_prompts(site):
     folder, _ = site
-    for page in folder.rglob("*.html"):
-        text = page.read_text()
-        assert "# doctest: +" not in text, f"{page}: a doctest directive is shown"
-        assert "Generator object at" not in text, f"{page}: doctest's output of manual_seed is shown"
+    _assert_no_page_shows(
+        folder,
+        {
+            "# doctest: +": "a doctest directive is shown",
+            "Generator object at": "doctest's output of manual_seed is shown",
+        },
+    )
     started = (folder / "getting-started.html").read_text()
     copies = [html.unescape(value) for value in re.findall(r'data-copy="([^"]*)"', started)]
     assert len(copies) >= 5

@@ -39,11 +39,21 @@ def _number(value: float) -> str:
     return f"{value:g}"
 
 
-def _legend_below(axis: Any, count: int) -> None:
+def _legend_below(axis: Any) -> None:
     """The legend under the axes, in columns, so that it never hides a curve."""
+    count = len(axis.get_legend_handles_labels()[1])
     axis.legend(
         fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2 if count > 4 else 1, frameon=False
     )
+
+
+def _save(figure: Any, path: Path, report: Report, plt: Any) -> Path:
+    """The figure titled with what the run measured, written to ``path``, and closed."""
+    figure.suptitle(_title(report), fontsize=8)
+    figure.tight_layout()
+    figure.savefig(path, dpi=150, bbox_inches="tight")
+    plt.close(figure)
+    return path
 
 
 def _title(report: Report) -> str:
@@ -157,12 +167,7 @@ def _plot_against_batch(report: Report, folder: Path, plt: Any, colors: Any) -> 
         else:
             _latency_lines(axis, rows, varying, styles)
             axis.set_title(pass_name)
-    figure.suptitle(_title(report), fontsize=8)
-    figure.tight_layout()
-    path = folder / LATENCY_PLOT
-    figure.savefig(path, dpi=150, bbox_inches="tight")
-    plt.close(figure)
-    return path
+    return _save(figure, folder / LATENCY_PLOT, report, plt)
 
 
 def _latency_lines(axis: Any, rows: list[dict[str, Any]], varying: set[str], styles: dict[str, Any]) -> None:
@@ -177,7 +182,7 @@ def _latency_lines(axis: Any, rows: list[dict[str, Any]], varying: set[str], sty
     axis.set_xlabel("batch size")
     axis.set_ylabel("median latency (ms), bars: IQR")
     axis.grid(True, which="major", alpha=0.3)
-    _legend_below(axis, len(axis.get_legend_handles_labels()[1]))
+    _legend_below(axis)
 
 
 def _series_with_plain(
@@ -258,19 +263,14 @@ def _plot_against_sweep(report: Report, folder: Path, name: str, plt: Any, color
             axis.set_xticks(values, [f"{value:g}" for value in values])
     latency.set_xlabel(name)
     latency.set_ylabel("median latency (ms), bars: IQR")
-    _legend_below(latency, len(latency.get_legend_handles_labels()[1]))
+    _legend_below(latency)
     size.set_xlabel(name)
     size.set_ylabel("parameters")
-    _legend_below(size, len(size.get_legend_handles_labels()[1]))
+    _legend_below(size)
     from matplotlib.ticker import FuncFormatter
 
     for axis in (latency, size):
         axis.grid(True, which="major", alpha=0.3)
         if axis.get_yscale() == "linear":
             axis.yaxis.set_major_formatter(FuncFormatter(lambda value, _: _number(value)))
-    figure.suptitle(_title(report), fontsize=8)
-    figure.tight_layout()
-    path = folder / sweep_plot(name)
-    figure.savefig(path, dpi=150, bbox_inches="tight")
-    plt.close(figure)
-    return path
+    return _save(figure, folder / sweep_plot(name), report, plt)

@@ -18,7 +18,6 @@ from .. import options
 from .._base import Fusion
 from .._missing import zero_absent
 from .._registry import register
-from .._validation import check_positive_int
 from ..analytics import linear_flops, linear_parameters
 from ..layers import linear_call
 from ..plain import apply_activation, copy_linear, copy_linears
@@ -85,6 +84,12 @@ def pool_over_inputs(stacked: Tensor, pooling: str, present: Tensor | None = Non
     return total / mask.sum(dim=-2).clamp_min(1).to(total.dtype)
 
 
+def _check_exponent(owner: str, name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+        raise ValueError(f"{owner}: {name} must be a positive number, got {value!r}")
+    return float(value)
+
+
 @register("deepset")
 class Deepset(Fusion):
     r"""Deepset fusion: the inputs as a set, $y = W_o\, \mathrm{pool}_i\, w_i\, \mathrm{norm}(h_i) + b_o$.
@@ -123,11 +128,8 @@ class Deepset(Fusion):
         torch.Size([2, 7, 10])
     """
 
-    mm_dim: int | None = options.value(
-        default=None,
+    mm_dim: int | None = options.optional_size(
         doc="the common width p of the projections (None: the smallest input width)",
-        check=lambda owner, name, value: None if value is None else check_positive_int(owner, name, value),
-        examples=(None, 8),
         role=("projection_width", "merged_width"),
     )
     project: bool = options.flag(
@@ -136,11 +138,8 @@ class Deepset(Fusion):
         "share one width)",
     )
     attention: bool = options.flag(default=False, doc="weight each input by an attention over the inputs")
-    attention_dim: int | None = options.value(
-        default=None,
-        doc="the attention's hidden width (None: p // 2, at least 1)",
-        check=lambda owner, name, value: None if value is None else check_positive_int(owner, name, value),
-        examples=(None, 3),
+    attention_dim: int | None = options.optional_size(
+        doc="the attention's hidden width (None: p // 2, at least 1)", examples=(None, 3)
     )
     norm: str = options.choice(
         default="features",
@@ -150,7 +149,7 @@ class Deepset(Fusion):
     norm_p: float = options.value(
         default=2.0,
         doc="the exponent p of the normalisation",
-        check=lambda owner, name, value: _check_exponent(owner, name, value),
+        check=_check_exponent,
         examples=(2.0, 1.0),
     )
     pooling: str = options.choice(default="sum", choices=POOLINGS, doc="the pooling over the inputs")
@@ -256,12 +255,6 @@ def _attention_width(width: int, attention_dim: int | None) -> int:
     return attention_dim if attention_dim is not None else max(width // 2, 1)
 
 
-def _check_exponent(owner: str, name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
-        raise ValueError(f"{owner}: {name} must be a positive number, got {value!r}")
-    return float(value)
-
-
 class PlainDeepset(nn.Module):
     """TorchMultimodal's formulation, in fusionlib's order (normalised, then weighted): ``nn.Linear``
     projections, ``torch.stack`` on dim 1, the attention as an ``nn.Sequential`` ending in a softmax over
@@ -291,14 +284,13 @@ class PlainDeepset(nn.Module):
             list(inputs) if self.projections is None else [p(x) for p, x in zip(self.projections, inputs)]
         )
         stacked = torch.stack(projected, dim=1)
-        normalised = stacked
+        members = stacked
         if self.norm != "none":
-            normalised = F.normalize(stacked, p=self.norm_p, dim=2 if self.norm == "features" else 1)
+            members = F.normalize(stacked, p=self.norm_p, dim=2 if self.norm == "features" else 1)
         if self.attention is not None:
-            normalised = normalised * self.attention(stacked)
-        stacked = normalised
+            members = members * self.attention(stacked)
         if self.pooling == "max":
-            pooled = torch.amax(stacked, dim=1)
+            pooled = torch.amax(members, dim=1)
         else:
-            pooled = torch.sum(stacked, dim=1) if self.pooling == "sum" else torch.mean(stacked, dim=1)
+            pooled = torch.sum(members, dim=1) if self.pooling == "sum" else torch.mean(members, dim=1)
         return apply_activation(self.activ_output, self.linear_out(pooled))
