@@ -3,14 +3,16 @@ scorer given by registry name or as a built fusion."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
 
-from torch import nn
+import torch
+from torch import Tensor, nn
 
 from .._base import Fusion
 from .._config import json_safe
 from .._registry import create
+from ._dropout import drop_tokens
 
 __all__ = ["TokenModule", "from_config"]
 
@@ -21,6 +23,7 @@ class TokenModule(nn.Module):
 
     classes: ClassVar[dict[str, type[TokenModule]]] = {}
     _options: dict[str, Any]
+    token_dropout: float = 0.0
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -35,6 +38,18 @@ class TokenModule(nn.Module):
         module (with fresh weights: the weights travel in the ``state_dict``)."""
         options = {key: _config_value(value) for key, value in self._options.items()}
         return {"name": type(self).__name__, **options}
+
+    def kept_tokens(
+        self, mask: Tensor | None, leading: Sequence[int], count: int, device: torch.device
+    ) -> Tensor | None:
+        """The tokens attention may read: ``mask`` itself, or in training with ``token_dropout`` a
+        ``(*, count)`` draw of it (`fusionlib.tokens._dropout`), over ``leading`` and the mask's own
+        leading dims broadcast, so that each sample draws its own."""
+        if not (self.training and self.token_dropout):
+            return mask
+        if mask is not None:
+            leading = torch.broadcast_shapes(tuple(leading), mask.shape[:-1])
+        return drop_tokens(mask, self.token_dropout, leading, count, device)
 
     def extra_repr(self) -> str:
         return ", ".join(f"{key}={_config_value(value)!r}" for key, value in self._options.items())

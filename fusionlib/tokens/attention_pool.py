@@ -26,7 +26,7 @@ from torch import Tensor
 
 from .._base import Fusion
 from .._registry import get_fusion_class
-from .._validation import check_mask_broadcasts, check_positive_int, describe_mask
+from .._validation import check_mask_broadcasts, check_positive_int, check_probability, describe_mask
 from ._masks import masked_softmax, token_mask, zero_padding
 from ._module import TokenModule, build_scorer
 
@@ -46,6 +46,8 @@ class AttentionPool(TokenModule):
         fusion: the scorer: a registry name (``fusionlib.list_fusions()``), built as
             ``create(fusion, (query_dim, token_dim), glimpses, **options)``; a fusion's ``config()``; or
             a built fusion of those sizes.
+        token_dropout: in training, each real token is left out of the pooling with this probability
+            (a row keeps at least one of its real tokens).
         **options: the scorer's hyperparameters (``mm_dim``, ``chunks``, ...), where it is given by name;
             ``missing_inputs=True`` lets the query be absent.
 
@@ -77,6 +79,8 @@ class AttentionPool(TokenModule):
         token_dim: int,
         glimpses: int = 1,
         fusion: str | Mapping[str, Any] | Fusion = "block",
+        *,
+        token_dropout: float = 0.0,
         **options: Any,
     ) -> None:
         super().__init__()
@@ -84,6 +88,7 @@ class AttentionPool(TokenModule):
         self.query_dim = check_positive_int(owner, "query_dim", query_dim)
         self.token_dim = check_positive_int(owner, "token_dim", token_dim)
         self.glimpses = check_positive_int(owner, "glimpses", glimpses)
+        self.token_dropout = check_probability(owner, "token_dropout", token_dropout)
         if isinstance(fusion, str):
             required = get_fusion_class(fusion).required_output_dim((self.query_dim, self.token_dim))
             if required is not None and required != self.glimpses:
@@ -94,7 +99,7 @@ class AttentionPool(TokenModule):
         self.scorer = build_scorer(owner, fusion, (self.query_dim, self.token_dim), self.glimpses, options)
         self.fusion = type(self.scorer).registry_name
         self._record(query_dim=self.query_dim, token_dim=self.token_dim, glimpses=self.glimpses, fusion=fusion,
-                     **options)  # fmt: skip
+                     token_dropout=self.token_dropout, **options)  # fmt: skip
 
     @property
     def output_dim(self) -> int:
@@ -149,6 +154,7 @@ class AttentionPool(TokenModule):
             if present is not None:  # (*,) -> (*, 1, 2): the query's flag for every token, the tokens present
                 pairs = torch.stack([present, torch.ones_like(present)], -1).unsqueeze(-2)
             scores = self.scorer(query.unsqueeze(-2), tokens, present=pairs)  # (*, T, G)
+        mask = self.kept_tokens(mask, scores.shape[:-2], tokens.shape[-2], tokens.device)
         column = None if mask is None else mask.unsqueeze(-1)  # (*, T, 1)
         weights = masked_softmax(scores, column, -2, zero_empty=maps).transpose(-1, -2)  # (*, G, T)
         leading = weights.shape[:-2]

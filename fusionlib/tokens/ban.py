@@ -23,7 +23,7 @@ from torch import Tensor, nn
 from .._validation import check_activation, check_bool, check_choice, check_positive_int, check_probability
 from ..layers import ACTIVATIONS
 from ._checks import check_token_pair
-from ._masks import pair_mask, zero_padding
+from ._masks import zero_padding
 from ._module import TokenModule
 from .bilinear_attention import SOFTMAX_CHOICES, BilinearAttention, bilinear_logits, normalize_weight, project
 
@@ -109,6 +109,9 @@ class BAN(TokenModule):
         dropout: dropout on each glimpse's projections.
         weight_norm: every layer's weight as $g\,V/\lVert V\rVert$ with one scalar $g$, as ban-vqa and
             openvqa (`BilinearAttention`).
+        token_dropout: in training, each real token of either set is left out of the maps with this
+            probability (a row keeps at least one of its real tokens); every token of ``y`` is still
+            updated.
 
     `BAN.like` builds the configurations of ban-vqa and openvqa (`PEERS`), with their parameter counts.
 
@@ -149,6 +152,7 @@ class BAN(TokenModule):
         attention_dropout: float = 0.0,
         dropout: float = 0.0,
         weight_norm: bool = False,
+        token_dropout: float = 0.0,
         device: torch.device | str | None = None,
         dtype: torch.dtype | None = None,
     ) -> None:
@@ -176,9 +180,11 @@ class BAN(TokenModule):
         self.activation = check_activation(owner, "activation", activation, tuple(ACTIVATIONS))
         attention_dropout = check_probability(owner, "attention_dropout", attention_dropout)
         self.dropout = check_probability(owner, "dropout", dropout)
+        self.token_dropout = check_probability(owner, "token_dropout", token_dropout)
         self.attention = BilinearAttention(self.x_dim, self.y_dim, self.glimpses, self.hidden, self.k,
                                            softmax=softmax, activation=self.activation, dropout=attention_dropout,
-                                           weight_norm=weight_norm, device=device, dtype=dtype)  # fmt: skip
+                                           weight_norm=weight_norm, token_dropout=self.token_dropout, device=device,
+                                           dtype=dtype)  # fmt: skip
         self.glimpse_layers = nn.ModuleList(
             _Glimpse(self.x_dim, self.y_dim, self.hidden, self.k_pool, device=device, dtype=dtype)
             for _ in range(0 if self.shared else self.glimpses)
@@ -191,7 +197,7 @@ class BAN(TokenModule):
         self._record(x_dim=self.x_dim, y_dim=self.y_dim, glimpses=self.glimpses, hidden=self.hidden, k=self.k,
                      k_pool=self.k_pool, readout=self.readout, softmax=softmax, activation=self.activation,
                      attention_dropout=attention_dropout, dropout=self.dropout, weight_norm=weight_norm,
-                     shared=self.shared, batch_norm=batch_norm)  # fmt: skip
+                     shared=self.shared, batch_norm=batch_norm, token_dropout=self.token_dropout)  # fmt: skip
 
     @classmethod
     def like(cls, peer: str, **overrides: Any) -> BAN:
@@ -237,8 +243,7 @@ class BAN(TokenModule):
         attention = self.attention
         x_hat, y_hat = attention.projected(x, "x"), attention.projected(y, "y")
         logits = bilinear_logits(x_hat, y_hat, attention.glimpse_logits.weight, attention.glimpse_logits.bias)
-        valid = pair_mask(x_mask, y_mask)
-        maps = attention.normalized(logits, None if valid is None else valid.unsqueeze(-3))  # (*, G, N, M)
+        maps = attention.normalized(logits, attention.valid_pairs(x, y, x_mask, y_mask))  # (*, G, N, M)
         pooled = torch.stack(
             [attended_pool(x_hat, y_hat, maps.select(-3, g), self.k) for g in range(self.glimpses)]
         ).sum(0)

@@ -103,6 +103,8 @@ class BilinearAttention(TokenModule):
             parameter more per layer.
         scorer: a registry name, a fusion's config or a built fusion, instead of the bilinear logits.
         scorer_options: the scorer's hyperparameters, where it is given by name.
+        token_dropout: in training, each real token of either set is left out of the maps with this
+            probability, as if padded (a row keeps at least one of its real tokens).
 
     Shape:
         ``x (*, N, x_dim)``, ``y (*, M, y_dim)``, masks ``(*, N)`` and ``(*, M)`` (True: a real token;
@@ -139,6 +141,7 @@ class BilinearAttention(TokenModule):
         scorer: str | Mapping[str, Any] | Fusion | None = None,
         scorer_options: Mapping[str, Any] | None = None,
         weight_norm: bool = False,
+        token_dropout: float = 0.0,
         device: torch.device | str | None = None,
         dtype: torch.dtype | None = None,
     ) -> None:
@@ -153,6 +156,7 @@ class BilinearAttention(TokenModule):
         self.activation = check_activation(owner, "activation", activation, tuple(ACTIVATIONS))
         self.dropout = check_probability(owner, "dropout", dropout)
         self.weight_norm = check_bool(owner, "weight_norm", weight_norm)
+        self.token_dropout = check_probability(owner, "token_dropout", token_dropout)
         options = dict(scorer_options or {})
         if scorer is None:
             if options:
@@ -171,7 +175,8 @@ class BilinearAttention(TokenModule):
             self.scorer = built.to(device=device, dtype=dtype) if device or dtype else built
         self._record(x_dim=self.x_dim, y_dim=self.y_dim, glimpses=self.glimpses, hidden=self.hidden, k=self.k,
                      softmax=self.softmax, activation=self.activation, dropout=self.dropout,
-                     scorer=scorer, scorer_options=options, weight_norm=self.weight_norm)  # fmt: skip
+                     scorer=scorer, scorer_options=options, weight_norm=self.weight_norm,
+                     token_dropout=self.token_dropout)  # fmt: skip
 
     def forward(
         self,
@@ -242,8 +247,18 @@ class BilinearAttention(TokenModule):
         else:
             logits = bilinear_logits(self.projected(x, "x"), self.projected(y, "y"),
                                      self.glimpse_logits.weight, self.glimpse_logits.bias)  # fmt: skip
+        return logits, self.valid_pairs(x, y, x_mask, y_mask)
+
+    def valid_pairs(
+        self, x: Tensor, y: Tensor, x_mask: Tensor | None, y_mask: Tensor | None
+    ) -> Tensor | None:
+        """``(*, 1, N, M)``: the pairs of two real tokens that the maps cover (``None``: all); in training
+        with ``token_dropout``, of two kept tokens."""
+        leading = torch.broadcast_shapes(x.shape[:-2], y.shape[:-2])
+        x_mask = self.kept_tokens(x_mask, leading, x.shape[-2], x.device)
+        y_mask = self.kept_tokens(y_mask, leading, y.shape[-2], y.device)
         valid = pair_mask(x_mask, y_mask)
-        return logits, None if valid is None else valid.unsqueeze(-3)
+        return None if valid is None else valid.unsqueeze(-3)
 
     def projected(self, tokens: Tensor, side: Literal["x", "y"]) -> Tensor:
         """$\\sigma(W t + b)$ with dropout in training: ``(*, T, dim) -> (*, T, k·hidden)``."""

@@ -112,6 +112,9 @@ class CoAttention(TokenModule):
         dropout: on the attention maps, inside the feed-forward blocks and on each residual branch.
         layernorm: ``"torch"`` (``nn.LayerNorm``, as MMF) or ``"mcan"`` (the unbiased standard deviation plus 1e-6, as
             mcan-vqa and openvqa); checkpoints of either are reproduced only with their own.
+        token_dropout: in training, each real token of either set is hidden, with this probability, from
+            every attention over its set (one draw per set and sample for all the layers; a row keeps at
+            least one); every token's own output is still computed.
 
     Shape:
         ``x (*, N, x_dim)``, ``y (*, M, y_dim)``, masks ``(*, N)``, ``(*, M)`` (or lengths ``(*,)``),
@@ -140,6 +143,7 @@ class CoAttention(TokenModule):
         ff_mult: int = 4,
         dropout: float = 0.1,
         layernorm: Literal["torch", "mcan"] = "torch",
+        token_dropout: float = 0.0,
         device: Device = None,
         dtype: torch.dtype | None = None,
     ) -> None:
@@ -156,6 +160,7 @@ class CoAttention(TokenModule):
         ff_mult = check_positive_int(owner, "ff_mult", ff_mult)
         dropout = check_probability(owner, "dropout", dropout)
         norm = check_choice(owner, "layernorm", layernorm, LAYERNORMS)
+        self.token_dropout = check_probability(owner, "token_dropout", token_dropout)
         self.x_projection = (
             None if self.x_dim == self.dim else nn.Linear(self.x_dim, self.dim, device=device, dtype=dtype)
         )
@@ -170,7 +175,7 @@ class CoAttention(TokenModule):
             for _ in range(layers)
         )
         self._record(x_dim=self.x_dim, y_dim=self.y_dim, dim=self.dim, heads=heads, layers=layers, mode=self.mode,
-                     ff_mult=ff_mult, dropout=dropout, layernorm=norm)  # fmt: skip
+                     ff_mult=ff_mult, dropout=dropout, layernorm=norm, token_dropout=self.token_dropout)  # fmt: skip
 
     def forward(
         self,
@@ -192,9 +197,12 @@ class CoAttention(TokenModule):
             x = self.x_projection(x)
         if self.y_projection is not None:
             y = self.y_projection(y)
-        x_allowed = allowed_pairs(None, x_mask, x.shape[-2], x.shape[-2])
-        y_allowed = allowed_pairs(None, y_mask, y.shape[-2], y.shape[-2])
-        guide_allowed = allowed_pairs(None, x_mask, y.shape[-2], x.shape[-2])
+        leading = torch.broadcast_shapes(x.shape[:-2], y.shape[:-2])
+        x_keys = self.kept_tokens(x_mask, leading, x.shape[-2], x.device)
+        y_keys = self.kept_tokens(y_mask, leading, y.shape[-2], y.device)
+        x_allowed = allowed_pairs(None, x_keys, x.shape[-2], x.shape[-2])
+        y_allowed = allowed_pairs(None, y_keys, y.shape[-2], y.shape[-2])
+        guide_allowed = allowed_pairs(None, x_keys, y.shape[-2], x.shape[-2])
         maps: dict[str, list[Tensor]] = {"x_self": [], "y_self": [], "y_guided": []}
         encoders: list[SelfAttentionBlock] = list(self.encoder)  # type: ignore[arg-type]
         decoders: list[GuidedAttentionBlock] = list(self.decoder)  # type: ignore[arg-type]

@@ -86,6 +86,9 @@ class CrossAttention(TokenModule):
         positions: add sinusoidal positions (`fusionlib.tokens._positions`) to both streams, as MulT.
         causal: MulT's cross-length mask: query ``i`` attends key ``j`` only when ``j <= i + |T_k - T_q|``.
         final_norm: a LayerNorm on the output.
+        token_dropout: in training, each real context token (each real token of ``x``, as a key, with
+            ``context=None``) is hidden from every layer's attention with this probability (a row keeps
+            at least one); the queries' own outputs are all computed.
 
     Shape:
         ``x (*, T_q, query_dim)``, ``context (*, T_k, context_dim)``, masks ``(*, T_q)`` and ``(*, T_k)``
@@ -119,6 +122,7 @@ class CrossAttention(TokenModule):
         positions: bool = False,
         causal: bool = False,
         final_norm: bool = True,
+        token_dropout: float = 0.0,
         device: torch.device | str | None = None,
         dtype: torch.dtype | None = None,
     ) -> None:
@@ -140,6 +144,7 @@ class CrossAttention(TokenModule):
         self.positions = check_bool(owner, "positions", positions)
         self.causal = check_bool(owner, "causal", causal)
         final_norm = check_bool(owner, "final_norm", final_norm)
+        self.token_dropout = check_probability(owner, "token_dropout", token_dropout)
         self.query_projection = self._projection(self.query_dim, device, dtype)
         self.context_projection = self._projection(self.context_dim, device, dtype)
         self.layers = nn.ModuleList(
@@ -151,7 +156,7 @@ class CrossAttention(TokenModule):
                      layers=self.layer_count, ff_mult=ff_mult, dropout=dropout, attention_dropout=attention_dropout,
                      embed_dropout=self.embed_dropout, shared_norm=shared_norm,
                      scale_embeddings=self.scale_embeddings, positions=self.positions, causal=self.causal,
-                     final_norm=final_norm)  # fmt: skip
+                     final_norm=final_norm, token_dropout=self.token_dropout)  # fmt: skip
 
     def forward(
         self,
@@ -187,12 +192,34 @@ class CrossAttention(TokenModule):
                 owner, (self.query_dim, self.context_dim), x, context, x_mask, context_mask, x_lengths,
                 context_lengths, names=("x", "context"),
             )  # fmt: skip
+        return self.encode(x, context, x_mask, context_mask, return_attention=return_attention)
+
+    def encode(
+        self,
+        x: Tensor,
+        context: Tensor | None,
+        x_mask: Tensor | None,
+        context_mask: Tensor | None,
+        *,
+        keys: Tensor | None = None,
+        return_attention: bool = False,
+    ) -> Tensor | tuple[Tensor, list[Tensor]]:
+        """`forward` on checked inputs and bool masks (``context_mask`` is ``x_mask`` when ``context`` is
+        ``None``). ``keys`` (``(*, T_k)`` bool) are the context tokens the attention reads, where a caller
+        drew the token dropout itself (`MulT`, once per stream); by default ``context_mask``, thinned by
+        ``token_dropout`` in training."""
         z = self._embed(zero_padding(x, x_mask), self.query_projection, x_mask)
         memory = None
         if context is not None:
             memory = self._embed(zero_padding(context, context_mask), self.context_projection, context_mask)
-        keys = z.shape[-2] if memory is None else memory.shape[-2]
-        allowed = allowed_pairs(x_mask, context_mask, z.shape[-2], keys, self.causal)
+        source = z if memory is None else memory
+        allowed = allowed_pairs(x_mask, context_mask, z.shape[-2], source.shape[-2], self.causal)
+        if keys is None:
+            leading = torch.broadcast_shapes(z.shape[:-2], source.shape[:-2])
+            keys = self.kept_tokens(context_mask, leading, source.shape[-2], source.device)
+        if keys is not None and keys is not context_mask:  # dropout: fewer keys, same positions and ranks
+            kept = keys[..., None, None, :]
+            allowed = kept if allowed is None else allowed & kept
         maps = []
         for layer in self.layers:
             z, weights = layer(z, z if memory is None else memory, allowed, return_attention)

@@ -23,7 +23,14 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .._validation import check_bool, check_choice, check_dims, check_positive_int, check_probability
+from .._validation import (
+    check_bool,
+    check_choice,
+    check_dims,
+    check_mask_broadcasts,
+    check_positive_int,
+    check_probability,
+)
 from ._checks import check_tokens
 from ._masks import token_mask
 from ._module import TokenModule
@@ -79,6 +86,9 @@ class MulT(TokenModule):
             text only).
         output_dropout: inside the residual output block.
         causal: MulT's cross-length mask in every encoder.
+        token_dropout: in training, each real step of a stream is hidden, with this probability, from
+            every attention that reads the stream (one draw per stream and sample, shared by its
+            encoders; a row keeps at least one step); every step's own output is still computed.
 
     Shape:
         ``inputs[i] (*, T_i, input_dims[i])`` with broadcastable leading dims; ``masks[i] (*, T_i)`` or
@@ -117,6 +127,7 @@ class MulT(TokenModule):
         input_dropout: float | Sequence[float] = 0.0,
         output_dropout: float = 0.0,
         causal: bool = False,
+        token_dropout: float = 0.0,
         device: torch.device | str | None = None,
         dtype: torch.dtype | None = None,
     ) -> None:
@@ -140,6 +151,7 @@ class MulT(TokenModule):
         embed_dropout = check_probability(owner, "embed_dropout", embed_dropout)
         self.output_dropout = check_probability(owner, "output_dropout", output_dropout)
         causal = check_bool(owner, "causal", causal)
+        self.token_dropout = check_probability(owner, "token_dropout", token_dropout)
 
         def encoder(width: int, depth: int, attention: float) -> CrossAttention:
             """One of MulT's encoders: shared norm, sqrt(d) scaling, positions, as its TransformerEncoder."""
@@ -175,7 +187,7 @@ class MulT(TokenModule):
                      memory_layers=memory_layers, readout=self.readout, attention_dropout=context_dropouts,
                      memory_attention_dropout=memory_attention_dropout, dropout=dropout,
                      embed_dropout=embed_dropout, input_dropout=self.input_dropouts,
-                     output_dropout=self.output_dropout, causal=causal)  # fmt: skip
+                     output_dropout=self.output_dropout, causal=causal, token_dropout=self.token_dropout)  # fmt: skip
 
     def forward(
         self,
@@ -186,7 +198,11 @@ class MulT(TokenModule):
     ) -> Tensor | tuple[Tensor, dict[str, list[Tensor]]]:
         """``(*, output_dim)``; with ``return_attention`` also the weights of every encoder, by name
         (``"2<-0"``: stream 2 over stream 0; ``"2"``: stream 2's self-attention), one entry per layer."""
-        streams, stream_masks = self._checked(inputs, masks, lengths)
+        streams, stream_masks, leading = self._checked(inputs, masks, lengths)
+        keys = [
+            self.kept_tokens(mask, leading, stream.shape[-2], stream.device)
+            for stream, mask in zip(streams, stream_masks)
+        ]
         projected = []
         for stream, projection, rate in zip(streams, self.projections, self.input_dropouts):
             stream = F.dropout(stream, rate, self.training) if rate else stream
@@ -196,26 +212,26 @@ class MulT(TokenModule):
             sources = [source for source in range(len(streams)) if source != target]
             attended = []
             for source, encoder in zip(sources, encoders):  # type: ignore[call-overload]
-                out = encoder(projected[target], projected[source], stream_masks[target], stream_masks[source],
-                              return_attention=return_attention)  # fmt: skip
+                out = encoder.encode(projected[target], projected[source], stream_masks[target],
+                                     stream_masks[source], keys=keys[source], return_attention=return_attention)  # fmt: skip
                 if return_attention:
                     out, maps[f"{target}<-{source}"] = out
                 attended.append(out)
-            leading = torch.broadcast_shapes(*(a.shape[:-1] for a in attended))
-            joined = torch.cat([a.expand(*leading, a.shape[-1]) for a in attended], -1)
-            encoded = memory(joined, None, stream_masks[target], return_attention=return_attention)
+            joined = torch.cat([a.expand(*leading, *a.shape[-2:]) for a in attended], -1)
+            encoded = memory.encode(joined, None, stream_masks[target], stream_masks[target], keys=keys[target],
+                                    return_attention=return_attention)  # fmt: skip
             if return_attention:
                 encoded, maps[f"{target}"] = encoded
             readouts.append(read_out(encoded, stream_masks[target], self.readout))
-        leading = torch.broadcast_shapes(*(r.shape[:-1] for r in readouts))
-        h = torch.cat([r.expand(*leading, r.shape[-1]) for r in readouts], -1)
+        h = torch.cat(readouts, -1)  # each (*leading, (n - 1) · dim)
         hidden = F.relu(self.hidden_in(h))
         hidden = F.dropout(hidden, self.output_dropout, self.training) if self.output_dropout else hidden
         out = self.output(self.hidden_out(hidden) + h)
         return (out, maps) if return_attention else out
 
     def _checked(self, inputs: Sequence[Tensor], masks: Sequence[Tensor | None] | None,
-                 lengths: Sequence[Tensor | None] | None) -> tuple[list[Tensor], list[Tensor | None]]:  # fmt: skip
+                 lengths: Sequence[Tensor | None] | None
+                 ) -> tuple[list[Tensor], list[Tensor | None], torch.Size]:  # fmt: skip
         owner = type(self).__name__
         count = len(self.input_dims)
         if len(inputs) != count:
@@ -237,7 +253,16 @@ class MulT(TokenModule):
             token_mask(owner, f"masks[{i}]", mask, length, x.shape[-2])
             for i, (x, mask, length) in enumerate(zip(streams, masks, lengths))
         ]
-        return streams, stream_masks
+        try:
+            leading = torch.broadcast_shapes(*(x.shape[:-2] for x in streams))
+        except RuntimeError:
+            shapes = ", ".join(str(tuple(x.shape[:-2])) for x in streams)
+            raise ValueError(f"{owner}: the streams' leading dims do not broadcast: {shapes}") from None
+        for i, mask in enumerate(stream_masks):
+            if mask is not None:
+                check_mask_broadcasts(owner, f"masks[{i}]", mask, leading, "the streams")
+        masked = (mask.shape[:-1] for mask in stream_masks if mask is not None)
+        return streams, stream_masks, torch.broadcast_shapes(leading, *masked)
 
 
 def _per_stream(owner: str, name: str, value: float | Sequence[float], count: int) -> list[float]:

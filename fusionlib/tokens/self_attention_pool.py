@@ -35,6 +35,8 @@ class SelfAttentionPool(TokenModule):
         hidden: width of the scoring MLP.
         output_dim: width of the output.
         dropout: inside the scoring MLP.
+        token_dropout: in training, each real token is left out of the pooling with this probability
+            (a row keeps at least one of its real tokens).
 
     Shape:
         ``tokens (*, T, token_dim)``, ``mask (*, T)`` (or ``lengths (*,)``) -> ``(*, output_dim)``;
@@ -61,6 +63,7 @@ class SelfAttentionPool(TokenModule):
         output_dim: int = 1024,
         dropout: float = 0.1,
         *,
+        token_dropout: float = 0.0,
         device: torch.device | str | None = None,
         dtype: torch.dtype | None = None,
     ) -> None:
@@ -71,11 +74,12 @@ class SelfAttentionPool(TokenModule):
         hidden = check_positive_int(owner, "hidden", hidden)
         self.output_dim = check_positive_int(owner, "output_dim", output_dim)
         self.dropout = check_probability(owner, "dropout", dropout)
+        self.token_dropout = check_probability(owner, "token_dropout", token_dropout)
         self.score_hidden = nn.Linear(self.token_dim, hidden, device=device, dtype=dtype)
         self.score_out = nn.Linear(hidden, self.glimpses, device=device, dtype=dtype)
         self.output = nn.Linear(self.glimpses * self.token_dim, self.output_dim, device=device, dtype=dtype)
         self._record(token_dim=self.token_dim, glimpses=self.glimpses, hidden=hidden, output_dim=self.output_dim,
-                     dropout=self.dropout)  # fmt: skip
+                     dropout=self.dropout, token_dropout=self.token_dropout)  # fmt: skip
 
     def forward(self, tokens: Tensor, mask: Tensor | None = None, *, lengths: Tensor | None = None) -> Tensor:
         """``(*, T, token_dim)`` -> ``(*, output_dim)``."""
@@ -101,6 +105,7 @@ class SelfAttentionPool(TokenModule):
         hidden = F.relu(linear_call(self.score_hidden, tokens))
         hidden = F.dropout(hidden, self.dropout, self.training) if self.dropout else hidden
         scores = linear_call(self.score_out, hidden)  # (*, T, G)
+        mask = self.kept_tokens(mask, tokens.shape[:-2], tokens.shape[-2], tokens.device)
         column = None if mask is None else mask.unsqueeze(-1)
         weights = masked_softmax(scores, column, -2, zero_empty=maps).transpose(-1, -2)  # (*, G, T)
         return weights, tokens.expand(*weights.shape[:-2], *tokens.shape[-2:])
