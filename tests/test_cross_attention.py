@@ -97,6 +97,38 @@ def test_the_explicit_maps_path_computes_what_sdpa_computes():
     assert (maps[0][1, :, :, 3:] == 0).all()
 
 
+def test_the_written_out_scores_compute_what_sdpa_computes_with_their_gradients():
+    from fusionlib.tokens._attention import use_scores, written_out
+
+    generator = torch.Generator().manual_seed(3)
+    q, k, v = (torch.randn(16, 4, t, 6, dtype=torch.float64, generator=generator).requires_grad_()
+               for t in (9, 14, 14))  # fmt: skip
+    lengths = torch.tensor([14, 7, 0, 1] * 4)
+    allowed = (torch.arange(14) < lengths[:, None])[:, None, None, :]  # sample 2 (and 6, ...) has no key
+    has_key = allowed.any(-1, keepdim=True)
+    assert use_scores(q, k) and not use_scores(q[:1], k[:1]) and not use_scores(q, k.repeat(1, 1, 3, 1))
+    ours = written_out(q, k, v, allowed, has_key, 0.0)
+    sdpa = torch.nn.functional.scaled_dot_product_attention(q, k, v, attn_mask=allowed | ~has_key) * has_key
+    torch.testing.assert_close(ours, sdpa)
+    grad = torch.randn(ours.shape, dtype=torch.float64, generator=generator)
+    for a, b in zip(torch.autograd.grad(ours, (q, k, v), grad), torch.autograd.grad(sdpa, (q, k, v), grad)):
+        torch.testing.assert_close(a, b)
+    assert (ours[2] == 0).all()
+
+
+def test_a_batch_on_the_written_out_path_equals_each_sample_through_sdpa():
+    module = make_cross()
+    x, c, x_lengths, c_lengths = padded_streams(batch=4)
+    x, c = x.repeat(8, 1, 1), c.repeat(8, 1, 1)  # 32 samples x 2 heads: the written-out path
+    x_lengths, c_lengths = x_lengths.repeat(8), c_lengths.repeat(8)
+    batched = module(x, c, x_lengths=x_lengths, context_lengths=c_lengths)
+    for b in range(4):  # one sample: 2 (sample, head) pairs, SDPA
+        alone = module(
+            x[b : b + 1], c[b : b + 1], x_lengths=x_lengths[b : b + 1], context_lengths=c_lengths[b : b + 1]
+        )
+        torch.testing.assert_close(batched[b : b + 1], alone)
+
+
 def test_padding_values_nan_included_change_nothing_and_padded_queries_are_zero():
     module = make_cross(positions=True)
     x, c, x_lengths, c_lengths = padded_streams()

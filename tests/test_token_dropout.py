@@ -96,7 +96,9 @@ def fixed_draws(monkeypatch):
 
 
 def tokens(batch, count, width, seed):
-    return torch.randn(batch, count, width, dtype=torch.float64, generator=torch.Generator().manual_seed(seed))
+    return torch.randn(
+        batch, count, width, dtype=torch.float64, generator=torch.Generator().manual_seed(seed)
+    )
 
 
 X_MASK = lengths_mask([6, 3, 0], 6)
@@ -215,7 +217,9 @@ def test_mult_draws_once_per_stream_and_every_encoder_reads_that_draw(fixed_draw
     # Evaluation reads every real token: the weights of a module without token dropout.
     plain = fl.MulT((5, 4, 3), **options).double().eval()
     plain.load_state_dict(mult.state_dict())
-    torch.testing.assert_close(mult.eval()(*streams, masks=masks), plain(*streams, masks=masks), rtol=0, atol=0)
+    torch.testing.assert_close(
+        mult.eval()(*streams, masks=masks), plain(*streams, masks=masks), rtol=0, atol=0
+    )
 
 
 def test_in_training_the_draws_are_random_and_change_the_output():

@@ -7,7 +7,9 @@ with $Q = Z W_q + b_q$, $K = C W_k + b_k$, $V = C W_v + b_v$ split into $h$ head
 a key when the key is real (and, with a causal offset, when $j \le i + \text{offset}$). A query row with
 no key it may attend gets exactly zero from the attention (output layer included), with finite
 gradients: it runs a softmax over every key (finite), and the result is multiplied by 0. The attention runs through
-``torch.nn.functional.scaled_dot_product_attention``, except where the maps are asked for.
+``torch.nn.functional.scaled_dot_product_attention``, except where the maps are asked for and where the
+keys are few and the problems many (`use_scores`): there torch's CPU kernel is slower than the scores
+written out.
 
 Axis legend: ``*`` leading dims, ``h`` heads, ``q``/``k`` query and key positions, ``e`` head width.
 """
@@ -22,7 +24,14 @@ from torch import Tensor, nn
 from .._validation import check_positive_int
 from ._masks import masked_softmax
 
-__all__ = ["MultiHeadAttention", "allowed_pairs", "attend"]
+__all__ = ["MultiHeadAttention", "allowed_pairs", "attend", "use_scores"]
+
+# Below these, torch 2.13's CPU ``scaled_dot_product_attention`` is slower than ``softmax(QKᵀ)V`` written
+# out: at 14 keys (MCAN's words) with 64 or more (sample, head) pairs the written-out scores took 0.46-0.93x
+# SDPA's time in 33 of 36 measurements (1 and 2 threads, forward and backward; the other three 1.08-1.20x);
+# at 24-36 keys the sign changed between runs, and at batch 1 (8 pairs) SDPA is faster. ``python benchmarks/token_kernels.py --sweep --threads 1 2``.
+SHORT_KEYS = 16
+MANY_PROBLEMS = 64
 
 
 def allowed_pairs(
@@ -50,6 +59,17 @@ def allowed_pairs(
     return allowed
 
 
+def use_scores(q: Tensor, k: Tensor) -> bool:
+    """Whether `attend` writes the scores out rather than calling SDPA: at most `SHORT_KEYS` keys and at
+    least `MANY_PROBLEMS` (sample, head) pairs, outside a compiled graph (which keeps one path for every
+    batch size)."""
+    return (
+        not torch.compiler.is_compiling()
+        and k.shape[-2] <= SHORT_KEYS
+        and q.shape[:-2].numel() >= MANY_PROBLEMS
+    )
+
+
 def attend(q: Tensor, k: Tensor, v: Tensor, allowed: Tensor | None, has_key: Tensor | None, dropout: float,
            need_weights: bool) -> tuple[Tensor, Tensor | None]:  # fmt: skip
     """Scaled dot-product attention of ``q (*, h, q, e)`` over ``k``, ``v (*, h, k, e)``: the output
@@ -61,11 +81,30 @@ def attend(q: Tensor, k: Tensor, v: Tensor, allowed: Tensor | None, has_key: Ten
         weights = masked_softmax(scores, allowed, -1)
         dropped = F.dropout(weights, dropout) if dropout else weights
         return torch.matmul(dropped, v), weights
+    if use_scores(q, k):
+        return written_out(q, k, v, allowed, has_key, dropout), None
     if allowed is None or has_key is None:
         return F.scaled_dot_product_attention(q, k, v, dropout_p=dropout), None
     # SDPA gives NaN for a row that may attend nothing: such rows attend everything, then are zeroed.
     out = F.scaled_dot_product_attention(q, k, v, attn_mask=allowed | ~has_key, dropout_p=dropout)
     return out * has_key, None
+
+
+def written_out(q: Tensor, k: Tensor, v: Tensor, allowed: Tensor | None, has_key: Tensor | None,
+                dropout: float) -> Tensor:  # fmt: skip
+    """SDPA's output as ``softmax(QKᵀ/√e) V``: a row that may attend nothing gets uniform weights over its
+    fill (finite), then 0; in float16 and bfloat16 the softmax is taken in float32."""
+    scores = torch.matmul(q, k.transpose(-1, -2)) * q.shape[-1] ** -0.5
+    if allowed is not None:
+        scores = torch.where(allowed, scores, torch.finfo(scores.dtype).min)
+    if scores.dtype in (torch.float16, torch.bfloat16):
+        weights = torch.softmax(scores, -1, dtype=torch.float32).to(scores.dtype)
+    else:
+        weights = torch.softmax(scores, -1)
+    if dropout:
+        weights = F.dropout(weights, dropout)
+    out = torch.matmul(weights, v)
+    return out if has_key is None else out * has_key
 
 
 class MultiHeadAttention(nn.Module):
