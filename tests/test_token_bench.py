@@ -74,3 +74,32 @@ def test_the_tokens_command_measures_and_refuses_to_overwrite(tmp_path, capsys):
     assert main(arguments) == 2
     assert "exists" in capsys.readouterr().err
     assert main(["tokens", "bann"]) == 2
+
+
+def test_rounds_are_counted_and_must_be_odd(capsys, monkeypatch):
+    from fusionlib.bench import tokens as token_bench
+
+    calls = []
+    real = token_bench.timed
+
+    def counting(step, threads, seconds):
+        calls.append(seconds)
+        return real(step, threads, seconds)
+
+    monkeypatch.setattr(token_bench, "timed", counting)
+    arguments = [
+        "tokens",
+        "self_attention_pool",
+        "--batch",
+        "2",
+        "--pass",
+        "forward",
+        "--min-run-time",
+        "0.05",
+    ]
+    assert main([*arguments, "--rounds", "5"]) == 0
+    assert len(calls) == 10 and all(
+        abs(seconds - 0.01) < 1e-12 for seconds in calls
+    )  # 5 rounds x 2 formulations
+    assert main([*arguments, "--rounds", "4"]) == 2
+    assert "--rounds must be a positive odd number, got 4" in capsys.readouterr().err

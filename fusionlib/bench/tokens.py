@@ -155,19 +155,23 @@ def _step(module: nn.Module, case: TokenCase, plain: bool) -> tuple[Callable[[],
     return forward_backward, streams
 
 
-def run_token_case(case: TokenCase, min_run_time: float = 0.3) -> dict[str, Any]:
-    """One case, both formulations, in alternating rounds: medians, IQRs, peak memory, the ratio."""
+def run_token_case(case: TokenCase, min_run_time: float = 0.3, rounds: int = 3) -> dict[str, Any]:
+    """One case, both formulations, in ``rounds`` alternating rounds (odd): the median round's median and
+    IQR of each, peak memory, the ratio. More rounds steady the ratio of steps too long to be timed more
+    than once per round, whose IQR then reads 0."""
+    if rounds < 1 or rounds % 2 == 0:
+        raise ValueError(f"rounds must be a positive odd number, got {rounds}")
     torch.set_num_threads(case.threads)
     build, plain_options, _ = TOKEN_MODULES[case.module]
     torch.manual_seed(0)
     module = build(TOKEN_PRESETS[case.preset])
     plain = plain_formulation(module, **plain_options)
     ours, theirs = _step(module, case, plain=False), _step(plain, case, plain=True)
-    rounds: list[list[tuple[float, float]]] = [[], []]
-    for _ in range(3):
+    timings: list[list[tuple[float, float]]] = [[], []]
+    for _ in range(rounds):
         for slot, (step, _) in enumerate((ours, theirs)):
-            rounds[slot].append(timed(step, case.threads, min_run_time / 3))
-    (median, iqr), (plain_median, plain_iqr) = (sorted(r)[1] for r in rounds)
+            timings[slot].append(timed(step, case.threads, min_run_time / rounds))
+    (median, iqr), (plain_median, plain_iqr) = (sorted(r)[rounds // 2] for r in timings)
     existing = list(module.parameters())
     # Peak memory in float32 only: under autocast, the dispatch-level tracker meets the casts autocast
     # inserts above it, and BAN's einsum then multiplies a float32 weight by a bfloat16 input.
@@ -230,11 +234,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--dtype", nargs="+", default=["float32"], choices=["float32", "bfloat16"])
     parser.add_argument("--threads", type=int, nargs="+", default=[1])
     parser.add_argument("--min-run-time", type=float, default=0.3)
+    parser.add_argument("--rounds", type=int, default=3,
+                        help="alternating rounds per case (odd; the median round is reported)")  # fmt: skip
     parser.add_argument("--json", type=Path, help="write the rows as JSON (refuses to replace a file)")
     args = parser.parse_args(argv)
     try:
         if args.json is not None and args.json.exists():
             raise ValueError(f"--json {args.json} exists (another run's results?); choose another name")
+        if args.rounds < 1 or args.rounds % 2 == 0:
+            raise ValueError(f"--rounds must be a positive odd number, got {args.rounds}")
         cases = token_cases(args.modules or list(TOKEN_MODULES), args.preset, args.batch, args.passes,
                             args.dtype, args.threads)  # fmt: skip
     except ValueError as error:
@@ -243,7 +251,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(HEADER, flush=True)
     rows = []
     for case in cases:
-        rows.append(run_token_case(case, args.min_run_time))
+        rows.append(run_token_case(case, args.min_run_time, args.rounds))
         print(format_row(rows[-1]), flush=True)
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
