@@ -25,9 +25,9 @@ def preset():
 
 @pytest.fixture(scope="session")
 def train_data(preset):
-    return generate_split(preset.world(), "train", preset.train_drives, preset.context)
+    return generate_split(preset.world.config(), "train", preset.training.train_drives, preset.world.context)
 
 
 @pytest.fixture(scope="session")
 def test_data(preset):
-    return generate_split(preset.world(), "test", preset.test_drives, preset.context)
+    return generate_split(preset.world.config(), "test", preset.evaluation.test_drives, preset.world.context)

@@ -30,7 +30,9 @@ def test_paper_preset_has_the_r2plus1d_18_shapes_and_size():
     preset = get_preset("paper")
     with torch.device("meta"):
         network = R2Plus1D(preset.backbone)
-        activations = network(torch.empty(2, 3, preset.context + 1, preset.height, preset.width))
+        activations = network(
+            torch.empty(2, 3, preset.world.context + 1, preset.world.height, preset.world.width)
+        )
     assert {name: tuple(value.shape[1:]) for name, value in activations.items()} == PAPER_SHAPES
     assert sum(p.numel() for p in network.parameters()) == R2PLUS1D_18_BACKBONE_PARAMETERS
     assert preset.backbone.layer_dims() == {name: shape[0] for name, shape in PAPER_SHAPES.items()}
@@ -39,7 +41,7 @@ def test_paper_preset_has_the_r2plus1d_18_shapes_and_size():
 def test_tiny_preset_runs_and_pools_every_layer():
     preset = get_preset("tiny")
     network = R2Plus1D(preset.backbone).eval()
-    frames = torch.randn(3, 3, preset.context + 1, preset.height, preset.width)
+    frames = torch.randn(3, 3, preset.world.context + 1, preset.world.height, preset.world.width)
     activations = network(frames)
     pooled = pool_activations(activations, LAYER_NAMES)
     for name, dim in preset.backbone.layer_dims().items():

@@ -78,7 +78,7 @@ def test_demo_of_the_driver_alone_has_no_explainer_phase(tmp_path, capsys):
 def test_train_resumes_and_writes_its_summary(trained, capsys):
     out, cache = trained
     summary = json.loads((out / "train.json").read_text())
-    assert summary["config"]["preset"]["steps"] == 3
+    assert summary["config"]["preset"]["training"]["steps"] == 3
     assert "map" in summary["val"]
     assert main(["train", "--steps", "4", "--out", str(out), "--cache", str(cache), *TINY]) == 0
     assert "resuming from" in capsys.readouterr().out
@@ -206,17 +206,18 @@ def test_torchrun_trains_on_two_processes(tmp_path):
 
 
 def test_the_main_job_warms_up_and_decays_its_rate_and_the_other_commands_keep_the_preset():
-    from examples.driving.cli.commands import MAIN_JOB_SCHEDULE, resolve_preset
+    from examples.driving.cli.commands import resolve_preset
+    from examples.driving.studies.main_job import MAIN_JOB_SCHEDULE
     from examples.driving.cli.parser import build_parser
 
     parser = build_parser()
     demo = resolve_preset(parser.parse_args(["demo"]), defaults=MAIN_JOB_SCHEDULE)
-    assert (demo.warmup_steps, demo.schedule) == (50, "cosine")
+    assert (demo.training.warmup_steps, demo.training.schedule) == (50, "cosine")
     train = resolve_preset(parser.parse_args(["train"]))
-    assert (train.warmup_steps, train.schedule) == (0, "constant")
+    assert (train.training.warmup_steps, train.training.schedule) == (0, "constant")
     chosen = resolve_preset(
         parser.parse_args(["demo", "--schedule", "constant", "--warmup-steps", "0"]),
         defaults=MAIN_JOB_SCHEDULE,
     )
-    assert (chosen.warmup_steps, chosen.schedule) == (0, "constant")
-    assert resolve_preset(parser.parse_args(["train", "--schedule", "cosine"])).schedule == "cosine"
+    assert (chosen.training.warmup_steps, chosen.training.schedule) == (0, "constant")
+    assert resolve_preset(parser.parse_args(["train", "--schedule", "cosine"])).training.schedule == "cosine"

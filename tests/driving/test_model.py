@@ -13,7 +13,7 @@ PRESET = get_preset("tiny")
 
 
 def inputs(batch: int = 2):
-    frames = torch.randn(batch, 3, PRESET.context + 1, PRESET.height, PRESET.width)
+    frames = torch.randn(batch, 3, PRESET.world.context + 1, PRESET.world.height, PRESET.world.width)
     return frames, torch.tensor([0, 2, 1, 0][:batch])
 
 

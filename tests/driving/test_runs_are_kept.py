@@ -182,16 +182,37 @@ def test_every_option_is_validated_where_it_is_parsed(args, message, tmp_path, c
     assert not any(tmp_path.iterdir())
 
 
+def test_a_checkpoint_saved_with_the_flat_preset_loads_as_the_same_run(three_step_run):
+    from examples.driving.training.loop import current_layout, load_model, without_steps
+
+    config, contents = load_checkpoint(three_step_run / CHECKPOINT)
+    preset = config["preset"]
+    flat = {"name": preset["name"], "backbone": preset["backbone"]}
+    for concern in ("world", "training", "evaluation"):
+        flat.update(preset[concern])  # the layout of checkpoints saved before the preset's split
+    old = three_step_run / "old" / CHECKPOINT
+    old.parent.mkdir()
+    state = {key: value for key, value in contents.items() if key not in ("format", "config", "step")}
+    save_checkpoint(old, config={**config, "preset": flat}, step=int(contents["step"]), state=state)
+    run, model = load_model(old)
+    assert run.to_dict() == config
+    assert current_layout(load_checkpoint(old)[0]) == config
+    assert without_steps(load_checkpoint(old)[0]) == without_steps(config)
+    _, current = load_model(three_step_run / CHECKPOINT)
+    for name, value in current.state_dict().items():
+        assert torch.equal(model.state_dict()[name], value), name
+
+
 def test_a_wrong_typed_checkpoint_field_is_named(three_step_run, capsys):
     config, contents = load_checkpoint(three_step_run / CHECKPOINT)
-    config["preset"]["height"] = "36"
+    config["preset"]["world"]["height"] = "36"
     broken = three_step_run / "broken.pt"
     state = {key: value for key, value in contents.items() if key not in ("format", "config", "step")}
     save_checkpoint(broken, config=config, step=int(contents["step"]), state=state)
     capsys.readouterr()
     assert main(["evaluate", "--checkpoint", str(broken), "--out", str(three_step_run), *TINY]) == 2
     error = capsys.readouterr().err
-    assert "config field preset.height must be int, got '36' (str)" in error
+    assert "config field preset.world.height must be int, got '36' (str)" in error
     assert "Traceback" not in error
 
 

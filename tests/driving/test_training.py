@@ -126,7 +126,7 @@ def test_corrupt_or_foreign_checkpoints_fail_clearly(tmp_path, preset, train_dat
 
 def test_learning_rate_warms_up_then_follows_a_half_cosine_to_zero():
     preset = get_preset("tiny").replace(steps=100, learning_rate=0.01, warmup_steps=10, schedule="cosine")
-    rates = [preset.learning_rate_at(step) for step in range(100)]
+    rates = [preset.training.learning_rate_at(step) for step in range(100)]
     for step, rate in enumerate(rates):
         warm = min(1.0, (step + 1) / 10)
         assert rate == pytest.approx(0.01 * warm * 0.5 * (1 + math.cos(math.pi * step / 100)), rel=1e-12)
@@ -134,7 +134,7 @@ def test_learning_rate_warms_up_then_follows_a_half_cosine_to_zero():
     assert max(rates) < 0.01
     assert rates[-1] < 1e-5
     constant = preset.replace(warmup_steps=0, schedule="constant")
-    assert {constant.learning_rate_at(step) for step in range(100)} == {0.01}
+    assert {constant.training.learning_rate_at(step) for step in range(100)} == {0.01}
 
 
 def test_training_sets_the_scheduled_rate_on_every_step(monkeypatch, preset, train_data):
@@ -148,11 +148,24 @@ def test_training_sets_the_scheduled_rate_on_every_step(monkeypatch, preset, tra
     monkeypatch.setattr(torch.optim.Adam, "step", step)
     preset = preset.replace(steps=4, warmup_steps=2, schedule="cosine")
     train(RunConfig(preset=preset, model=ModelConfig(method="driver")), train_data, progress=False)
-    assert seen == pytest.approx([preset.learning_rate_at(step) for step in range(4)], rel=1e-12)
-    assert seen[0] == pytest.approx(preset.learning_rate / 2)
-    assert seen[1] < preset.learning_rate
+    assert seen == pytest.approx([preset.training.learning_rate_at(step) for step in range(4)], rel=1e-12)
+    assert seen[0] == pytest.approx(preset.training.learning_rate / 2)
+    assert seen[1] < preset.training.learning_rate
 
 
 def test_an_unknown_schedule_is_refused_naming_the_choices():
     with pytest.raises(ValueError, match=r"schedule must be one of \['constant', 'cosine'\], got 'linear'"):
         get_preset("tiny").replace(schedule="linear")
+
+
+def test_a_preset_holds_four_concerns_and_replace_routes_each_setting_to_its_own():
+    tiny = get_preset("tiny")
+    changed = tiny.replace(steps=5, height=40, test_drives=2, warmup_steps=3)
+    assert (changed.training.steps, changed.training.warmup_steps) == (5, 3)
+    assert (changed.world.height, changed.world.width) == (40, tiny.world.width)
+    assert (changed.evaluation.test_drives, changed.evaluation.val_drives) == (2, tiny.evaluation.val_drives)
+    assert changed.backbone == tiny.backbone and changed.training.batch_size == tiny.training.batch_size
+    with pytest.raises(TypeError, match="unknown setting 'stepz'"):
+        tiny.replace(stepz=5)
+    with pytest.raises(ValueError, match="frames of 16x16 pixels"):
+        tiny.replace(height=16, width=16)

@@ -105,7 +105,7 @@ def test_blinker_announces_a_turn_the_same_way(drives):
 
 
 def test_background_is_the_majority_and_every_cause_is_present(preset):
-    data = generate_split(preset.world(), "train", 6, preset.context)
+    data = generate_split(preset.world.config(), "train", 6, preset.world.context)
     frequencies = data.class_frequencies()
     assert frequencies[0] > 0.5
     assert frequencies[0] == frequencies.max()
@@ -122,9 +122,9 @@ def test_splits_come_from_disjoint_seeds(preset, train_data, test_data):
 
 
 def test_cache_round_trip(tmp_path, preset):
-    first = generate_split(preset.world(), "val", 1, preset.context, cache_dir=tmp_path)
+    first = generate_split(preset.world.config(), "val", 1, preset.world.context, cache_dir=tmp_path)
     assert len(list(tmp_path.glob("val-*.npz"))) == 1
-    again = generate_split(preset.world(), "val", 1, preset.context, cache_dir=tmp_path)
+    again = generate_split(preset.world.config(), "val", 1, preset.world.context, cache_dir=tmp_path)
     np.testing.assert_array_equal(first.frames, again.frames)
     np.testing.assert_array_equal(first.trajectories, again.trajectories)
     np.testing.assert_array_equal(first.subject_colors, again.subject_colors)
@@ -133,9 +133,9 @@ def test_cache_round_trip(tmp_path, preset):
 
 def test_windows_are_zero_padded_at_a_drive_start(train_data, preset):
     second_drive = int(train_data.drive(1)[0])
-    batch = train_data.batch([second_drive, second_drive + preset.context])
+    batch = train_data.batch([second_drive, second_drive + preset.world.context])
     frames = batch["frames"]
-    assert frames.shape == (2, 3, preset.context + 1, preset.height, preset.width)
+    assert frames.shape == (2, 3, preset.world.context + 1, preset.world.height, preset.world.width)
     # The first sample of drive 1 has no past: all but its last frame are zero, not drive 0's frames.
     assert frames[0, :, :-1].abs().max() == 0
     assert frames[0, :, -1].abs().max() > 0

@@ -10,11 +10,9 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
@@ -22,7 +20,6 @@ import torch
 from ..data.samples import DrivingData, generate_split
 from ..training.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from ..training.config import Preset, get_preset
-from ..training.files import write_text_atomically
 from .analysis import part_accuracies
 from .controls import Controls, ControlStatistics, drive_controls
 from .data import CaptionInputs, CaptionSegments, caption_inputs, caption_segments
@@ -66,7 +63,11 @@ class CaptionRun:
 
     def split_drives(self, split: str) -> int:
         preset = self.world_preset()
-        default = {"train": preset.train_drives, "val": preset.val_drives, "test": preset.test_drives}[split]
+        default = {
+            "train": preset.training.train_drives,
+            "val": preset.evaluation.val_drives,
+            "test": preset.evaluation.test_drives,
+        }[split]
         return self.drives.get(split, default)
 
 
@@ -101,12 +102,20 @@ def _split_data(
         from .bddx import load_bddx
 
         assert run.data_dir is not None
-        loaded = load_bddx(Path(run.data_dir), split, preset.height, preset.width, preset.context, log=log)
+        loaded = load_bddx(
+            Path(run.data_dir), split, preset.world.height, preset.world.width, preset.world.context, log=log
+        )
         return loaded.data, loaded.controls, loaded.segments
     data = generate_split(
-        preset.world(), split, run.split_drives(split), preset.context, run.data_seed, cache, progress
+        preset.world.config(),
+        split,
+        run.split_drives(split),
+        preset.world.context,
+        run.data_seed,
+        cache,
+        progress,
     )
-    fps = preset.world().fps
+    fps = preset.world.config().fps
     controls = drive_controls(data.speeds, data.headings, data.positions, data.drive_index, fps)
     return data, controls, caption_segments(data, fps, run.data_seed, split)
 
@@ -131,8 +140,8 @@ def prepare(
         log(f"training the end-to-end driver for {run.driver_steps} steps")
         data, controls, _ = raw["train"]
         driver, _ = train_driver(
-            preset.backbone, data, controls, stats, steps=run.driver_steps, batch_size=preset.batch_size,
-            learning_rate=preset.learning_rate, seed=run.driver_seed, log=log,
+            preset.backbone, data, controls, stats, steps=run.driver_steps, batch_size=preset.training.batch_size,
+            learning_rate=preset.training.learning_rate, seed=run.driver_seed, log=log,
         )  # fmt: skip
     prepared: dict[str, SplitCaptions] = {}
     for split, (data, controls, segments) in raw.items():
@@ -250,7 +259,3 @@ def load_captioner(
     except RuntimeError as error:
         raise CheckpointError(f"checkpoint {path}: the caption weights do not fit: {error}") from None
     return config, prepared, model.eval()
-
-
-def write_json(path: Path, values: dict[str, Any]) -> None:
-    write_text_atomically(path, json.dumps(values, indent=2, sort_keys=True))

@@ -21,9 +21,8 @@ from ..captions.pipeline import (
     prepare,
     save_captioner,
     train_captioner,
-    write_json,
 )
-from ..training.files import write_csv_atomically, write_text_atomically
+from ..training.files import write_csv_atomically, write_json_atomically, write_text_atomically
 from ..training.run_folder import RunFolderError, check_record_owner, run_identity
 
 __all__ = ["command_caption"]
@@ -144,7 +143,7 @@ def caption_train(args: argparse.Namespace) -> None:
     results["samples"] = _print_samples(prepared, model, "test", args.samples, args.seed)
     save_captioner(args.out / CHECKPOINT, config, prepared, model, args.seed)
     results["seconds"] = round(time.perf_counter() - start, 1)
-    write_json(args.out / "caption-train.json", results)
+    write_json_atomically(args.out / "caption-train.json", results)
     print(f"done in {results['seconds']:.0f} s; checkpoint and results in {args.out}")
 
 
@@ -169,7 +168,7 @@ def caption_evaluate(args: argparse.Namespace) -> None:
     scores, _hypotheses = evaluate(model, prepared, args.split, meteor=not args.no_meteor)
     print(_header())
     print(_row(f"{config.label} {args.split}", scores))
-    write_json(record, {"run": identity, "config": config.label, "scores": scores})
+    write_json_atomically(record, {"run": identity, "config": config.label, "scores": scores})
 
 
 def caption_samples(args: argparse.Namespace) -> None:
@@ -180,7 +179,7 @@ def caption_samples(args: argparse.Namespace) -> None:
     identity = {"checkpoint": str(Path(path).resolve())}
     check_record_owner(args.out / "caption-samples.json", identity, overwrite=args.overwrite)
     rows = _print_samples(prepared, model, "test", args.samples, args.seed)
-    write_json(args.out / "caption-samples.json", {"run": identity, "samples": rows})
+    write_json_atomically(args.out / "caption-samples.json", {"run": identity, "samples": rows})
 
 
 def caption_compare(args: argparse.Namespace) -> None:
@@ -272,7 +271,7 @@ def _write_table(
         ["model", *(f"{k}_{stat}" for k, _ in present for stat in ("mean", "std"))],
         ([label, *(f"{v:.4f}" for k, _ in present for v in values[k])] for label, values in summary.items()),
     )
-    write_json(
+    write_json_atomically(
         out / "caption-compare.json",
         {"run": identity, "seeds": seeds, "seconds": round(seconds, 1), "summary": summary, "probes": probes},
     )

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 from typing import Any
@@ -13,7 +12,7 @@ import torch
 
 import fusionlib as fl
 
-from ..data.samples import DrivingData, describe, generate_split
+from ..data.samples import describe
 from ..evaluation.drawings import describe_frame, explanation_gif, explanation_strip
 from ..evaluation.metrics import FOREGROUND
 from ..evaluation.scoring import predict, score
@@ -29,19 +28,21 @@ from ..studies.comparison import (
     summarize,
     write_outputs,
 )
-from ..studies.headline import fit_on_frozen_driver, headline_table
+from ..studies.headline import headline_table
+from ..studies.main_job import MAIN_JOB_SCHEDULE, MainJob, run_main_job
 from ..training.config import Preset, get_preset
-from ..training.distributed import Process, barrier, init_process, shutdown
-from ..training.files import write_text_atomically
-from ..training.loop import CHECKPOINT, RunConfig, load_model, store_model, train, without_steps
+from ..training.distributed import init_process, shutdown
+from ..training.files import write_json_atomically
+from ..training.loop import (
+    CHECKPOINT,
+    RunConfig,
+    current_layout,
+    load_model,
+    train,
+    without_steps,
+)
 from ..training.run_folder import check_checkpoint_owner, check_record_owner, run_identity
-from ..world.labels import CAUSES
-
-# The main job's schedule (docs/driving.md, "The main job's recipe"): over seeds 0, 1 and 2, with a
-# constant rate the explainer fitted after joint training reached 81.38, 88.23 and 76.12; warmed up and
-# decayed to 0, 83.08, 84.27 and 79.44. The other commands keep the preset's constant rate, which their
-# tables were measured with.
-MAIN_JOB_SCHEDULE = {"warmup_steps": 50, "schedule": "cosine"}
+from ..training.source import DataSource, load_split
 
 
 def resolve_preset(
@@ -68,7 +69,7 @@ def resolve_preset(
     if args.frame_size is not None:
         if trained is not None:
             raise ValueError(
-                f"--frame-size cannot change a trained model's frames ({trained.height}x{trained.width})"
+                f"--frame-size cannot change a trained model's frames ({trained.world.height}x{trained.world.width})"
             )
         changes["height"], changes["width"] = parse_frame_size(args.frame_size)
     return preset.replace(**{name: value for name, value in changes.items() if value is not None})
@@ -88,29 +89,8 @@ def model_config(args: argparse.Namespace) -> ModelConfig:
     )
 
 
-def load_split(
-    preset: Preset, split: str, args: argparse.Namespace, process: Process | None = None
-) -> DrivingData:
-    if args.data == "bddx":
-        raise ValueError(
-            "BDD-X has no cause annotations: use --data synthetic or hdd here, or the caption commands"
-        )
-    if args.data == "hdd":
-        if args.data_dir is None:
-            raise ValueError("--data hdd needs --data-dir, the folder holding HDD (see docs/driving.md)")
-        from ..data.hdd import load_hdd
-
-        return load_hdd(args.data_dir, split, preset.height, preset.width, preset.context)
-    drives = {"train": preset.train_drives, "val": preset.val_drives, "test": preset.test_drives}[split]
-    process = process or Process()
-    progress = not args.no_progress and process.is_main
-    # Under torchrun the main process renders and caches the split; the others read the cache.
-    if process.distributed and args.cache is not None and not process.is_main:
-        barrier(process)
-    data = generate_split(preset.world(), split, drives, preset.context, args.data_seed, args.cache, progress)
-    if process.distributed and args.cache is not None and process.is_main:
-        barrier(process)
-    return data
+def data_source(args: argparse.Namespace) -> DataSource:
+    return DataSource(args.data, args.data_dir, args.data_seed, args.cache, not args.no_progress)
 
 
 def print_scores(result: dict[str, Any], title: str) -> None:
@@ -129,64 +109,29 @@ def _number(value: float) -> str:
     return "n/a" if np.isnan(value) else f"{value:.2f}"
 
 
-def example_frames(data: DrivingData, count: int = 7) -> list[int]:
-    """The middle frame of one annotated span of each cause, and a background frame with a blinker on."""
-    chosen = []
-    for cause in range(1, len(CAUSES)):
-        frames = np.flatnonzero(data.causes == cause)
-        if len(frames):
-            chosen.append(int(frames[len(frames) // 2]))
-    blinking = np.flatnonzero((data.causes == 0) & (data.blinkers > 0))
-    if len(blinking):
-        chosen.append(int(blinking[len(blinking) // 2]))
-    return chosen[:count]
-
-
 def command_demo(args: argparse.Namespace) -> None:
-    started = time.perf_counter()
-    preset = resolve_preset(args, defaults=MAIN_JOB_SCHEDULE)
-    run = RunConfig(preset=preset, model=model_config(args), seed=args.seed)
-    print(
-        f"BEEF on a synthetic driving world: {run.model.label} on {run.model.layer}, preset {preset.name!r}"
+    run = RunConfig(
+        preset=resolve_preset(args, defaults=MAIN_JOB_SCHEDULE), model=model_config(args), seed=args.seed
     )
-    check_checkpoint_owner(args.out / CHECKPOINT, run.to_dict(), overwrite=args.overwrite)
-    train_data, test_data = load_split(preset, "train", args), load_split(preset, "test", args)
-    print(describe(train_data, "train"))
-    print(describe(test_data, "test"))
-    print(f"data ready in {time.perf_counter() - started:.0f} s")
-    trained = train(run, train_data, args.out, resume=False, progress=not args.no_progress)
-    print(f"joint training done in {time.perf_counter() - started:.0f} s")
-    headline = None
-    if trained.model.explainer is None:  # --method driver: nothing to explain
-        predictions = predict(trained.model, test_data, progress=not args.no_progress)
-    else:
-        headline = fit_on_frozen_driver(
-            trained.model, preset.backbone, train_data, test_data, seed=args.seed, steps=args.explainer_steps
+    print(
+        f"BEEF on a synthetic driving world: {run.model.label} on {run.model.layer}, preset {run.preset.name!r}"
+    )
+    job = MainJob(
+        run, data_source(args), args.out, args.explainer_steps, args.overwrite, not args.no_progress
+    )
+    result = run_main_job(job)
+    scores = result.scores
+    print_scores(scores, f"test drives ({scores['frames']} frames), {run.model.label} on {run.model.layer}")
+    if result.headline is not None:
+        print(
+            f"  (after joint training alone, before the explainer phase: mAP {result.headline.joint_map:.2f})"
         )
-        trained.model.explainer = headline.main.explainer
-        store_model(args.out / CHECKPOINT, trained.model)
-        predictions = {
-            "trajectories": headline.test_features.outputs["trajectory"].numpy(),
-            "probabilities": headline.main.probabilities,
-        }
-    result = score(test_data, predictions)
-    print_scores(result, f"test drives ({result['frames']} frames), {run.model.label} on {run.model.layer}")
-    if headline is not None:
-        print(f"  (after joint training alone, before the explainer phase: mAP {headline.joint_map:.2f})")
         print()
-        print(headline_table(headline))
-        result["joint_map"] = headline.joint_map
-        result["explainer_phase"] = {"steps": headline.steps, "batch_size": headline.batch_size}
-        result["side_by_side"] = {
-            item.config.label: {"map": item.map, "ap": item.ap} for item in headline.fitted
-        }
+        print(headline_table(result.headline))
     print("\nexplanations of a few test frames:")
-    for index in example_frames(test_data):
-        drive, frame = int(test_data.drive_index[index]), index - int(test_data.drive_start[index])
-        print(f"  drive {drive} frame {frame:>3}: {describe_frame(test_data, index, predictions)}")
-    result["seconds"] = time.perf_counter() - started
-    write_json(args.out / "results.json", {"config": run.to_dict(), "test": result})
-    print(f"\ndone in {result['seconds']:.0f} s; checkpoint and results in {args.out}")
+    for drive, frame, text in result.explained:
+        print(f"  drive {drive} frame {frame:>3}: {text}")
+    print(f"\ndone in {scores['seconds']:.0f} s; checkpoint and results in {args.out}")
 
 
 def command_train(args: argparse.Namespace) -> None:
@@ -203,7 +148,7 @@ def command_train(args: argparse.Namespace) -> None:
                 checkpoint, run.to_dict(), overwrite=args.overwrite, same_run=without_steps
             )
             check_record_owner(args.out / "train.json", identity, overwrite=args.overwrite)
-        data = load_split(preset, "train", args, process)
+        data = load_split(preset, "train", data_source(args), process)
         log = print if process.is_main else (lambda message: None)
         log(describe(data, "train"))
         trained = train(
@@ -217,7 +162,7 @@ def command_train(args: argparse.Namespace) -> None:
             log=log,
         )
         if process.is_main:
-            validation = load_split(preset, "val", args)
+            validation = load_split(preset, "val", data_source(args))
             result = score(validation, predict(trained.model, validation))
             print_scores(result, f"validation drives ({result['frames']} frames)")
             summary = {
@@ -227,7 +172,7 @@ def command_train(args: argparse.Namespace) -> None:
                 "final_losses": trained.losses[-1] if trained.losses else None,
                 "val": result,
             }
-            write_json(args.out / "train.json", summary)
+            write_json_atomically(args.out / "train.json", summary)
             print(f"checkpoint: {args.out / CHECKPOINT}")
     finally:
         shutdown(process)
@@ -239,15 +184,17 @@ def checkpoint_path(args: argparse.Namespace) -> Path:
 
 def command_evaluate(args: argparse.Namespace) -> None:
     run, model = load_model(checkpoint_path(args))
-    check_checkpoint_owner(args.out / CHECKPOINT, run.to_dict(), overwrite=args.overwrite)
+    check_checkpoint_owner(
+        args.out / CHECKPOINT, run.to_dict(), overwrite=args.overwrite, same_run=current_layout
+    )
     preset = resolve_preset(args, run.preset)
-    data = load_split(preset, args.split, args)
+    data = load_split(preset, args.split, data_source(args))
     record = args.out / f"evaluate-{args.split}.json"
     identity = {"trained": run.to_dict()}  # re-evaluating the same model refreshes its record
     check_record_owner(record, identity, overwrite=args.overwrite)
     result = score(data, predict(model, data, progress=not args.no_progress))
     print_scores(result, f"{run.model.label}, {args.split} drives ({result['frames']} frames)")
-    write_json(record, {"run": identity, "config": run.to_dict(), args.split: result})
+    write_json_atomically(record, {"run": identity, "config": run.to_dict(), args.split: result})
 
 
 def command_study(args: argparse.Namespace) -> None:
@@ -266,13 +213,16 @@ def command_study(args: argparse.Namespace) -> None:
     identity = run_identity(args)
     check_record_owner(args.out / f"{args.command}.json", identity, overwrite=args.overwrite)
     study = Study(args.command, configs, seeds, args.frozen_backbone, args.explainer_steps)
-    train_data, test_data = load_split(preset, "train", args), load_split(preset, "test", args)
+    train_data, test_data = (
+        load_split(preset, "train", data_source(args)),
+        load_split(preset, "test", data_source(args)),
+    )
     started = time.perf_counter()
     rows = run_study(study, base, train_data, test_data, progress=not args.no_progress)
     seconds = time.perf_counter() - started
     mode = "frozen backbone" if args.frozen_backbone else "joint training"
     note = (
-        f"{args.command}: preset {preset.name!r}, {mode}, {len(seeds)} seeds, {preset.steps} steps"
+        f"{args.command}: preset {preset.name!r}, {mode}, {len(seeds)} seeds, {preset.training.steps} steps"
         f"{f' (+{args.explainer_steps} per explainer)' if args.frozen_backbone else ''}, "
         f"{len(test_data)} test frames; {seconds:.0f} s"
     )
@@ -307,12 +257,15 @@ def command_missing(args: argparse.Namespace) -> None:
     )
     identity = run_identity(args)
     check_record_owner(args.out / "missing.json", identity, overwrite=args.overwrite)
-    train_data, test_data = load_split(preset, "train", args), load_split(preset, "test", args)
+    train_data, test_data = (
+        load_split(preset, "train", data_source(args)),
+        load_split(preset, "test", data_source(args)),
+    )
     started = time.perf_counter()
     rows = run_absence_study(study, base, train_data, test_data, progress=not args.no_progress)
     note = (
         f"missing: preset {preset.name!r}, BEEF[{args.fusion}] on {args.layer}, one frozen driver "
-        f"({preset.steps} steps), {args.explainer_steps} steps per explainer, modality dropout "
+        f"({preset.training.steps} steps), {args.explainer_steps} steps per explainer, modality dropout "
         f"{args.modality_dropout}, {len(seeds)} seeds, {len(test_data)} test frames; test mAP (mean ± std "
         f"over seeds) with the {args.layer} feature absent from a fraction of the test frames; "
         f"{time.perf_counter() - started:.0f} s"
@@ -323,9 +276,11 @@ def command_missing(args: argparse.Namespace) -> None:
 
 def command_explain(args: argparse.Namespace) -> None:
     run, model = load_model(checkpoint_path(args))
-    check_checkpoint_owner(args.out / CHECKPOINT, run.to_dict(), overwrite=args.overwrite)
+    check_checkpoint_owner(
+        args.out / CHECKPOINT, run.to_dict(), overwrite=args.overwrite, same_run=current_layout
+    )
     preset = resolve_preset(args, run.preset)
-    data = load_split(preset, "test", args)
+    data = load_split(preset, "test", data_source(args))
     indices = data.drive(args.drive)
     if not 0 <= args.start < len(indices):
         raise ValueError(f"--start must be in [0, {len(indices)}) for drive {args.drive}, got {args.start}")
@@ -338,7 +293,3 @@ def command_explain(args: argparse.Namespace) -> None:
     for index in span:
         print(f"  frame {index - indices[0]:>3}: {describe_frame(data, int(index), predictions)}")
     print(f"written to {path}")
-
-
-def write_json(path: Path, values: dict[str, Any]) -> None:
-    write_text_atomically(path, json.dumps(values, indent=2, default=float))

@@ -18,7 +18,6 @@ every method, drawn per seed and fraction), giving mAP against that fraction.
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -32,7 +31,12 @@ from ..data.samples import DrivingData
 from ..evaluation.metrics import mean_average_precision
 from ..model.backbone import BackboneSpec
 from ..model.driving import FusionExplainer
-from ..training.files import write_atomically, write_csv_atomically, write_text_atomically
+from ..training.files import (
+    write_atomically,
+    write_csv_atomically,
+    write_json_atomically,
+    write_text_atomically,
+)
 from ..training.loop import RunConfig
 from .features import Features, explainer_precisions, fit_explainer, frozen_driver_features
 
@@ -138,7 +142,7 @@ def write_absence_outputs(
     write_csv_atomically(out / "missing.csv", header, ([row.get(k, "") for k in header] for row in rows))
     table = summary_table(rows, fractions)
     write_text_atomically(out / "missing.md", f"{note}\n\n{table}\n")
-    write_text_atomically(out / "missing.json", json.dumps({"run": run, "runs": rows}, indent=2))
+    write_json_atomically(out / "missing.json", {"run": run, "runs": rows})
     plot_absence(rows, fractions, out / "missing.png")
     return table
 

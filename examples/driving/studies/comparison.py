@@ -7,7 +7,6 @@ explainers trained), and writes a Markdown table, a CSV of every run, and a plot
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
@@ -21,7 +20,12 @@ from ..evaluation.metrics import FOREGROUND, driver_error, mean_average_precisio
 from ..evaluation.scoring import predict, score
 from ..model.backbone import LAYER_NAMES
 from ..model.driving import BASELINES, ModelConfig
-from ..training.files import write_atomically, write_csv_atomically, write_text_atomically
+from ..training.files import (
+    write_atomically,
+    write_csv_atomically,
+    write_json_atomically,
+    write_text_atomically,
+)
 from ..training.loop import RunConfig, train
 from .features import EXPLAINER_STEPS, explainer_precisions, frozen_driver_features, train_explainer
 
@@ -133,9 +137,7 @@ def write_outputs(
     summary = summarize(rows, key)
     table = markdown_table(summary, key)
     write_text_atomically(out / f"{name}.md", (note + "\n\n" if note else "") + table + "\n")
-    write_text_atomically(
-        out / f"{name}.json", json.dumps({"run": run, "runs": rows, "summary": summary}, indent=2)
-    )
+    write_json_atomically(out / f"{name}.json", {"run": run, "runs": rows, "summary": summary})
     return table
 
 

@@ -52,7 +52,7 @@ def frozen_driver_features(
     progress: bool,
 ) -> tuple[Features, Features]:
     """Train the driver of ``base`` once and return its features on the train and test splits."""
-    log(f"training the driver once ({base.preset.steps} steps), then the explainers on its features")
+    log(f"training the driver once ({base.preset.training.steps} steps), then the explainers on its features")
     driver = train_model(
         replace(base, model=ModelConfig(method="driver")), train_data, progress=progress, log=log
     ).model

@@ -1,56 +1,45 @@
-"""Presets: the sizes of the world, the network and the training run, by name."""
+"""Presets: the sizes of the world, the network, the training run and the evaluation, by name."""
 
 from __future__ import annotations
 
 import dataclasses
 import math
 from dataclasses import dataclass
+from typing import Any
 
 from ..model.backbone import BackboneSpec, output_size
 from ..world.simulate import WorldConfig
 
 
 @dataclass(frozen=True)
-class Preset:
-    """Everything a preset fixes. ``context`` past frames are seen with the current one (HDD: 20).
+class WorldSpec:
+    """What the data is: the frames' size, each drive's length, and how many past frames (``context``)
+    a sample sees with the current one (HDD: 20)."""
+
+    height: int
+    width: int
+    context: int
+    drive_seconds: float
+
+    def config(self) -> WorldConfig:
+        """The synthetic world that renders these frames."""
+        return WorldConfig(height=self.height, width=self.width, drive_seconds=self.drive_seconds)
+
+
+@dataclass(frozen=True)
+class TrainingSpec:
+    """How the driver is trained: on ``train_drives`` drives, ``steps`` batches of ``batch_size``.
 
     The learning rate rises linearly over ``warmup_steps`` and then follows ``schedule``: ``constant``
     (the official code's) or ``cosine`` (half a cosine from ``learning_rate`` down to 0 at ``steps``).
     """
 
-    name: str
-    backbone: BackboneSpec
-    height: int
-    width: int
-    context: int
     batch_size: int
     steps: int
     learning_rate: float
     train_drives: int
-    val_drives: int
-    test_drives: int
-    drive_seconds: float
     warmup_steps: int = 0
     schedule: str = "constant"
-
-    def world(self) -> WorldConfig:
-        return WorldConfig(height=self.height, width=self.width, drive_seconds=self.drive_seconds)
-
-    def check(self) -> None:
-        """Raise if the frames are too small for the network's four stride-2 reductions."""
-        if output_size(self.height) < 2 or output_size(self.width) < 2:
-            raise ValueError(
-                f"preset {self.name!r}: frames of {self.height}x{self.width} pixels leave less than 2x2 "
-                f"positions after the backbone's 16x reduction; use frames of at least 24x24"
-            )
-        if self.schedule not in SCHEDULES:
-            raise ValueError(
-                f"preset {self.name!r}: schedule must be one of {list(SCHEDULES)}, got {self.schedule!r}"
-            )
-        if self.context < 2:
-            raise ValueError(
-                f"preset {self.name!r}: context must be at least 2 past frames, got {self.context}"
-            )
 
     def learning_rate_at(self, step: int) -> float:
         """The learning rate of step ``step`` (0-based): warm-up, then the schedule."""
@@ -61,10 +50,85 @@ class Preset:
             rate *= 0.5 * (1.0 + math.cos(math.pi * step / self.steps))
         return rate
 
-    def replace(self, **changes: object) -> Preset:
-        preset = dataclasses.replace(self, **changes)  # type: ignore[arg-type]
+
+@dataclass(frozen=True)
+class EvaluationSpec:
+    """What a model is scored on: the validation and test drives."""
+
+    val_drives: int
+    test_drives: int
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A named setting of the four concerns: the world (data), the model (its backbone), the training run
+    and the evaluation."""
+
+    name: str
+    world: WorldSpec
+    backbone: BackboneSpec
+    training: TrainingSpec
+    evaluation: EvaluationSpec
+
+    def check(self) -> None:
+        """Raise if the frames are too small for the network's four stride-2 reductions, the schedule is
+        unknown, or a sample sees fewer than 2 past frames."""
+        world, training = self.world, self.training
+        if output_size(world.height) < 2 or output_size(world.width) < 2:
+            raise ValueError(
+                f"preset {self.name!r}: frames of {world.height}x{world.width} pixels leave less than 2x2 "
+                f"positions after the backbone's 16x reduction; use frames of at least 24x24"
+            )
+        if training.schedule not in SCHEDULES:
+            raise ValueError(
+                f"preset {self.name!r}: schedule must be one of {list(SCHEDULES)}, got {training.schedule!r}"
+            )
+        if world.context < 2:
+            raise ValueError(
+                f"preset {self.name!r}: context must be at least 2 past frames, got {world.context}"
+            )
+
+    def replace(self, **changes: Any) -> Preset:
+        """This preset with some settings changed, each by its own name (``steps=``, ``height=``: the
+        command line's flat options), routed to its concern; checked."""
+        parts: dict[str, dict[str, Any]] = {}
+        for name, value in changes.items():
+            if name == "backbone":
+                parts.setdefault("", {})["backbone"] = value
+                continue
+            concern = SETTINGS.get(name)
+            if concern is None:
+                raise TypeError(f"Preset.replace: unknown setting {name!r}; known: {sorted(SETTINGS)}")
+            parts.setdefault(concern, {})[name] = value
+        top = parts.pop("", {})
+        for concern, values in parts.items():
+            top[concern] = dataclasses.replace(getattr(self, concern), **values)
+        preset = dataclasses.replace(self, **top)
         preset.check()
         return preset
+
+
+SETTINGS = {
+    item.name: concern
+    for concern, spec in (("world", WorldSpec), ("training", TrainingSpec), ("evaluation", EvaluationSpec))
+    for item in dataclasses.fields(spec)
+}
+"""Each setting's concern, by the setting's (unique) name."""
+
+
+def nested_preset(values: dict[str, Any]) -> dict[str, Any]:
+    """A preset's JSON values in this layout: the flat layout of checkpoints saved before the split
+    (every setting beside ``name`` and ``backbone``) is moved into its concerns."""
+    if "world" in values:
+        return values
+    nested: dict[str, Any] = {key: values[key] for key in ("name", "backbone") if key in values}
+    for name, value in values.items():
+        concern = SETTINGS.get(name)
+        if concern is not None:
+            nested.setdefault(concern, {})[name] = value
+        elif name not in nested:
+            nested[name] = value  # an unknown key: reported by the constructor, naming it
+    return nested
 
 
 SCHEDULES = ("constant", "cosine")
@@ -73,32 +137,18 @@ PRESETS = {
     # Sized so that the main job trains and evaluates in a few minutes on 2 CPU cores.
     "tiny": Preset(
         name="tiny",
+        world=WorldSpec(height=36, width=64, context=8, drive_seconds=120.0),
         backbone=BackboneSpec(stem_mid=8, widths=(12, 24, 48, 96), blocks=(1, 1, 1, 1)),
-        height=36,
-        width=64,
-        context=8,
-        batch_size=16,
-        steps=900,
-        learning_rate=1e-3,
-        train_drives=32,
-        val_drives=4,
-        test_drives=8,
-        drive_seconds=120.0,
+        training=TrainingSpec(batch_size=16, steps=900, learning_rate=1e-3, train_drives=32),
+        evaluation=EvaluationSpec(val_drives=4, test_drives=8),
     ),
     # The paper's network (R(2+1)D-18 sizes), frames and context; its run length is the official code's.
     "paper": Preset(
         name="paper",
+        world=WorldSpec(height=90, width=160, context=20, drive_seconds=300.0),
         backbone=BackboneSpec(stem_mid=45, widths=(64, 128, 256, 512), blocks=(2, 2, 2, 2)),
-        height=90,
-        width=160,
-        context=20,
-        batch_size=12,
-        steps=70_000,
-        learning_rate=1e-4,
-        train_drives=400,
-        val_drives=40,
-        test_drives=80,
-        drive_seconds=300.0,
+        training=TrainingSpec(batch_size=12, steps=70_000, learning_rate=1e-4, train_drives=400),
+        evaluation=EvaluationSpec(val_drives=40, test_drives=80),
     ),
 }
 

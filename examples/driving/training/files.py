@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import io
+import json
 import os
 import tempfile
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -24,6 +25,7 @@ __all__ = [
     "run_lock",
     "write_atomically",
     "write_csv_atomically",
+    "write_json_atomically",
     "write_text_atomically",
 ]
 
@@ -119,3 +121,18 @@ def _try_lock(handle: IO[str]) -> bool:
     except BlockingIOError:
         return False
     return True
+
+
+def write_json_atomically(path: Path, values: Any) -> None:
+    """``values`` as indented JSON, written as `write_text_atomically` writes: the one JSON writer of the
+    example's results. NumPy and torch scalars become Python numbers, paths their text."""
+    write_text_atomically(path, json.dumps(values, indent=2, default=_json_value) + "\n")
+
+
+def _json_value(value: Any) -> Any:
+    if isinstance(value, Path):
+        return str(value)
+    try:
+        return value.item()  # a NumPy scalar or a one-element array or tensor
+    except (AttributeError, TypeError, ValueError, RuntimeError):
+        raise TypeError(f"{type(value).__name__} is not JSON: {value!r}") from None

@@ -23,7 +23,7 @@ from ..data.samples import DrivingData
 from ..model.backbone import BackboneSpec
 from ..model.driving import DrivingModel, ModelConfig
 from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from .config import Preset, get_preset
+from .config import EvaluationSpec, Preset, TrainingSpec, WorldSpec, get_preset, nested_preset
 from .distributed import Process
 from .losses import class_weights, explanation_loss, trajectory_loss
 
@@ -44,17 +44,32 @@ class RunConfig:
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> RunConfig:
-        """The run a checkpoint's configuration describes; ``TypeError`` naming a wrong-typed field."""
-        check_field_types(Preset, values["preset"], "preset", skip=("backbone",))
-        check_field_types(BackboneSpec, values["preset"]["backbone"], "preset.backbone")
-        check_field_types(ModelConfig, values["model"], "model")
+        """The run a checkpoint's configuration describes (the flat preset of checkpoints saved before
+        the preset's split included); ``TypeError`` naming a wrong-typed field."""
         check_field_types(RunConfig, values, "", skip=("preset", "model"))
-        preset = dict(values["preset"])
-        backbone = preset.pop("backbone")
-        spec = BackboneSpec(
-            stem_mid=backbone["stem_mid"], widths=tuple(backbone["widths"]), blocks=tuple(backbone["blocks"])
-        )
-        return cls(Preset(backbone=spec, **preset), ModelConfig(**values["model"]), values["seed"])
+        check_field_types(ModelConfig, values["model"], "model")
+        if not isinstance(values["preset"], dict):
+            raise TypeError(f"config field preset must be a mapping, got {type(values['preset']).__name__}")
+        preset = nested_preset(values["preset"])
+        concerns = {"world": WorldSpec, "backbone": BackboneSpec, "training": TrainingSpec,
+                    "evaluation": EvaluationSpec}  # fmt: skip
+        for name, spec in concerns.items():
+            check_field_types(spec, preset.get(name), f"preset.{name}")
+        backbone = preset["backbone"]
+        built = {
+            "world": WorldSpec(**preset["world"]),
+            "backbone": BackboneSpec(
+                stem_mid=backbone["stem_mid"],
+                widths=tuple(backbone["widths"]),
+                blocks=tuple(backbone["blocks"]),
+            ),
+            "training": TrainingSpec(**preset["training"]),
+            "evaluation": EvaluationSpec(**preset["evaluation"]),
+        }
+        unknown = set(preset) - {"name", *concerns}
+        if unknown:
+            raise TypeError(f"config field preset: unknown settings {sorted(unknown)}")
+        return cls(Preset(name=preset["name"], **built), ModelConfig(**values["model"]), values["seed"])
 
 
 _FIELD_TYPES: dict[str, tuple[type, ...]] = {
@@ -112,13 +127,13 @@ def train(
     progress: bool = True,
     log: Callable[[str], None] = print,
 ) -> Trained:
-    """Train for ``run.preset.steps`` steps; with ``out``, checkpoint there and resume from it."""
+    """Train for ``run.preset.training.steps`` steps; with ``out``, checkpoint there and resume from it."""
     process = process or Process()
     preset = run.preset
     torch.manual_seed(run.seed)
     model = DrivingModel(preset.backbone, run.model)
     weights = class_weights(data.class_frequencies()) if model.explainer is not None else torch.ones(1)
-    optimizer = torch.optim.Adam(model.parameters(), lr=preset.learning_rate)
+    optimizer = torch.optim.Adam(model.parameters(), lr=preset.training.learning_rate)
     losses: list[list[float]] = []
     start = 0
     path = Path(out) / CHECKPOINT if out is not None else None
@@ -130,19 +145,19 @@ def train(
     if process.distributed:
         network = DistributedDataParallel(model)
     model.train()
-    steps = range(start, preset.steps)
+    steps = range(start, preset.training.steps)
     if progress and process.is_main:
         from tqdm.auto import tqdm
 
         steps = tqdm(
-            steps, desc=f"training {run.model.label}", unit="step", initial=start, total=preset.steps
+            steps, desc=f"training {run.model.label}", unit="step", initial=start, total=preset.training.steps
         )
     for step in steps:
-        indices = batch_indices(run.seed, step, preset.batch_size, len(data))[
+        indices = batch_indices(run.seed, step, preset.training.batch_size, len(data))[
             process.rank :: process.world_size
         ]
         for group in optimizer.param_groups:
-            group["lr"] = preset.learning_rate_at(step)
+            group["lr"] = preset.training.learning_rate_at(step)
         batch = data.batch(indices)
         outputs = network(batch["frames"], batch["blinker"])
         driving = trajectory_loss(outputs["trajectory"], batch["trajectory"])
@@ -154,7 +169,7 @@ def train(
         if not all(map(math.isfinite, values)):
             raise TrainingError(
                 f"step {step + 1}: the loss became non-finite (driving {values[0]}, explanation {values[1]}); "
-                f"training stopped{_kept(path)}. Lower --lr (it is {preset.learning_rate:g})"
+                f"training stopped{_kept(path)}. Lower --lr (it is {preset.training.learning_rate:g})"
             )
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -166,12 +181,12 @@ def train(
         if (
             path is not None
             and process.is_main
-            and ((step + 1) % checkpoint_every == 0 or step + 1 == preset.steps)
+            and ((step + 1) % checkpoint_every == 0 or step + 1 == preset.training.steps)
         ):
             if not all(torch.isfinite(p).all() for p in model.parameters()):
                 raise TrainingError(
                     f"step {step + 1}: the model's parameters became non-finite; not saved{_kept(path)}. "
-                    f"Lower --lr (it is {preset.learning_rate:g})"
+                    f"Lower --lr (it is {preset.training.learning_rate:g})"
                 )
             state = {
                 "model": model.state_dict(),
@@ -211,9 +226,9 @@ def restore(
             "choose another --out for this run, or pass --overwrite to replace that one"
         )
     step = int(contents["step"])
-    if step > run.preset.steps:
+    if step > run.preset.training.steps:
         raise CheckpointError(
-            f"checkpoint {path} is at step {step}, past --steps {run.preset.steps}: train on with --steps "
+            f"checkpoint {path} is at step {step}, past --steps {run.preset.training.steps}: train on with --steps "
             f"{step} or more, start over with --no-resume, or use another --out"
         )
     model.load_state_dict(contents["model"])
@@ -221,9 +236,18 @@ def restore(
     return step, contents["losses"].tolist()
 
 
+def current_layout(config: dict[str, Any]) -> dict[str, Any]:
+    """A run's configuration with its preset in the current layout (a checkpoint saved before the
+    preset's split compares equal to the same run now)."""
+    return {**config, "preset": nested_preset(config.get("preset", {}))}
+
+
 def without_steps(config: dict[str, Any]) -> dict[str, Any]:
-    preset = {name: value for name, value in config.get("preset", {}).items() if name != "steps"}
-    return {**config, "preset": preset}
+    """A run's configuration without its number of steps (training on is the same run), in the preset's
+    current layout (a checkpoint saved before its split compares equal to the same run now)."""
+    preset = nested_preset(config.get("preset", {}))
+    training = {name: value for name, value in preset.get("training", {}).items() if name != "steps"}
+    return {**config, "preset": {**preset, "training": training}}
 
 
 def load_model(path: Path) -> tuple[RunConfig, DrivingModel]:
