@@ -106,7 +106,9 @@ def test_the_written_out_scores_compute_what_sdpa_computes_with_their_gradients(
     lengths = torch.tensor([14, 7, 0, 1] * 4)
     allowed = (torch.arange(14) < lengths[:, None])[:, None, None, :]  # sample 2 (and 6, ...) has no key
     has_key = allowed.any(-1, keepdim=True)
-    assert use_scores(q, k) and not use_scores(q[:1], k[:1]) and not use_scores(q, k.repeat(1, 1, 3, 1))
+    assert use_scores(q, k)
+    assert not use_scores(q[:1], k[:1])
+    assert not use_scores(q, k.repeat(1, 1, 3, 1))
     ours = written_out(q, k, v, allowed, has_key, 0.0)
     sdpa = torch.nn.functional.scaled_dot_product_attention(q, k, v, attn_mask=allowed | ~has_key) * has_key
     torch.testing.assert_close(ours, sdpa)

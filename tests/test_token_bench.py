@@ -98,8 +98,7 @@ def test_rounds_are_counted_and_must_be_odd(capsys, monkeypatch):
         "0.05",
     ]
     assert main([*arguments, "--rounds", "5"]) == 0
-    assert len(calls) == 10 and all(
-        abs(seconds - 0.01) < 1e-12 for seconds in calls
-    )  # 5 rounds x 2 formulations
+    assert len(calls) == 10
+    assert all(abs(seconds - 0.01) < 1e-12 for seconds in calls)
     assert main([*arguments, "--rounds", "4"]) == 2
     assert "--rounds must be a positive odd number, got 4" in capsys.readouterr().err

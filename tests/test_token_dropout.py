@@ -25,7 +25,8 @@ def test_it_drops_at_the_rate_keeps_one_per_row_and_never_keeps_padding():
     real = torch.randint(0, count + 1, (rows,))
     mask = lengths_mask(real, count)
     kept = drop_tokens(mask, rate, (rows,), count, CPU)
-    assert kept.dtype == torch.bool and kept.shape == (rows, count)
+    assert kept.dtype == torch.bool
+    assert kept.shape == (rows, count)
     assert not (kept & ~mask).any(), "a padded token was kept"
     assert not kept[real == 0].any(), "an empty row gained a token"
     assert (kept.sum(-1)[real > 0] >= 1).all(), "a row lost all its real tokens"
@@ -50,7 +51,8 @@ def test_each_sample_draws_its_own_tokens_where_the_mask_is_shared():
     pool = fl.SelfAttentionPool(3, token_dropout=0.5).train()
     torch.manual_seed(2)
     kept = pool.kept_tokens(torch.ones(10, dtype=torch.bool), (64,), 10, CPU)
-    assert kept.shape == (64, 10) and len({tuple(row.tolist()) for row in kept}) > 32
+    assert kept.shape == (64, 10)
+    assert len({tuple(row.tolist()) for row in kept}) > 32
 
 
 def test_evaluation_and_a_zero_rate_read_every_token():
@@ -191,7 +193,8 @@ def test_co_attention_reads_the_kept_tokens_of_both_sets(fixed_draws):
     x_ref, y_ref = mcan.eval()(x, y, X_KEPT, Y_KEPT)
     torch.testing.assert_close(x_out[X_KEPT], x_ref[X_KEPT], rtol=1e-12, atol=1e-12)
     torch.testing.assert_close(y_out[Y_KEPT], y_ref[Y_KEPT], rtol=1e-12, atol=1e-12)
-    assert (x_out[X_MASK & ~X_KEPT].abs().sum(-1) > 0).all() and (x_out[~X_MASK] == 0).all()
+    assert (x_out[X_MASK & ~X_KEPT].abs().sum(-1) > 0).all()
+    assert (x_out[~X_MASK] == 0).all()
     for name, keys in (("x_self", X_KEPT), ("y_self", Y_KEPT), ("y_guided", X_KEPT)):
         for weights in maps[name]:  # (B, heads, queries, keys)
             assert (weights.transpose(1, 3)[~keys] == 0).all(), name

@@ -17,7 +17,7 @@ Axis legend: ``*`` leading dims, ``T_i`` the length of stream ``i``, ``d`` = ``d
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Literal
+from typing import Literal, cast
 
 import torch
 import torch.nn.functional as F
@@ -207,21 +207,26 @@ class MulT(TokenModule):
         for stream, projection, rate in zip(streams, self.projections, self.input_dropouts):
             stream = F.dropout(stream, rate, self.training) if rate else stream
             projected.append(projection(stream))
-        readouts, maps = [], {}
+        readouts: list[Tensor] = []
+        maps: dict[str, list[Tensor]] = {}
+
+        def encode(encoder: nn.Module, name: str, *args: Tensor | None, keys: Tensor | None) -> Tensor:
+            """One encoder's output; its maps kept under ``name`` where they are asked for."""
+            out = cast(CrossAttention, encoder).encode(*args, keys=keys, return_attention=return_attention)  # type: ignore[arg-type]
+            if isinstance(out, tuple):
+                out, maps[name] = out
+            return out
+
         for target, (encoders, memory) in enumerate(zip(self.crossmodal, self.memories)):
             sources = [source for source in range(len(streams)) if source != target]
-            attended = []
-            for source, encoder in zip(sources, encoders):  # type: ignore[call-overload]
-                out = encoder.encode(projected[target], projected[source], stream_masks[target],
-                                     stream_masks[source], keys=keys[source], return_attention=return_attention)  # fmt: skip
-                if return_attention:
-                    out, maps[f"{target}<-{source}"] = out
-                attended.append(out)
+            attended = [
+                encode(encoder, f"{target}<-{source}", projected[target], projected[source], stream_masks[target],
+                       stream_masks[source], keys=keys[source])
+                for source, encoder in zip(sources, encoders)  # type: ignore[call-overload]
+            ]  # fmt: skip
             joined = torch.cat([a.expand(*leading, *a.shape[-2:]) for a in attended], -1)
-            encoded = memory.encode(joined, None, stream_masks[target], stream_masks[target], keys=keys[target],
-                                    return_attention=return_attention)  # fmt: skip
-            if return_attention:
-                encoded, maps[f"{target}"] = encoded
+            encoded = encode(memory, f"{target}", joined, None, stream_masks[target], stream_masks[target],
+                             keys=keys[target])  # fmt: skip
             readouts.append(read_out(encoded, stream_masks[target], self.readout))
         h = torch.cat(readouts, -1)  # each (*leading, (n - 1) · dim)
         hidden = F.relu(self.hidden_in(h))

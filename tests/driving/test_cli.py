@@ -207,8 +207,8 @@ def test_torchrun_trains_on_two_processes(tmp_path):
 
 def test_the_main_job_warms_up_and_decays_its_rate_and_the_other_commands_keep_the_preset():
     from examples.driving.cli.commands import resolve_preset
-    from examples.driving.studies.main_job import MAIN_JOB_SCHEDULE
     from examples.driving.cli.parser import build_parser
+    from examples.driving.studies.main_job import MAIN_JOB_SCHEDULE
 
     parser = build_parser()
     demo = resolve_preset(parser.parse_args(["demo"]), defaults=MAIN_JOB_SCHEDULE)

@@ -164,7 +164,8 @@ def test_a_preset_holds_four_concerns_and_replace_routes_each_setting_to_its_own
     assert (changed.training.steps, changed.training.warmup_steps) == (5, 3)
     assert (changed.world.height, changed.world.width) == (40, tiny.world.width)
     assert (changed.evaluation.test_drives, changed.evaluation.val_drives) == (2, tiny.evaluation.val_drives)
-    assert changed.backbone == tiny.backbone and changed.training.batch_size == tiny.training.batch_size
+    assert changed.backbone == tiny.backbone
+    assert changed.training.batch_size == tiny.training.batch_size
     with pytest.raises(TypeError, match="unknown setting 'stepz'"):
         tiny.replace(stepz=5)
     with pytest.raises(ValueError, match="frames of 16x16 pixels"):

@@ -53,23 +53,24 @@ class RunConfig:
         preset = nested_preset(values["preset"])
         concerns = {"world": WorldSpec, "backbone": BackboneSpec, "training": TrainingSpec,
                     "evaluation": EvaluationSpec}  # fmt: skip
-        for name, spec in concerns.items():
-            check_field_types(spec, preset.get(name), f"preset.{name}")
+        for name, concern in concerns.items():
+            check_field_types(concern, preset.get(name), f"preset.{name}")
+        unknown = set(preset) - {"name", *concerns}
+        if unknown:
+            raise TypeError(f"config field preset: unknown settings {sorted(unknown)}")
         backbone = preset["backbone"]
-        built = {
-            "world": WorldSpec(**preset["world"]),
-            "backbone": BackboneSpec(
+        built = Preset(
+            name=preset["name"],
+            world=WorldSpec(**preset["world"]),
+            backbone=BackboneSpec(
                 stem_mid=backbone["stem_mid"],
                 widths=tuple(backbone["widths"]),
                 blocks=tuple(backbone["blocks"]),
             ),
-            "training": TrainingSpec(**preset["training"]),
-            "evaluation": EvaluationSpec(**preset["evaluation"]),
-        }
-        unknown = set(preset) - {"name", *concerns}
-        if unknown:
-            raise TypeError(f"config field preset: unknown settings {sorted(unknown)}")
-        return cls(Preset(name=preset["name"], **built), ModelConfig(**values["model"]), values["seed"])
+            training=TrainingSpec(**preset["training"]),
+            evaluation=EvaluationSpec(**preset["evaluation"]),
+        )
+        return cls(built, ModelConfig(**values["model"]), values["seed"])
 
 
 _FIELD_TYPES: dict[str, tuple[type, ...]] = {
