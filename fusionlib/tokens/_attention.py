@@ -95,12 +95,7 @@ def written_out(q: Tensor, k: Tensor, v: Tensor, allowed: Tensor | None, has_key
     """SDPA's output as ``softmax(QKᵀ/√e) V``: a row that may attend nothing gets uniform weights over its
     fill (finite), then 0; in float16 and bfloat16 the softmax is taken in float32."""
     scores = torch.matmul(q, k.transpose(-1, -2)) * q.shape[-1] ** -0.5
-    if allowed is not None:
-        scores = torch.where(allowed, scores, torch.finfo(scores.dtype).min)
-    if scores.dtype in (torch.float16, torch.bfloat16):
-        weights = torch.softmax(scores, -1, dtype=torch.float32).to(scores.dtype)
-    else:
-        weights = torch.softmax(scores, -1)
+    weights = masked_softmax(scores, allowed, -1, zero_empty=False)  # an empty row: zeroed below
     if dropout:
         weights = F.dropout(weights, dropout)
     out = torch.matmul(weights, v)

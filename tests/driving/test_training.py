@@ -166,6 +166,13 @@ def test_a_preset_holds_four_concerns_and_replace_routes_each_setting_to_its_own
     assert (changed.evaluation.test_drives, changed.evaluation.val_drives) == (2, tiny.evaluation.val_drives)
     assert changed.backbone == tiny.backbone
     assert changed.training.batch_size == tiny.training.batch_size
+    assert [changed.drives(split) for split in ("train", "val", "test")] == [
+        tiny.training.train_drives,
+        tiny.evaluation.val_drives,
+        2,
+    ]
+    with pytest.raises(ValueError, match="split must be one of"):
+        tiny.drives("validation")
     with pytest.raises(TypeError, match="unknown setting 'stepz'"):
         tiny.replace(stepz=5)
     with pytest.raises(ValueError, match="frames of 16x16 pixels"):

@@ -63,11 +63,7 @@ class CaptionRun:
 
     def split_drives(self, split: str) -> int:
         preset = self.world_preset()
-        default = {
-            "train": preset.training.train_drives,
-            "val": preset.evaluation.val_drives,
-            "test": preset.evaluation.test_drives,
-        }[split]
+        default = preset.drives(split)
         return self.drives.get(split, default)
 
 

@@ -88,6 +88,17 @@ class Preset:
                 f"preset {self.name!r}: context must be at least 2 past frames, got {world.context}"
             )
 
+    def drives(self, split: str) -> int:
+        """The number of drives of ``split``: train, val or test."""
+        counts = {
+            "train": self.training.train_drives,
+            "val": self.evaluation.val_drives,
+            "test": self.evaluation.test_drives,
+        }
+        if split not in counts:
+            raise ValueError(f"split must be one of {list(counts)}, got {split!r}")
+        return counts[split]
+
     def replace(self, **changes: Any) -> Preset:
         """This preset with some settings changed, each by its own name (``steps=``, ``height=``: the
         command line's flat options), routed to its concern; checked."""

@@ -11,8 +11,6 @@ from .distributed import Process, barrier
 
 __all__ = ["DataSource", "load_split"]
 
-SPLITS = ("train", "val", "test")
-
 
 @dataclass(frozen=True)
 class DataSource:
@@ -39,19 +37,12 @@ class DataSource:
 def load_split(preset: Preset, split: str, source: DataSource, process: Process | None = None) -> DrivingData:
     """The ``split`` (train, val or test) of ``source`` at the preset's frames and context, with the
     preset's number of drives for a rendered split."""
-    if split not in SPLITS:
-        raise ValueError(f"split must be one of {list(SPLITS)}, got {split!r}")
-    world = preset.world
+    drives, world = preset.drives(split), preset.world
     if source.kind == "hdd":
         from ..data.hdd import load_hdd
 
         assert source.data_dir is not None
         return load_hdd(source.data_dir, split, world.height, world.width, world.context)
-    drives = {
-        "train": preset.training.train_drives,
-        "val": preset.evaluation.val_drives,
-        "test": preset.evaluation.test_drives,
-    }[split]
     process = process or Process()
     progress = source.progress and process.is_main
     # Under torchrun the main process renders and caches the split; the others read the cache.
