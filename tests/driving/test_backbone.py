@@ -4,8 +4,16 @@ from __future__ import annotations
 
 import pytest
 import torch
+import torch.nn.functional as F
 
-from examples.driving.model.backbone import LAYER_NAMES, R2Plus1D, factorized_mid_channels, pool_activations
+from examples.driving.model.backbone import (
+    LAYER_NAMES,
+    R2Plus1D,
+    TemporalConv3d,
+    factorized_mid_channels,
+    pool_activations,
+    temporal_convolution,
+)
 from examples.driving.training.config import get_preset
 from fusionlib.testing.tolerances import fusion_terms, rounding_tolerance
 
@@ -59,3 +67,28 @@ def test_a_preset_whose_frames_are_too_small_is_refused():
         get_preset("tiny").replace(height=16, width=16)
     with pytest.raises(ValueError, match="unknown preset 'huge'"):
         get_preset("huge")
+
+
+@pytest.mark.parametrize("stride", [1, 2])
+@pytest.mark.parametrize("frames", [4, 5, 9])
+def test_the_temporal_convolution_is_the_3d_one_forward_and_backward(stride, frames):
+    generator = torch.Generator().manual_seed(frames)
+    x = torch.randn(2, 5, frames, 3, 4, dtype=torch.float64, generator=generator, requires_grad=True)
+    weight = torch.randn(7, 5, 3, 1, 1, dtype=torch.float64, generator=generator, requires_grad=True)
+    ours = temporal_convolution(x, weight, stride, 1)
+    reference = F.conv3d(x, weight, stride=(stride, 1, 1), padding=(1, 0, 0))
+    assert ours.shape == reference.shape == (2, 7, (frames - 1) // stride + 1, 3, 4)
+    torch.testing.assert_close(ours, reference, rtol=0, atol=1e-12)
+    upstream = torch.randn_like(ours)
+    ours_grads = torch.autograd.grad(ours, (x, weight), upstream)
+    reference_grads = torch.autograd.grad(reference, (x, weight), upstream)
+    for mine, theirs in zip(ours_grads, reference_grads):
+        torch.testing.assert_close(mine, theirs, rtol=0, atol=1e-12)
+
+
+def test_the_temporal_convolution_module_keeps_conv3d_parameters():
+    ours = TemporalConv3d(4, 6, 3, stride=2)
+    plain = torch.nn.Conv3d(4, 6, (3, 1, 1), (2, 1, 1), (1, 0, 0), bias=False)
+    plain.load_state_dict(ours.state_dict())  # the same keys and shapes: old checkpoints load
+    x = torch.randn(2, 4, 5, 3, 3, dtype=torch.float64)
+    torch.testing.assert_close(ours.double()(x), plain.double()(x), rtol=0, atol=1e-12)

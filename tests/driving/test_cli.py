@@ -119,6 +119,22 @@ def test_compare_with_joint_training(tmp_path):
     assert len((tmp_path / "compare.csv").read_text().splitlines()) == 1 + 5
 
 
+def test_compare_joint_trains_the_headline_rows_as_the_main_job_trains_its_driver(tmp_path):
+    steps = ["--steps", "3", "--warmup-steps", "1"]
+    args = ["compare", "--joint", "--seeds", "1", *steps, "--out", str(tmp_path / "joint"), *TINY]
+    assert main(args) == 0
+    with open(tmp_path / "joint" / "compare.csv", newline="") as table:
+        rows = {row["method"]: row for row in csv.DictReader(table)}
+    assert list(rows) == ["beef[block]", "multihead", "layer[layer3]"]
+    assert "the main job's recipe" in (tmp_path / "joint" / "compare.md").read_text()
+    # BEEF's row is the main job's joint training of the same seed, scored before its explainer phase.
+    demo = ["demo", *steps, "--explainer-steps", "2", "--out", str(tmp_path / "demo"), *TINY]
+    assert main(demo) == 0
+    results = json.loads((tmp_path / "demo" / "results.json").read_text())
+    assert results["config"]["preset"]["name"] == "main"
+    assert float(rows["beef[block]"]["map"]) == pytest.approx(results["test"]["joint_map"], abs=1e-9)
+
+
 def test_layers_study(tmp_path):
     args = ["layers", "--frozen-backbone", "--seeds", "1", "--steps", "1", "--explainer-steps", "3"]
     assert main([*args, "--out", str(tmp_path), *TINY]) == 0
@@ -169,6 +185,7 @@ def test_missing_study_scores_each_method_at_each_absent_fraction(tmp_path):
         (["--frame-size", "big"], "--frame-size must look like HEIGHTxWIDTH"),
         (["--steps", "0"], "argument --steps: must be at least 1, got 0"),
         (["compare", "--fusions", "nope"], "nope"),
+        (["compare", "--joint", "--frozen-backbone"], "leave out --frozen-backbone and --fusions"),
     ],
 )
 def test_bad_input_is_one_clear_line(args, message, capsys, tmp_path):

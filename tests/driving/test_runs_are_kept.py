@@ -190,6 +190,7 @@ def test_a_checkpoint_saved_with_the_flat_preset_loads_as_the_same_run(three_ste
     flat = {"name": preset["name"], "backbone": preset["backbone"]}
     for concern in ("world", "training", "evaluation"):
         flat.update(preset[concern])  # the layout of checkpoints saved before the preset's split
+    assert flat.pop("balanced_share") == 0.0  # they also predate the balanced batches: they drew uniformly
     old = three_step_run / "old" / CHECKPOINT
     old.parent.mkdir()
     state = {key: value for key, value in contents.items() if key not in ("format", "config", "step")}
@@ -201,6 +202,8 @@ def test_a_checkpoint_saved_with_the_flat_preset_loads_as_the_same_run(three_ste
     _, current = load_model(three_step_run / CHECKPOINT)
     for name, value in current.state_dict().items():
         assert torch.equal(model.state_dict()[name], value), name
+    nested = {**preset, "training": {k: v for k, v in preset["training"].items() if k != "balanced_share"}}
+    assert without_steps({**config, "preset": nested}) == without_steps(config)
 
 
 def test_a_wrong_typed_checkpoint_field_is_named(three_step_run, capsys):

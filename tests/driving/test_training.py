@@ -177,3 +177,27 @@ def test_a_preset_holds_four_concerns_and_replace_routes_each_setting_to_its_own
         tiny.replace(stepz=5)
     with pytest.raises(ValueError, match="frames of 16x16 pixels"):
         tiny.replace(height=16, width=16)
+
+
+def test_an_explainer_fitted_with_the_cosine_schedule_decays_its_rate_to_zero(monkeypatch):
+    from examples.driving.model.driving import LayerExplainer
+    from examples.driving.studies.features import Features, fit_explainer
+
+    seen = []
+    original = torch.optim.Adam.step
+
+    def step(self, *args, **kwargs):
+        seen.append(self.param_groups[0]["lr"])
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(torch.optim.Adam, "step", step)
+    causes = torch.arange(20) % 7
+    features = Features({"layer3": torch.randn(20, 6)}, causes)
+    fit_explainer(LayerExplainer("layer3", 6, hidden=4), features, seed=0, steps=8, learning_rate=0.01,
+                  schedule="cosine")  # fmt: skip
+    assert seen == pytest.approx([0.01 * (1 + math.cos(math.pi * s / 8)) / 2 for s in range(8)], rel=1e-12)
+    seen.clear()
+    fit_explainer(LayerExplainer("layer3", 6, hidden=4), features, seed=0, steps=3, learning_rate=0.01)
+    assert seen == [0.01] * 3
+    with pytest.raises(ValueError, match=r"schedule must be one of \['constant', 'cosine'\], got 'step'"):
+        fit_explainer(LayerExplainer("layer3", 6), features, seed=0, steps=1, schedule="step")

@@ -131,6 +131,15 @@ def test_cache_round_trip(tmp_path, preset):
     np.testing.assert_array_equal(first.subject_sides, again.subject_sides)
 
 
+def test_rendering_in_two_processes_gives_the_same_split(train_data, preset):
+    # Each drive is drawn from its own seed: rendered by two processes, the split is the one rendered here.
+    rendered = generate_split(
+        preset.world.config(), "train", preset.training.train_drives, preset.world.context, workers=2
+    )
+    for name in ("frames", "trajectories", "causes", "blinkers", "drive_index", "subject_colors"):
+        np.testing.assert_array_equal(getattr(rendered, name), getattr(train_data, name), err_msg=name)
+
+
 def test_windows_are_zero_padded_at_a_drive_start(train_data, preset):
     second_drive = int(train_data.drive(1)[0])
     batch = train_data.batch([second_drive, second_drive + preset.world.context])

@@ -28,7 +28,7 @@ from ..studies.comparison import (
     summarize,
     write_outputs,
 )
-from ..studies.headline import headline_table
+from ..studies.headline import headline_configs, headline_table
 from ..studies.main_job import MAIN_JOB_SCHEDULE, MainJob, run_main_job
 from ..training.config import Preset, get_preset
 from ..training.distributed import init_process, shutdown
@@ -46,13 +46,17 @@ from ..training.source import DataSource, load_split
 
 
 def resolve_preset(
-    args: argparse.Namespace, trained: Preset | None = None, defaults: dict[str, Any] | None = None
+    args: argparse.Namespace,
+    trained: Preset | None = None,
+    defaults: dict[str, Any] | None = None,
+    default_preset: str = "tiny",
 ) -> Preset:
-    """The preset named by ``--preset`` (or the one a checkpoint was trained with), then ``defaults`` (the
-    command's own, for settings the preset leaves open), then the command line's overrides."""
+    """The preset named by ``--preset`` (else the one a checkpoint was trained with, else
+    ``default_preset``), then ``defaults`` (the command's own, for settings the preset leaves open), then
+    the command line's overrides."""
     if trained is not None and args.preset is not None and args.preset != trained.name:
         raise ValueError(f"the checkpoint was trained with preset {trained.name!r}, not {args.preset!r}")
-    preset = trained or get_preset(args.preset or "tiny")
+    preset = trained or get_preset(args.preset or default_preset)
     if trained is None and defaults:
         preset = preset.replace(**defaults)
     changes: dict[str, Any] = {
@@ -111,7 +115,9 @@ def _number(value: float) -> str:
 
 def command_demo(args: argparse.Namespace) -> None:
     run = RunConfig(
-        preset=resolve_preset(args, defaults=MAIN_JOB_SCHEDULE), model=model_config(args), seed=args.seed
+        preset=resolve_preset(args, defaults=MAIN_JOB_SCHEDULE, default_preset="main"),
+        model=model_config(args),
+        seed=args.seed,
     )
     print(
         f"BEEF on a synthetic driving world: {run.model.label} on {run.model.layer}, preset {run.preset.name!r}"
@@ -198,12 +204,25 @@ def command_evaluate(args: argparse.Namespace) -> None:
 
 
 def command_study(args: argparse.Namespace) -> None:
-    preset = resolve_preset(args)
+    joint = getattr(args, "joint", False)
+    if joint and (args.frozen_backbone or args.fusions):
+        raise ValueError(
+            "compare --joint trains the headline rows (BEEF with --fusion, Multi-head, --layer alone) "
+            "jointly with the driver: leave out --frozen-backbone and --fusions"
+        )
+    # --joint: the paper's protocol on the main job's driver (its preset and schedule).
+    preset = (
+        resolve_preset(args, defaults=MAIN_JOB_SCHEDULE, default_preset="main")
+        if joint
+        else resolve_preset(args)
+    )
     base = RunConfig(preset=preset, model=model_config(args), seed=args.seed)
     if args.seeds < 1:
         raise ValueError(f"--seeds must be at least 1, got {args.seeds}")
     seeds = [args.seed + offset for offset in range(args.seeds)]
-    if args.command == "compare":
+    if joint:
+        configs = headline_configs(ModelConfig(fusion=args.fusion, layer=args.layer))
+    elif args.command == "compare":
         fusions = args.fusions or fl.list_fusions()
         for fusion in fusions:
             fl.get_fusion_class(fusion)
@@ -221,6 +240,8 @@ def command_study(args: argparse.Namespace) -> None:
     rows = run_study(study, base, train_data, test_data, progress=not args.no_progress)
     seconds = time.perf_counter() - started
     mode = "frozen backbone" if args.frozen_backbone else "joint training"
+    if joint:
+        mode = f"joint training, the main job's recipe ({preset.training.schedule} after {preset.training.warmup_steps} warm-up steps)"
     note = (
         f"{args.command}: preset {preset.name!r}, {mode}, {len(seeds)} seeds, {preset.training.steps} steps"
         f"{f' (+{args.explainer_steps} per explainer)' if args.frozen_backbone else ''}, "

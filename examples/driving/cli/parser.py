@@ -54,7 +54,8 @@ def common_options() -> OneLineParser:
     parser = OneLineParser(add_help=False)
     group = parser.add_argument_group("run")
     group.add_argument(
-        "--preset", help=f"sizes of world, network and run: {', '.join(PRESETS)} (default: tiny)"
+        "--preset",
+        help=f"sizes of world, network and run: {', '.join(PRESETS)} (default: main for demo, tiny otherwise)",
     )
     group.add_argument(
         "--frame-size", help="frame heightxwidth in pixels, e.g. 36x64 (default: the preset's)"
@@ -140,6 +141,11 @@ def build_parser() -> argparse.ArgumentParser:
         )
         if name == "compare":
             study.add_argument("--fusions", nargs="+", help="fusions to compare (default: all registered)")
+            study.add_argument(
+                "--joint", action="store_true",
+                help="the paper's protocol for the headline rows: BEEF (--fusion), Multi-head and --layer "
+                "alone, each trained jointly with the driver as the main job trains it, scored as trained",
+            )  # fmt: skip
     missing = commands.add_parser(
         "missing", parents=[common], help="BEEF's mAP with the mid-level feature absent from test frames"
     )

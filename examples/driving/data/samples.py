@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import hashlib
 import json
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, fields
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -120,8 +122,10 @@ def generate_split(
     seed: int = 0,
     cache_dir: Path | None = None,
     progress: bool = False,
+    workers: int = 1,
 ) -> DrivingData:
-    """Render ``drives`` drives of a split (or load them from ``cache_dir`` if generated before)."""
+    """Render ``drives`` drives of a split (or load them from ``cache_dir`` if generated before), in
+    ``workers`` processes: each drive is drawn from its own seed, so the split is the same for any number."""
     if drives < 1:
         raise ValueError(f"{split} split: drives must be at least 1, got {drives}")
     cache = None
@@ -134,12 +138,7 @@ def generate_split(
         if cache.exists():
             with np.load(cache, allow_pickle=False) as stored:
                 return DrivingData(**{name: stored[name] for name in stored.files}, context=context)
-    iterator = range(drives)
-    if progress:
-        from tqdm.auto import tqdm
-
-        iterator = tqdm(iterator, desc=f"rendering {split} drives", unit="drive", leave=False)
-    data = concatenate([simulate_drive(world, drive_seed(seed, split, index)) for index in iterator], context)
+    data = concatenate(render_drives(world, split, drives, seed, workers, progress), context)
     if cache is not None:
         cache.parent.mkdir(parents=True, exist_ok=True)
         arrays = {
@@ -151,6 +150,28 @@ def generate_split(
         np.savez(temporary, **arrays)
         temporary.replace(cache)
     return data
+
+
+def render_drives(
+    world: WorldConfig, split: str, drives: int, seed: int, workers: int, progress: bool
+) -> list[Drive]:
+    """The split's drives in order, rendered in ``workers`` processes (one: in this one)."""
+    seeds = [drive_seed(seed, split, index) for index in range(drives)]
+    workers = max(1, min(workers, drives))
+    if workers == 1:
+        rendered: Iterator[Drive] = map(partial(simulate_drive, world), seeds)
+        return list(_with_progress(rendered, split, drives, progress))
+    with ProcessPoolExecutor(workers) as pool:
+        rendered = pool.map(partial(simulate_drive, world), seeds)
+        return list(_with_progress(rendered, split, drives, progress))
+
+
+def _with_progress(drives: Iterator[Drive], split: str, total: int, progress: bool) -> Iterator[Drive]:
+    if not progress:
+        return drives
+    from tqdm.auto import tqdm
+
+    return iter(tqdm(drives, desc=f"rendering {split} drives", unit="drive", total=total, leave=False))
 
 
 def describe(data: DrivingData, name: str) -> str:

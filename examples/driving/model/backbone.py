@@ -8,6 +8,10 @@ spatial ``1x3x3`` and a temporal ``3x1x1`` convolution. The number of intermedia
 convolution is chosen so that it has as many parameters as the full ``3x3x3`` one it replaces:
 ``mid = floor(27·in·out / (9·in + 3·out))``; like torchvision, both convolutions of a block use the value
 computed from (in, out) of the block.
+
+The temporal ``3x1x1`` convolutions run as 2-D convolutions over ``(t, h·w)``, the same sums: with few
+channels, oneDNN's 3-D kernels are up to 3.5x slower there, backward included
+(``benchmarks/driving_step.py``).
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 LAYER_NAMES = ("stem", "layer1", "layer2", "layer3", "layer4")
@@ -39,6 +44,32 @@ def factorized_mid_channels(in_channels: int, out_channels: int) -> int:
     return (in_channels * out_channels * 27) // (in_channels * 9 + out_channels * 3)
 
 
+def temporal_convolution(
+    x: torch.Tensor, weight: torch.Tensor, stride: int = 1, padding: int = 0
+) -> torch.Tensor:
+    """A ``(k, 1, 1)`` convolution over time, as a 2-D one on ``(t, h·w)`` (no copy of ``x``).
+
+    Shape: ``x (b, c_in, t, h, w)``, ``weight (c_out, c_in, k, 1, 1)`` -> ``(b, c_out, t', h, w)`` with
+    ``t' = (t + 2·padding - k) // stride + 1``.
+    """
+    b, c, t, h, w = x.shape
+    planes = F.conv2d(x.reshape(b, c, t, h * w), weight.flatten(3), stride=(stride, 1), padding=(padding, 0))
+    return planes.reshape(b, weight.shape[0], planes.shape[2], h, w)
+
+
+class TemporalConv3d(nn.Conv3d):
+    """``nn.Conv3d`` with a ``(k, 1, 1)`` kernel and no bias, computed by `temporal_convolution` (the
+    parameters and the state dict are the ``Conv3d``'s)."""
+
+    def __init__(self, in_channels: int, out_channels: int, kernel: int = 3, stride: int = 1) -> None:
+        super().__init__(
+            in_channels, out_channels, (kernel, 1, 1), (stride, 1, 1), (kernel // 2, 0, 0), bias=False
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return temporal_convolution(x, self.weight, self.stride[0], self.padding[0])
+
+
 class Conv2Plus1d(nn.Sequential):
     """Spatial ``1x3x3`` conv, BN, ReLU, temporal ``3x1x1`` conv: a factorised ``3x3x3`` convolution."""
 
@@ -47,7 +78,7 @@ class Conv2Plus1d(nn.Sequential):
             nn.Conv3d(in_channels, mid_channels, (1, 3, 3), (1, stride, stride), (0, 1, 1), bias=False),
             nn.BatchNorm3d(mid_channels),
             nn.ReLU(inplace=True),
-            nn.Conv3d(mid_channels, out_channels, (3, 1, 1), (stride, 1, 1), (1, 0, 0), bias=False),
+            TemporalConv3d(mid_channels, out_channels, 3, stride),
         )
 
 
@@ -91,7 +122,7 @@ class R2Plus1D(nn.Module):
             nn.Conv3d(3, spec.stem_mid, (1, 7, 7), (1, 2, 2), (0, 3, 3), bias=False),
             nn.BatchNorm3d(spec.stem_mid),
             nn.ReLU(True),
-            nn.Conv3d(spec.stem_mid, first, (3, 1, 1), 1, (1, 0, 0), bias=False),
+            TemporalConv3d(spec.stem_mid, first, 3),
             nn.BatchNorm3d(first),
             nn.ReLU(True),
         )

@@ -18,6 +18,7 @@ from ..data.samples import DrivingData
 from ..evaluation.metrics import average_precisions
 from ..model.backbone import BackboneSpec
 from ..model.driving import DrivingModel, Explainer, ModelConfig, build_explainer
+from ..training.config import SCHEDULES, scheduled_rate
 from ..training.loop import RunConfig
 from ..training.loop import train as train_model
 from ..training.losses import class_weights, explanation_loss
@@ -92,13 +93,21 @@ def fit_explainer(
     steps: int = EXPLAINER_STEPS,
     batch_size: int = EXPLAINER_BATCH,
     learning_rate: float = 1e-3,
+    schedule: str = "constant",
 ) -> ExplainerT:
     """Fit a built explainer on frozen features (Adam, class-weighted loss, batches drawn from ``seed``);
-    eval mode after. Dropout draws from torch's global generator, as it was left by building."""
+    eval mode after. Dropout draws from torch's global generator, as it was left by building.
+
+    ``schedule``: ``constant``, or ``cosine`` (half a cosine from ``learning_rate`` down to 0 at
+    ``steps``: the fit ends where it settled rather than wherever its last steps left it)."""
+    if schedule not in SCHEDULES:
+        raise ValueError(f"schedule must be one of {list(SCHEDULES)}, got {schedule!r}")
     weights = class_weights(np.bincount(train.causes.numpy(), minlength=len(CAUSES)) / len(train))
     optimizer = torch.optim.Adam(explainer.parameters(), lr=learning_rate)
     explainer.train()
     for step in range(steps):
+        if schedule == "cosine":
+            optimizer.param_groups[0]["lr"] = scheduled_rate(learning_rate, step, steps, schedule)
         indices = np.random.default_rng([seed, step]).integers(len(train), size=batch_size)
         loss = explanation_loss(
             explainer(train.take(indices)), train.causes[torch.from_numpy(indices)], weights

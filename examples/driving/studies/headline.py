@@ -14,6 +14,7 @@ and the main job's test mAP then holds across seeds (docs/driving.md has the mea
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -81,19 +82,24 @@ def fit_on_frozen_driver(
     seed: int,
     steps: int = EXPLAINER_STEPS,
     batch_size: int = EXPLAINER_BATCH,
+    schedule: str = "constant",
     log: Callable[[str], None] = print,
 ) -> Headline:
     """Freeze ``model``'s driver, fit each of `headline_configs` on its outputs, score them on the test split."""
     if model.explainer is None:
         raise ValueError(f"method {model.config.method!r} has no explainer to fit on the frozen driver")
     log(f"explainer phase: the driver frozen, each explainer fitted for {steps} steps of {batch_size}")
+    started = time.perf_counter()
     train_features, test_features = extract_features(model, train_data), extract_features(model, test_data)
+    log(
+        f"the frozen driver's outputs on {len(train_data) + len(test_data)} frames in {time.perf_counter() - started:.0f} s"
+    )
     chance = mean_average_precision(chance_average_precisions(test_data.causes))
     joint = _scored(model.config, model.explainer, test_features)
     fitted = []
     for config in headline_configs(model.config):
         explainer = train_explainer(
-            config, spec, train_features, seed=seed, steps=steps, batch_size=batch_size
+            config, spec, train_features, seed=seed, steps=steps, batch_size=batch_size, schedule=schedule
         )
         fitted.append(_scored(config, explainer, test_features))
     return Headline(fitted, chance, joint.map, test_features, steps, batch_size)

@@ -50,6 +50,7 @@ class MainJob:
     explainer_steps: int = EXPLAINER_STEPS
     overwrite: bool = False
     progress: bool = True
+    explainer_schedule: str = "cosine"
 
 
 @dataclass(frozen=True)
@@ -84,8 +85,9 @@ def run_main_job(job: MainJob, log: Callable[[str], None] = print) -> MainJobRes
     else:
         headline = fit_on_frozen_driver(
             trained.model, preset.backbone, train_data, test_data, seed=run.seed, steps=job.explainer_steps,
-            log=log,
+            schedule=job.explainer_schedule, log=log,
         )  # fmt: skip
+        log(f"explainer phase done in {time.perf_counter() - started:.0f} s")
         trained.model.explainer = headline.main.explainer
         store_model(job.out / CHECKPOINT, trained.model)
         predictions = {

@@ -28,7 +28,9 @@ class WorldSpec:
 
 @dataclass(frozen=True)
 class TrainingSpec:
-    """How the driver is trained: on ``train_drives`` drives, ``steps`` batches of ``batch_size``.
+    """How the driver is trained: on ``train_drives`` drives, ``steps`` batches of ``batch_size``, of
+    which a share ``balanced_share`` is drawn balanced over the causes and the rest uniformly
+    (`.sampling`; 0: the official code's uniform draws).
 
     The learning rate rises linearly over ``warmup_steps`` and then follows ``schedule``: ``constant``
     (the official code's) or ``cosine`` (half a cosine from ``learning_rate`` down to 0 at ``steps``).
@@ -40,15 +42,22 @@ class TrainingSpec:
     train_drives: int
     warmup_steps: int = 0
     schedule: str = "constant"
+    balanced_share: float = 0.0
+    explanation_weight: float = 1.0
 
     def learning_rate_at(self, step: int) -> float:
         """The learning rate of step ``step`` (0-based): warm-up, then the schedule."""
-        rate = self.learning_rate
-        if step < self.warmup_steps:
-            rate *= (step + 1) / self.warmup_steps
-        if self.schedule == "cosine":
-            rate *= 0.5 * (1.0 + math.cos(math.pi * step / self.steps))
-        return rate
+        return scheduled_rate(self.learning_rate, step, self.steps, self.schedule, self.warmup_steps)
+
+
+def scheduled_rate(rate: float, step: int, steps: int, schedule: str, warmup_steps: int = 0) -> float:
+    """The rate of step ``step`` (0-based) of ``steps``: ``rate · min(1, (step+1)/warmup_steps)``, times
+    ``(1 + cos(π·step/steps)) / 2`` for the ``cosine`` schedule (1 for ``constant``)."""
+    if step < warmup_steps:
+        rate *= (step + 1) / warmup_steps
+    if schedule == "cosine":
+        rate *= 0.5 * (1.0 + math.cos(math.pi * step / steps))
+    return rate
 
 
 @dataclass(frozen=True)
@@ -82,6 +91,10 @@ class Preset:
         if training.schedule not in SCHEDULES:
             raise ValueError(
                 f"preset {self.name!r}: schedule must be one of {list(SCHEDULES)}, got {training.schedule!r}"
+            )
+        if not 0.0 <= training.balanced_share <= 1.0:
+            raise ValueError(
+                f"preset {self.name!r}: balanced_share must lie in [0, 1], got {training.balanced_share!r}"
             )
         if world.context < 2:
             raise ValueError(
@@ -126,31 +139,59 @@ SETTINGS = {
 }
 """Each setting's concern, by the setting's (unique) name."""
 
+DEFAULTS = {
+    concern: {
+        item.name: item.default
+        for item in dataclasses.fields(spec)
+        if item.default is not dataclasses.MISSING
+    }
+    for concern, spec in (("world", WorldSpec), ("training", TrainingSpec), ("evaluation", EvaluationSpec))
+}
+"""Each concern's settings that have a default (those added after the first checkpoints were saved)."""
+
 
 def nested_preset(values: dict[str, Any]) -> dict[str, Any]:
     """A preset's JSON values in this layout: the flat layout of checkpoints saved before the split
-    (every setting beside ``name`` and ``backbone``) is moved into its concerns."""
+    (every setting beside ``name`` and ``backbone``) is moved into its concerns, and a setting added
+    since (``balanced_share``) takes its default, which is what those runs did."""
     if "world" in values:
-        return values
-    nested: dict[str, Any] = {key: values[key] for key in ("name", "backbone") if key in values}
-    for name, value in values.items():
-        concern = SETTINGS.get(name)
-        if concern is not None:
-            nested.setdefault(concern, {})[name] = value
-        elif name not in nested:
-            nested[name] = value  # an unknown key: reported by the constructor, naming it
+        nested = dict(values)
+    else:
+        nested = {key: values[key] for key in ("name", "backbone") if key in values}
+        for name, value in values.items():
+            concern = SETTINGS.get(name)
+            if concern is not None:
+                nested.setdefault(concern, {})[name] = value
+            elif name not in nested:
+                nested[name] = value  # an unknown key: reported by the constructor, naming it
+    for concern, defaults in DEFAULTS.items():
+        if isinstance(nested.get(concern), dict):
+            nested[concern] = {**defaults, **nested[concern]}
     return nested
 
 
 SCHEDULES = ("constant", "cosine")
 
 PRESETS = {
-    # Sized so that the main job trains and evaluates in a few minutes on 2 CPU cores.
+    # Sized so that a study trains and evaluates each of its runs in a few minutes on 2 CPU cores.
     "tiny": Preset(
         name="tiny",
         world=WorldSpec(height=36, width=64, context=8, drive_seconds=120.0),
         backbone=BackboneSpec(stem_mid=8, widths=(12, 24, 48, 96), blocks=(1, 1, 1, 1)),
         training=TrainingSpec(batch_size=16, steps=900, learning_rate=1e-3, train_drives=32),
+        evaluation=EvaluationSpec(val_drives=4, test_drives=8),
+    ),
+    # The main job's (``demo``): the tiny world, seen 5 frames at a time (1.3 s at 3 fps), by a network
+    # whose first stage has 8 channels, trained with a warm-up and a cosine decay. Two to three times
+    # cheaper to train and to run than tiny, and its test mAP holds across seeds, threads and CPUs
+    # (docs/driving.md, "The main job's recipe").
+    "main": Preset(
+        name="main",
+        world=WorldSpec(height=36, width=64, context=4, drive_seconds=120.0),
+        backbone=BackboneSpec(stem_mid=8, widths=(8, 24, 48, 96), blocks=(1, 1, 1, 1)),
+        training=TrainingSpec(
+            batch_size=16, steps=900, learning_rate=1e-3, train_drives=32, warmup_steps=50, schedule="cosine"
+        ),
         evaluation=EvaluationSpec(val_drives=4, test_drives=8),
     ),
     # The paper's network (R(2+1)D-18 sizes), frames and context; its run length is the official code's.

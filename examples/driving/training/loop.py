@@ -26,6 +26,7 @@ from .checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from .config import EvaluationSpec, Preset, TrainingSpec, WorldSpec, get_preset, nested_preset
 from .distributed import Process
 from .losses import class_weights, explanation_loss, trajectory_loss
+from .sampling import draw_batch, loss_weights
 
 CHECKPOINT = "checkpoint.pt"
 
@@ -113,10 +114,6 @@ class Trained:
     class_weights: torch.Tensor
 
 
-def batch_indices(seed: int, step: int, size: int, population: int) -> np.ndarray:
-    return np.random.default_rng([seed, step]).integers(population, size=size)
-
-
 def train(
     run: RunConfig,
     data: DrivingData,
@@ -153,19 +150,25 @@ def train(
         steps = tqdm(
             steps, desc=f"training {run.model.label}", unit="step", initial=start, total=preset.training.steps
         )
+    share = preset.training.balanced_share
+    driving_weights = None
+    if share > 0:  # drawn partly balanced: each loss weighted back to its own target (`.sampling`)
+        driving_weights, weights = (
+            torch.from_numpy(w).float() for w in loss_weights(data.class_frequencies(), share)
+        )
     for step in steps:
-        indices = batch_indices(run.seed, step, preset.training.batch_size, len(data))[
-            process.rank :: process.world_size
-        ]
+        indices = draw_batch(run.seed, step, preset.training.batch_size, data.causes, share)
+        indices = indices[process.rank :: process.world_size]
         for group in optimizer.param_groups:
             group["lr"] = preset.training.learning_rate_at(step)
         batch = data.batch(indices)
         outputs = network(batch["frames"], batch["blinker"])
-        driving = trajectory_loss(outputs["trajectory"], batch["trajectory"])
+        sample_weights = None if driving_weights is None else driving_weights[batch["cause"]]
+        driving = trajectory_loss(outputs["trajectory"], batch["trajectory"], sample_weights)
         explaining = (
             explanation_loss(outputs["logits"], batch["cause"], weights) if "logits" in outputs else None
         )
-        loss = driving if explaining is None else driving + explaining
+        loss = driving if explaining is None else driving + preset.training.explanation_weight * explaining
         values = [driving.item(), 0.0 if explaining is None else explaining.item()]
         if not all(map(math.isfinite, values)):
             raise TrainingError(

@@ -11,18 +11,24 @@ from ..world.labels import CAUSES
 OUTLIER_METRES = 100.0
 
 
-def trajectory_loss(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """Mean Euclidean distance over the 13 points (the code's "MSE" is not squared).
+def trajectory_loss(
+    predicted: torch.Tensor, target: torch.Tensor, weights: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Mean Euclidean distance over the 13 points (the code's "MSE" is not squared), over the samples;
+    with ``weights`` (``(b,)``), their weighted mean ``Σ w_i d_i / Σ w_i``.
 
     Samples whose mean distance reaches 100 m are left out, as the official code does for GPS errors.
 
     Shape: ``(b, 13, 2)`` both; returns a scalar.
     """
     distance = torch.linalg.vector_norm(predicted - target, dim=-1)
-    kept = distance.mean(dim=-1) < OUTLIER_METRES
+    per_sample = distance.mean(dim=-1)
+    kept = per_sample < OUTLIER_METRES
     if not bool(kept.any()):
         return distance.sum() * 0.0
-    return distance[kept].mean()
+    if weights is None:
+        return distance[kept].mean()
+    return (per_sample[kept] * weights[kept]).sum() / weights[kept].sum()
 
 
 def class_weights(frequencies: np.ndarray) -> torch.Tensor:

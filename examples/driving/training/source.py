@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import torch
+
 from ..data.samples import DrivingData, generate_split
 from .config import Preset
 from .distributed import Process, barrier
@@ -48,7 +50,17 @@ def load_split(preset: Preset, split: str, source: DataSource, process: Process 
     # Under torchrun the main process renders and caches the split; the others read the cache.
     if process.distributed and source.cache is not None and not process.is_main:
         barrier(process)
-    data = generate_split(world.config(), split, drives, world.context, source.seed, source.cache, progress)
+    # Rendering runs in as many processes as training has threads: the cores it is given.
+    data = generate_split(
+        world.config(),
+        split,
+        drives,
+        world.context,
+        source.seed,
+        source.cache,
+        progress,
+        torch.get_num_threads(),
+    )
     if process.distributed and source.cache is not None and process.is_main:
         barrier(process)
     return data
