@@ -77,8 +77,10 @@ def alternate(calls: dict[str, object], rounds: int, repeats: int) -> dict[str, 
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--preset", default="tiny")
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--preset", default="main", help="the sizes to time (default: the main job's)")
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--rounds", type=int, default=7)
     args = parser.parse_args()
@@ -92,7 +94,10 @@ def main() -> None:
     test_frames, test_blinker = torch.randn(64, *shape), torch.zeros(64, dtype=torch.long)
     with torch.no_grad():
         ours.eval(), plain.eval()
-        difference = (ours.driver(test_frames, test_blinker)["layer3"] - plain.driver(test_frames, test_blinker)["layer3"])
+        difference = (
+            ours.driver(test_frames, test_blinker)["layer3"]
+            - plain.driver(test_frames, test_blinker)["layer3"]
+        )
         print(f"layer3 of the two formulations, largest difference: {difference.abs().max().item():.2e}")
     print(f"preset {preset.name}: frames {world.height}x{world.width}, {world.context + 1} per sample")
     for threads in args.threads:

@@ -45,7 +45,8 @@ def test_the_loss_weights_bring_each_weighted_mean_back_to_its_target(share):
     drawn = draws(share, seed=2)
     driving, explanation = loss_weights(FREQUENCIES, share)
     frames_mean = values.mean()  # the driving loss's target: every frame alike
-    causes_mean = np.mean([values[np.equal(CAUSES, c)].mean() for c in range(4)])  # the explanation's: every cause
+    # The explanation loss's target: every cause alike.
+    causes_mean = np.mean([values[np.equal(CAUSES, c)].mean() for c in range(4)])
     for weights, target in ((driving, frames_mean), (explanation, causes_mean)):
         w = weights[CAUSES[drawn]]
         estimate = (w * values[drawn]).sum() / w.sum()

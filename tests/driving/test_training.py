@@ -201,3 +201,27 @@ def test_an_explainer_fitted_with_the_cosine_schedule_decays_its_rate_to_zero(mo
     assert seen == [0.01] * 3
     with pytest.raises(ValueError, match=r"schedule must be one of \['constant', 'cosine'\], got 'step'"):
         fit_explainer(LayerExplainer("layer3", 6), features, seed=0, steps=1, schedule="step")
+
+
+def test_the_loss_weighs_the_explanation_by_the_presets_weight(monkeypatch, preset, train_data):
+    minimized = []
+    original = torch.Tensor.backward
+
+    def backward(self, *args, **kwargs):
+        minimized.append(float(self.detach()))
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(torch.Tensor, "backward", backward)
+    weighted = preset.replace(steps=3, explanation_weight=3.0)
+    trained = train(RunConfig(preset=weighted), train_data, progress=False)
+    expected = [driving + 3.0 * explaining for driving, explaining in trained.losses]
+    assert minimized == pytest.approx(expected, rel=1e-6)
+    assert all(explaining > 0.1 for _, explaining in trained.losses)  # the weight multiplies something
+    # Weighted 0, the explanation loss leaves the explainer where it was built.
+    torch.manual_seed(0)
+    built = DrivingModel(preset.backbone, ModelConfig())
+    unweighted = train(
+        RunConfig(preset=preset.replace(steps=2, explanation_weight=0.0)), train_data, progress=False
+    )
+    for name, value in built.explainer.state_dict().items():
+        assert torch.equal(unweighted.model.explainer.state_dict()[name], value), name

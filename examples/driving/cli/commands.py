@@ -69,6 +69,8 @@ def resolve_preset(
         "drive_seconds": args.drive_seconds,
         "warmup_steps": args.warmup_steps,
         "schedule": args.schedule,
+        "explanation_weight": args.explanation_weight,
+        "balanced_share": args.balanced_share,
     }
     if args.frame_size is not None:
         if trained is not None:

@@ -48,6 +48,32 @@ def positive_float(text: str) -> float:
     return value
 
 
+def _finite(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
+    return value
+
+
+def non_negative_float(text: str) -> float:
+    """A finite number of at least 0 (loss weights)."""
+    value = _finite(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be at least 0, got {text}")
+    return value
+
+
+def unit_fraction(text: str) -> float:
+    """A number in [0, 1] (shares)."""
+    value = _finite(text)
+    if not 0 <= value <= 1:
+        raise argparse.ArgumentTypeError(f"must lie in [0, 1], got {text}")
+    return value
+
+
 def add_data_options(group: argparse._ArgumentGroup, text: str) -> None:
     """``--data`` and ``--data-dir``, shared by every command; ``text`` says which sources it reads."""
     group.add_argument("--data", default="synthetic", choices=SOURCES, help=text)

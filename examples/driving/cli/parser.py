@@ -38,7 +38,14 @@ from .commands import (
     command_study,
     command_train,
 )
-from .options import add_data_options, non_negative_int, positive_float, positive_int
+from .options import (
+    add_data_options,
+    non_negative_float,
+    non_negative_int,
+    positive_float,
+    positive_int,
+    unit_fraction,
+)
 
 COMMANDS = ("demo", "train", "evaluate", "compare", "layers", "missing", "explain", "caption")
 
@@ -70,6 +77,14 @@ def common_options() -> OneLineParser:
     group.add_argument(
         "--schedule", choices=SCHEDULES,
         help="the rate after warm-up: constant, or cosine down to 0 (default: the preset's constant; demo: cosine)",
+    )  # fmt: skip
+    group.add_argument(
+        "--explanation-weight", type=non_negative_float,
+        help="weight of the explanation loss beside the driving loss's 1 (default: the preset's; main: 3)",
+    )  # fmt: skip
+    group.add_argument(
+        "--balanced-share", type=unit_fraction,
+        help="share of each batch drawn balanced over the causes, the rest uniformly (default: the preset's 0)",
     )  # fmt: skip
     group.add_argument(
         "--seed", type=non_negative_int, default=0, help="seed of the model's initialisation and batches"

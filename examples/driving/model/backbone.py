@@ -65,9 +65,10 @@ class TemporalConv3d(nn.Conv3d):
         super().__init__(
             in_channels, out_channels, (kernel, 1, 1), (stride, 1, 1), (kernel // 2, 0, 0), bias=False
         )
+        self.temporal_stride, self.temporal_padding = stride, kernel // 2
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return temporal_convolution(x, self.weight, self.stride[0], self.padding[0])
+        return temporal_convolution(x, self.weight, self.temporal_stride, self.temporal_padding)
 
 
 class Conv2Plus1d(nn.Sequential):

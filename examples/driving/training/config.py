@@ -30,7 +30,8 @@ class WorldSpec:
 class TrainingSpec:
     """How the driver is trained: on ``train_drives`` drives, ``steps`` batches of ``batch_size``, of
     which a share ``balanced_share`` is drawn balanced over the causes and the rest uniformly
-    (`.sampling`; 0: the official code's uniform draws).
+    (`.sampling`; 0: the official code's uniform draws), on the loss
+    ``L_drive + explanation_weight · L_explain`` (the official code's weights are 1 and 1).
 
     The learning rate rises linearly over ``warmup_steps`` and then follows ``schedule``: ``constant``
     (the official code's) or ``cosine`` (half a cosine from ``learning_rate`` down to 0 at ``steps``).
@@ -182,15 +183,21 @@ PRESETS = {
         evaluation=EvaluationSpec(val_drives=4, test_drives=8),
     ),
     # The main job's (``demo``): the tiny world, seen 5 frames at a time (1.3 s at 3 fps), by a network
-    # whose first stage has 8 channels, trained with a warm-up and a cosine decay. Two to three times
-    # cheaper to train and to run than tiny, and its test mAP holds across seeds, threads and CPUs
-    # (docs/driving.md, "The main job's recipe").
+    # whose first stage has 8 channels, trained with a warm-up, a cosine decay and the explanation loss
+    # weighted 3 against the driving loss. About twice as cheap to train and to run as tiny
+    # (docs/driving.md, "The main job's recipe", has every recipe tried and its spread over seeds).
     "main": Preset(
         name="main",
         world=WorldSpec(height=36, width=64, context=4, drive_seconds=120.0),
         backbone=BackboneSpec(stem_mid=8, widths=(8, 24, 48, 96), blocks=(1, 1, 1, 1)),
         training=TrainingSpec(
-            batch_size=16, steps=900, learning_rate=1e-3, train_drives=32, warmup_steps=50, schedule="cosine"
+            batch_size=16,
+            steps=900,
+            learning_rate=1e-3,
+            train_drives=32,
+            warmup_steps=50,
+            schedule="cosine",
+            explanation_weight=3.0,
         ),
         evaluation=EvaluationSpec(val_drives=4, test_drives=8),
     ),
