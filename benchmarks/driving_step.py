@@ -100,26 +100,23 @@ def main() -> None:
         )
         print(f"layer3 of the two formulations, largest difference: {difference.abs().max().item():.2e}")
     print(f"preset {preset.name}: frames {world.height}x{world.width}, {world.context + 1} per sample")
+    cases = (
+        ("training step", batch, training_step, (train_frames, train_blinker), 5, True),
+        ("features", 64, extraction, (test_frames, test_blinker), 2, False),
+    )
     for threads in args.threads:
         torch.set_num_threads(threads)
-        ours.train(), plain.train()
-        steps = alternate(
-            {"ours": training_step(ours, train_frames, train_blinker),
-             "plain": training_step(plain, train_frames, train_blinker)},
-            args.rounds, 5,
-        )  # fmt: skip
-        ours.eval(), plain.eval()
-        forwards = alternate(
-            {"ours": extraction(ours, test_frames, test_blinker),
-             "plain": extraction(plain, test_frames, test_blinker)},
-            args.rounds, 2,
-        )  # fmt: skip
-        print(
-            f"{threads} thread(s): training step (batch {batch}) {steps['ours'] * 1e3:.0f} ms against "
-            f"{steps['plain'] * 1e3:.0f} ms ({steps['plain'] / steps['ours']:.2f}x); features (batch 64) "
-            f"{forwards['ours'] * 1e3:.0f} ms against {forwards['plain'] * 1e3:.0f} ms "
-            f"({forwards['plain'] / forwards['ours']:.2f}x)"
-        )
+        parts = []
+        for name, size, make, inputs, repeats, training in cases:
+            ours.train(training), plain.train(training)
+            times = alternate(
+                {"ours": make(ours, *inputs), "plain": make(plain, *inputs)}, args.rounds, repeats
+            )
+            parts.append(
+                f"{name} (batch {size}) {times['ours'] * 1e3:.0f} ms against {times['plain'] * 1e3:.0f} ms "
+                f"({times['plain'] / times['ours']:.2f}x)"
+            )
+        print(f"{threads} thread(s): " + "; ".join(parts))
 
 
 if __name__ == "__main__":

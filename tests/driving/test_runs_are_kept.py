@@ -172,6 +172,11 @@ def test_parameters_that_became_non_finite_are_not_saved(tmp_path, cache, capsys
         (["explain", "--stride", "0"], "argument --stride: must be at least 1, got 0"),
         (["explain", "--frames", "0"], "argument --frames: must be at least 1, got 0"),
         (["caption", "train", "--caption-lr", "inf"], "argument --caption-lr: must be a finite number above 0, got inf"),
+        (["train", "--explanation-weight", "-1"], "argument --explanation-weight: must be a finite number of at least 0, got -1"),
+        (["demo", "--explanation-weight", "inf"], "argument --explanation-weight: must be a finite number of at least 0, got inf"),
+        (["train", "--balanced-share", "1.5"], "argument --balanced-share: must lie in [0, 1], got 1.5"),
+        (["demo", "--balanced-share", "nan"], "argument --balanced-share: must lie in [0, 1], got nan"),
+        (["demo", "--balanced-share", "half"], "argument --balanced-share: expected a number, got 'half'"),
     ],
 )  # fmt: skip
 def test_every_option_is_validated_where_it_is_parsed(args, message, tmp_path, capsys):
@@ -190,7 +195,8 @@ def test_a_checkpoint_saved_with_the_flat_preset_loads_as_the_same_run(three_ste
     flat = {"name": preset["name"], "backbone": preset["backbone"]}
     for concern in ("world", "training", "evaluation"):
         flat.update(preset[concern])  # the layout of checkpoints saved before the preset's split
-    assert flat.pop("balanced_share") == 0.0  # they also predate the balanced batches: they drew uniformly
+    # They also predate the balanced batches and the weighted explanation loss: uniform draws, weight 1.
+    assert (flat.pop("balanced_share"), flat.pop("explanation_weight")) == (0.0, 1.0)
     old = three_step_run / "old" / CHECKPOINT
     old.parent.mkdir()
     state = {key: value for key, value in contents.items() if key not in ("format", "config", "step")}
@@ -202,7 +208,8 @@ def test_a_checkpoint_saved_with_the_flat_preset_loads_as_the_same_run(three_ste
     _, current = load_model(three_step_run / CHECKPOINT)
     for name, value in current.state_dict().items():
         assert torch.equal(model.state_dict()[name], value), name
-    nested = {**preset, "training": {k: v for k, v in preset["training"].items() if k != "balanced_share"}}
+    added = ("balanced_share", "explanation_weight")
+    nested = {**preset, "training": {k: v for k, v in preset["training"].items() if k not in added}}
     assert without_steps({**config, "preset": nested}) == without_steps(config)
 
 

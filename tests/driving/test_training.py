@@ -137,8 +137,9 @@ def test_learning_rate_warms_up_then_follows_a_half_cosine_to_zero():
     assert {constant.training.learning_rate_at(step) for step in range(100)} == {0.01}
 
 
-def test_training_sets_the_scheduled_rate_on_every_step(monkeypatch, preset, train_data):
-    seen = []
+def record_adam_rates(monkeypatch) -> list[float]:
+    """The learning rate of every Adam step taken from now on, in order."""
+    seen: list[float] = []
     original = torch.optim.Adam.step
 
     def step(self, *args, **kwargs):
@@ -146,6 +147,11 @@ def test_training_sets_the_scheduled_rate_on_every_step(monkeypatch, preset, tra
         return original(self, *args, **kwargs)
 
     monkeypatch.setattr(torch.optim.Adam, "step", step)
+    return seen
+
+
+def test_training_sets_the_scheduled_rate_on_every_step(monkeypatch, preset, train_data):
+    seen = record_adam_rates(monkeypatch)
     preset = preset.replace(steps=4, warmup_steps=2, schedule="cosine")
     train(RunConfig(preset=preset, model=ModelConfig(method="driver")), train_data, progress=False)
     assert seen == pytest.approx([preset.training.learning_rate_at(step) for step in range(4)], rel=1e-12)
@@ -183,14 +189,7 @@ def test_an_explainer_fitted_with_the_cosine_schedule_decays_its_rate_to_zero(mo
     from examples.driving.model.driving import LayerExplainer
     from examples.driving.studies.features import Features, fit_explainer
 
-    seen = []
-    original = torch.optim.Adam.step
-
-    def step(self, *args, **kwargs):
-        seen.append(self.param_groups[0]["lr"])
-        return original(self, *args, **kwargs)
-
-    monkeypatch.setattr(torch.optim.Adam, "step", step)
+    seen = record_adam_rates(monkeypatch)
     causes = torch.arange(20) % 7
     features = Features({"layer3": torch.randn(20, 6)}, causes)
     fit_explainer(LayerExplainer("layer3", 6, hidden=4), features, seed=0, steps=8, learning_rate=0.01,

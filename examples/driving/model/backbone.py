@@ -9,9 +9,9 @@ convolution is chosen so that it has as many parameters as the full ``3x3x3`` on
 ``mid = floor(27·in·out / (9·in + 3·out))``; like torchvision, both convolutions of a block use the value
 computed from (in, out) of the block.
 
-The temporal ``3x1x1`` convolutions run as 2-D convolutions over ``(t, h·w)``, the same sums: with few
-channels, oneDNN's 3-D kernels are up to 3.5x slower there, backward included
-(``benchmarks/driving_step.py``).
+The temporal ``3x1x1`` convolutions run as 2-D convolutions over ``(t, h·w)``, the same sums: with so
+few channels oneDNN's 3-D kernels are slower, backward most of all (a training step of the ``main``
+preset is 1.12x faster at one thread and 1.23x at two: ``python -m benchmarks.driving_step``).
 """
 
 from __future__ import annotations

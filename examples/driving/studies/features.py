@@ -106,8 +106,7 @@ def fit_explainer(
     optimizer = torch.optim.Adam(explainer.parameters(), lr=learning_rate)
     explainer.train()
     for step in range(steps):
-        if schedule == "cosine":
-            optimizer.param_groups[0]["lr"] = scheduled_rate(learning_rate, step, steps, schedule)
+        optimizer.param_groups[0]["lr"] = scheduled_rate(learning_rate, step, steps, schedule)
         indices = np.random.default_rng([seed, step]).integers(len(train), size=batch_size)
         loss = explanation_loss(
             explainer(train.take(indices)), train.causes[torch.from_numpy(indices)], weights

@@ -154,7 +154,7 @@ DEFAULTS = {
 def nested_preset(values: dict[str, Any]) -> dict[str, Any]:
     """A preset's JSON values in this layout: the flat layout of checkpoints saved before the split
     (every setting beside ``name`` and ``backbone``) is moved into its concerns, and a setting added
-    since (``balanced_share``) takes its default, which is what those runs did."""
+    since (``balanced_share``, ``explanation_weight``) takes its default, which is what those runs did."""
     if "world" in values:
         nested = dict(values)
     else:
