@@ -102,6 +102,42 @@ def test_explain_draws_a_test_drive(trained, gif, capsys):
     assert capsys.readouterr().out.count("annotated:") == 3
 
 
+def test_attention_study_on_a_trained_model(trained, capsys):
+    out, cache = trained
+    args = ["attention", "--out", str(out), "--cache", str(cache), "--seeds", "2", "--explainer-steps", "4"]
+    assert main([*args, *TINY]) == 0
+    rows = list(csv.DictReader((out / "attention.csv").open()))
+    assert [(row["pooling"], row["seed"]) for row in rows] == [
+        ("mean", "0"), ("attention", "0"), ("mean", "1"), ("attention", "1"),
+    ]  # fmt: skip
+    for row in rows:
+        assert 0 <= float(row["map"]) <= 100
+        if row["pooling"] == "attention":
+            assert 0 <= float(row["box_mass"]) <= 100 and 0 < float(row["box_share"]) < 100
+            assert 0 <= float(row["box_hit"]) <= 100 and 0 < float(row["box_chance"]) <= 100
+        else:
+            assert row["box_mass"] == ""
+    tables = (out / "attention.md").read_text()
+    assert "| mean | " in tables and "| attention | " in tables and "| all | " in tables
+    assert (out / "attention.png").stat().st_size > 1000
+    # Another study's table is not replaced without --overwrite.
+    capsys.readouterr()
+    assert main([*args[:-1], "5", *TINY]) == 2
+    assert "attention.json holds" in capsys.readouterr().err
+
+
+def test_demo_with_attention_fits_both_poolings_and_explain_draws_where_it_looks(tmp_path, capsys):
+    demo = ["--pooling", "attention", "--steps", "2", "--explainer-steps", "3", "--out", str(tmp_path), *TINY]
+    assert main(demo) == 0
+    results = json.loads((tmp_path / "results.json").read_text())
+    assert results["config"]["model"]["pooling"] == "attention"
+    assert list(results["test"]["side_by_side"]) == [
+        "beef[block]+attention", "beef[block]", "multihead", "layer[layer3]",
+    ]  # fmt: skip
+    assert main(["explain", "--out", str(tmp_path), "--frames", "2", *TINY]) == 0
+    assert (tmp_path / "explain-drive0-frame0.png").stat().st_size > 1000
+
+
 def test_compare_with_a_frozen_backbone(tmp_path, capsys):
     args = ["compare", "--frozen-backbone", "--fusions", "block", "mlb", "--seeds", "2", "--steps", "2"]
     assert main([*args, "--explainer-steps", "5", "--out", str(tmp_path), *TINY]) == 0

@@ -197,10 +197,14 @@ def test_a_checkpoint_saved_with_the_flat_preset_loads_as_the_same_run(three_ste
         flat.update(preset[concern])  # the layout of checkpoints saved before the preset's split
     # They also predate the balanced batches and the weighted explanation loss: uniform draws, weight 1.
     assert (flat.pop("balanced_share"), flat.pop("explanation_weight")) == (0.0, 1.0)
+    # And the explainer's pooling: by mean.
+    model_settings = dict(config["model"])
+    assert model_settings.pop("pooling") == "mean"
     old = three_step_run / "old" / CHECKPOINT
     old.parent.mkdir()
     state = {key: value for key, value in contents.items() if key not in ("format", "config", "step")}
-    save_checkpoint(old, config={**config, "preset": flat}, step=int(contents["step"]), state=state)
+    old_config = {**config, "preset": flat, "model": model_settings}
+    save_checkpoint(old, config=old_config, step=int(contents["step"]), state=state)
     run, model = load_model(old)
     assert run.to_dict() == config
     assert current_layout(load_checkpoint(old)[0]) == config

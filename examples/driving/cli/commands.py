@@ -18,6 +18,7 @@ from ..evaluation.metrics import FOREGROUND
 from ..evaluation.scoring import predict, score
 from ..model.driving import ModelConfig
 from ..studies.absence import AbsenceStudy, run_absence_study, write_absence_outputs
+from ..studies.attention import AttentionStudy, run_attention_study, write_attention_outputs
 from ..studies.comparison import (
     Study,
     fusion_study_configs,
@@ -91,7 +92,11 @@ def parse_frame_size(text: str) -> tuple[int, int]:
 
 def model_config(args: argparse.Namespace) -> ModelConfig:
     return ModelConfig(
-        method=args.method, fusion=args.fusion, layer=args.layer, detach_trajectory=args.detach_trajectory
+        method=args.method,
+        fusion=args.fusion,
+        layer=args.layer,
+        detach_trajectory=args.detach_trajectory,
+        pooling=args.pooling or "mean",
     )
 
 
@@ -295,6 +300,33 @@ def command_missing(args: argparse.Namespace) -> None:
     )
     table = write_absence_outputs(rows, fractions, args.out, note, identity)
     print(f"\n{note}\n\n{table}\n\nwritten to {args.out}")
+
+
+def command_attention(args: argparse.Namespace) -> None:
+    run, model = load_model(checkpoint_path(args))
+    preset = resolve_preset(args, run.preset)
+    # BEEF's fusion and layer as the model was trained with, else the command line's.
+    fusion, layer = (
+        (run.model.fusion, run.model.layer) if run.model.method == "beef" else (args.fusion, args.layer)
+    )
+    seeds = [args.seed + offset for offset in range(args.seeds)]
+    study = AttentionStudy(fusion, layer, seeds, args.explainer_steps)
+    identity = {"trained": run.to_dict(), "options": run_identity(args)}
+    check_record_owner(args.out / "attention.json", identity, overwrite=args.overwrite)
+    train_data, test_data = (
+        load_split(preset, "train", data_source(args)),
+        load_split(preset, "test", data_source(args)),
+    )
+    started = time.perf_counter()
+    result = run_attention_study(study, model, train_data, test_data)
+    note = (
+        f"attention: BEEF[{fusion}] on {layer}, {layer} pooled by mean and by attention, each explainer "
+        f"fitted for {study.steps} steps of {study.batch_size} ({study.schedule}) on the frozen driver of "
+        f"{checkpoint_path(args)} (preset {preset.name!r}), {len(seeds)} seeds, {len(test_data)} test "
+        f"frames; mean ± std over seeds; {time.perf_counter() - started:.0f} s"
+    )
+    tables = write_attention_outputs(result, test_data, args.out, note, identity)
+    print(f"\n{note}\n\n{tables}\n\nwritten to {args.out}")
 
 
 def command_explain(args: argparse.Namespace) -> None:

@@ -2,8 +2,8 @@
 
 Commands: ``demo`` (the default: data, BEEF with BLOCK, test metrics and explanations), ``train``,
 ``evaluate``, ``compare`` (the paper's fusion table), ``layers`` (the layer study), ``missing`` (the
-mid-level feature absent from test frames), ``explain``
-(a test drive as a picture strip or GIF) and ``caption`` (natural-language explanations: ``caption
+mid-level feature absent from test frames), ``attention`` (where BEEF's explainer looks, on a trained
+driver), ``explain`` (a test drive as a picture strip or GIF) and ``caption`` (natural-language explanations: ``caption
 train``, ``evaluate``, ``compare``, ``samples``). ``train`` runs on several processes under ``torchrun``.
 """
 
@@ -21,7 +21,7 @@ import torch
 
 from ..data.errors import DatasetError
 from ..model.backbone import LAYER_NAMES
-from ..model.driving import METHODS
+from ..model.driving import METHODS, POOLINGS
 from ..studies.features import EXPLAINER_STEPS
 from ..training.checkpoint import CheckpointError
 from ..training.config import PRESETS, SCHEDULES
@@ -31,6 +31,7 @@ from ..training.run_folder import RunFolderError
 from .caption_commands import command_caption
 from .caption_parser import add_caption_parser
 from .commands import (
+    command_attention,
     command_demo,
     command_evaluate,
     command_explain,
@@ -47,7 +48,7 @@ from .options import (
     unit_fraction,
 )
 
-COMMANDS = ("demo", "train", "evaluate", "compare", "layers", "missing", "explain", "caption")
+COMMANDS = ("demo", "train", "evaluate", "compare", "layers", "missing", "attention", "explain", "caption")
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -106,6 +107,11 @@ def common_options() -> OneLineParser:
         "--layer", default="layer3", help=f"layer fused with the trajectory: {', '.join(LAYER_NAMES)}"
     )
     model.add_argument("--detach-trajectory", action="store_true", help="stop the explanation loss at m_t")
+    model.add_argument(
+        "--pooling", choices=POOLINGS,
+        help="how BEEF pools the fused layer: mean (the paper's, the default) or attention over its "
+        "positions, guided by the trajectory",
+    )  # fmt: skip
     data = parser.add_argument_group("data")
     add_data_options(
         data, "the rendered world, or HDD read from --data-dir (BDD-X is for the caption commands)"
@@ -175,6 +181,15 @@ def build_parser() -> argparse.ArgumentParser:
     missing.add_argument(
         "--modality-dropout", type=float, default=0.3, help="rate of the explainer trained to do without"
     )
+    attention = commands.add_parser(
+        "attention", parents=[common],
+        help="where BEEF's explainer looks: pooled by mean and by attention on a trained model's frozen driver",
+    )  # fmt: skip
+    attention.add_argument("--checkpoint", type=Path, help="the trained model (default: OUT/checkpoint.pt)")
+    attention.add_argument("--seeds", type=positive_int, default=3, help="explainer seeds per pooling")
+    attention.add_argument(
+        "--explainer-steps", type=positive_int, default=EXPLAINER_STEPS, help="steps per explainer"
+    )
     explain = commands.add_parser("explain", parents=[common], help="draw a test drive with the explanations")
     explain.add_argument("--checkpoint", type=Path, help="default: OUT/checkpoint.pt")
     explain.add_argument("--drive", type=non_negative_int, default=0, help="test drive to draw")
@@ -197,6 +212,7 @@ HANDLERS = {
     "compare": command_study,
     "layers": command_study,
     "missing": command_missing,
+    "attention": command_attention,
     "explain": command_explain,
     "caption": command_caption,
 }

@@ -23,9 +23,9 @@ from ..world.labels import CAUSES
 from ..world.simulate import Drive, WorldConfig, simulate_drive
 
 SPLITS = ("train", "val", "test")
-CACHE_FORMAT = 3
-"""Bumped when the cached arrays change (2: headings and positions; 3: the reactions' subjects), so an
-old cache is not read."""
+CACHE_FORMAT = 4
+"""Bumped when the cached arrays change (2: headings and positions; 3: the reactions' subjects; 4: the
+causes' boxes), so an old cache is not read."""
 # Kinetics-400 statistics, used by the official code to normalise HDD frames.
 MEAN = np.array([0.43216, 0.394666, 0.37645], np.float32)
 STD = np.array([0.22803, 0.22145, 0.216989], np.float32)
@@ -49,6 +49,9 @@ class DrivingData:
     """What each frame's reaction is about, where the world records it (see `.world.simulate.Drive`):
     the car's paint and the side a crossing road user comes from, -1 for none; None for HDD and BDD-X."""
     subject_sides: np.ndarray | None = None
+    cause_boxes: np.ndarray | None = None
+    """``(n, 4)`` float32: where each frame's cause is in the image, ``(top, bottom, left, right)`` in
+    pixels, NaN for none (`.world.simulate.Drive.cause_boxes`); None for HDD and BDD-X."""
 
     def __len__(self) -> int:
         return len(self.causes)
@@ -102,6 +105,7 @@ def concatenate(drives: list[Drive], context: int) -> DrivingData:
         positions=np.concatenate([drive.positions for drive in drives]),
         subject_colors=np.concatenate([drive.subject_colors for drive in drives]),
         subject_sides=np.concatenate([drive.subject_sides for drive in drives]),
+        cause_boxes=np.concatenate([drive.cause_boxes for drive in drives]),
         drive_index=np.repeat(np.arange(len(drives)), lengths),
         drive_start=np.repeat(starts, lengths),
         context=context,

@@ -3,7 +3,9 @@
 ``explanation_strip`` draws selected frames side by side (a PNG); ``explanation_gif`` animates every
 frame of the span. Each panel shows the camera frame, the predicted (blue) and true (black) trajectories
 seen from above (past dashed, future solid), and the predicted cause with its probability beside the
-annotated one.
+annotated one. Where the world records the cause's object, its box is outlined (dashed, green); where
+the explainer attends (``predictions["attention"]``, ``(n, h, w)``), its attention over the layer's map
+is laid over the frame, each cell on the part of the frame it is centred on (`.attention`).
 """
 
 from __future__ import annotations
@@ -61,6 +63,25 @@ def describe_motion(trajectory: np.ndarray, fps: float = 3.0) -> str:
 def draw_panel(axes: Any, data: DrivingData, index: int, predictions: dict[str, np.ndarray]) -> None:
     image_axis, map_axis = axes
     image_axis.imshow(data.frames[index], interpolation="nearest")
+    height, width = data.frames.shape[1:3]
+    if "attention" in predictions:
+        weights = predictions["attention"][index]
+        image_axis.imshow(
+            weights / weights.max(), cmap="magma", alpha=0.55, vmin=0.0, vmax=1.0,
+            extent=(-0.5, width - 0.5, height - 0.5, -0.5), interpolation="nearest",
+        )  # fmt: skip
+        image_axis.set_xlim(-0.5, width - 0.5)
+        image_axis.set_ylim(height - 0.5, -0.5)
+    if data.cause_boxes is not None and np.isfinite(data.cause_boxes[index]).all():
+        from matplotlib.patches import Rectangle
+
+        top, bottom, left, right = data.cause_boxes[index]
+        image_axis.add_patch(
+            Rectangle(
+                (left - 0.5, top - 0.5), right - left, bottom - top,
+                fill=False, edgecolor="lime", linestyle="--", linewidth=0.8,
+            )
+        )  # fmt: skip
     image_axis.set_axis_off()
     truth = CAUSES[int(data.causes[index])]
     title = f"true: {truth}\nblinker: {BLINKERS[int(data.blinkers[index])]}"

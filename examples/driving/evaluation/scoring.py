@@ -22,23 +22,29 @@ from .metrics import (
 def predict(
     model: DrivingModel, data: DrivingData, batch_size: int = 64, progress: bool = False
 ) -> dict[str, np.ndarray]:
-    """Softmax scores ``(n, 7)`` (absent for the driver alone) and trajectories ``(n, 13, 2)``."""
+    """Softmax scores ``(n, 7)`` (absent for the driver alone), trajectories ``(n, 13, 2)`` and, for an
+    explainer that attends, its attention ``(n, h, w)`` over the layer's map."""
     model.eval()
     starts = range(0, len(data), batch_size)
     if progress:
         from tqdm.auto import tqdm
 
         starts = tqdm(starts, desc="evaluating", unit="batch", leave=False)
-    probabilities, trajectories = [], []
+    probabilities, trajectories, attention = [], [], []
     for start in starts:
         batch = data.batch(np.arange(start, min(start + batch_size, len(data))))
         outputs = model(batch["frames"], batch["blinker"])
         trajectories.append(outputs["trajectory"].numpy())
         if "logits" in outputs:
             probabilities.append(outputs["logits"].softmax(-1).numpy())
+        weights = None if model.explainer is None else model.explainer.attention_weights(outputs)
+        if weights is not None:
+            attention.append(weights.numpy())
     result = {"trajectories": np.concatenate(trajectories)}
     if probabilities:
         result["probabilities"] = np.concatenate(probabilities)
+    if attention:
+        result["attention"] = np.concatenate(attention)
     return result
 
 

@@ -151,6 +151,12 @@ def pool_activations(activations: dict[str, torch.Tensor], names: Sequence[str])
     return {name: activations[name].mean(dim=(2, 3, 4)) for name in names}
 
 
+def spatial_maps(activations: dict[str, torch.Tensor], names: Sequence[str]) -> dict[str, torch.Tensor]:
+    """Each named activation averaged over time, ``(b, c, t, h, w) -> (b, c, h, w)``, as ``"{name}_map"``:
+    the positions an attention can weigh (their space average is `pool_activations`' vector)."""
+    return {f"{name}_map": activations[name].mean(dim=2) for name in names}
+
+
 def output_size(size: int, stages: int = 3) -> int:
     """Size of one spatial axis after the stem and ``stages`` stride-2 stages (each halves, rounding up)."""
     size = (size + 1) // 2

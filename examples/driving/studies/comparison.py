@@ -27,7 +27,13 @@ from ..training.files import (
     write_text_atomically,
 )
 from ..training.loop import RunConfig, train
-from .features import EXPLAINER_STEPS, explainer_precisions, frozen_driver_features, train_explainer
+from .features import (
+    EXPLAINER_STEPS,
+    explainer_precisions,
+    frozen_driver_features,
+    maps_for,
+    train_explainer,
+)
 
 
 @dataclass(frozen=True)
@@ -53,7 +59,9 @@ def run_study(
     rows = []
     started = time.perf_counter()
     if study.frozen:
-        train_features, test_features = frozen_driver_features(base, train_data, test_data, log, progress)
+        train_features, test_features = frozen_driver_features(
+            base, train_data, test_data, log, progress, maps_for(study.configs)
+        )
         error = driver_error(test_features.outputs["trajectory"].numpy(), test_data.trajectories)
         for config in study.configs:
             for seed in study.seeds:

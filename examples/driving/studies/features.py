@@ -51,22 +51,32 @@ def frozen_driver_features(
     test_data: DrivingData,
     log: Callable[[str], None],
     progress: bool,
+    maps: tuple[str, ...] = (),
 ) -> tuple[Features, Features]:
-    """Train the driver of ``base`` once and return its features on the train and test splits."""
+    """Train the driver of ``base`` once and return its features on the train and test splits (with the
+    spatial maps of the layers ``maps``)."""
     log(f"training the driver once ({base.preset.training.steps} steps), then the explainers on its features")
     driver = train_model(
         replace(base, model=ModelConfig(method="driver")), train_data, progress=progress, log=log
     ).model
-    return extract_features(driver, train_data), extract_features(driver, test_data)
+    return extract_features(driver, train_data, maps=maps), extract_features(driver, test_data, maps=maps)
+
+
+def maps_for(configs: list[ModelConfig]) -> tuple[str, ...]:
+    """The layers whose spatial maps the explainers of ``configs`` read (those pooling by attention)."""
+    return tuple(dict.fromkeys(config.layer for config in configs if config.pooling == "attention"))
 
 
 @torch.no_grad()
-def extract_features(model: DrivingModel, data: DrivingData, batch_size: int = 64) -> Features:
+def extract_features(
+    model: DrivingModel, data: DrivingData, batch_size: int = 64, maps: tuple[str, ...] = ()
+) -> Features:
+    """The driver's outputs on every sample of ``data``, with the spatial maps of the layers ``maps``."""
     model.eval()
     chunks: dict[str, list[torch.Tensor]] = {}
     for start in range(0, len(data), batch_size):
         batch = data.batch(np.arange(start, min(start + batch_size, len(data))))
-        for name, value in model.driver(batch["frames"], batch["blinker"]).items():
+        for name, value in model.driver(batch["frames"], batch["blinker"], maps).items():
             chunks.setdefault(name, []).append(value)
     return Features(
         {name: torch.cat(values) for name, values in chunks.items()}, torch.from_numpy(data.causes)
@@ -120,6 +130,13 @@ def fit_explainer(
 @torch.no_grad()
 def explainer_probabilities(explainer: torch.nn.Module, features: Features) -> np.ndarray:
     return explainer(features.outputs).softmax(-1).numpy()
+
+
+@torch.no_grad()
+def explainer_attention(explainer: Explainer, features: Features) -> np.ndarray | None:
+    """The explainer's attention over a split's frames ``(n, h, w)``; None for one that does not attend."""
+    weights = explainer.attention_weights(features.outputs)
+    return None if weights is None else weights.numpy()
 
 
 def explainer_precisions(

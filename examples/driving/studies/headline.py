@@ -30,6 +30,7 @@ from .features import (
     Features,
     explainer_precisions,
     extract_features,
+    maps_for,
     train_explainer,
 )
 
@@ -90,14 +91,17 @@ def fit_on_frozen_driver(
         raise ValueError(f"method {model.config.method!r} has no explainer to fit on the frozen driver")
     log(f"explainer phase: the driver frozen, each explainer fitted for {steps} steps of {batch_size}")
     started = time.perf_counter()
-    train_features, test_features = extract_features(model, train_data), extract_features(model, test_data)
+    configs = headline_configs(model.config)
+    maps = maps_for(configs)
+    train_features = extract_features(model, train_data, maps=maps)
+    test_features = extract_features(model, test_data, maps=maps)
     log(
         f"the frozen driver's outputs on {len(train_data) + len(test_data)} frames in {time.perf_counter() - started:.0f} s"
     )
     chance = mean_average_precision(chance_average_precisions(test_data.causes))
     joint = _scored(model.config, model.explainer, test_features)
     fitted = []
-    for config in headline_configs(model.config):
+    for config in configs:
         explainer = train_explainer(
             config, spec, train_features, seed=seed, steps=steps, batch_size=batch_size, schedule=schedule
         )

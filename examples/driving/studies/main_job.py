@@ -28,7 +28,7 @@ from ..training.loop import CHECKPOINT, RunConfig, current_layout, store_model, 
 from ..training.run_folder import check_checkpoint_owner
 from ..training.source import DataSource, load_split
 from ..world.labels import CAUSES
-from .features import EXPLAINER_STEPS
+from .features import EXPLAINER_STEPS, explainer_attention
 from .headline import Headline, fit_on_frozen_driver
 
 __all__ = ["MAIN_JOB_SCHEDULE", "MainJob", "MainJobResult", "example_frames", "run_main_job"]
@@ -94,6 +94,9 @@ def run_main_job(job: MainJob, log: Callable[[str], None] = print) -> MainJobRes
             "trajectories": headline.test_features.outputs["trajectory"].numpy(),
             "probabilities": headline.main.probabilities,
         }
+        attention = explainer_attention(headline.main.explainer, headline.test_features)
+        if attention is not None:
+            predictions["attention"] = attention
     scores = score(test_data, predictions)
     if headline is not None:
         scores["joint_map"] = headline.joint_map

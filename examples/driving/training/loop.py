@@ -241,17 +241,19 @@ def restore(
 
 
 def current_layout(config: dict[str, Any]) -> dict[str, Any]:
-    """A run's configuration with its preset in the current layout (a checkpoint saved before the
-    preset's split compares equal to the same run now)."""
-    return {**config, "preset": nested_preset(config.get("preset", {}))}
+    """A run's configuration with its preset in the current layout and its model's settings complete (a
+    checkpoint saved before the preset's split, or before a model setting existed, compares equal to the
+    same run now)."""
+    model = {**dataclasses.asdict(ModelConfig()), **config.get("model", {})}
+    return {**config, "preset": nested_preset(config.get("preset", {})), "model": model}
 
 
 def without_steps(config: dict[str, Any]) -> dict[str, Any]:
-    """A run's configuration without its number of steps (training on is the same run), in the preset's
-    current layout (a checkpoint saved before its split compares equal to the same run now)."""
-    preset = nested_preset(config.get("preset", {}))
-    training = {name: value for name, value in preset.get("training", {}).items() if name != "steps"}
-    return {**config, "preset": {**preset, "training": training}}
+    """A run's configuration without its number of steps (training on is the same run), in the current
+    layout (`current_layout`)."""
+    config = current_layout(config)
+    training = {name: value for name, value in config["preset"].get("training", {}).items() if name != "steps"}
+    return {**config, "preset": {**config["preset"], "training": training}}
 
 
 def load_model(path: Path) -> tuple[RunConfig, DrivingModel]:

@@ -121,26 +121,38 @@ def congestion(timeline: Timeline, rates: ScenarioRates) -> None:
     gap[:approach] = 6.5 + 2.0 * speeds[:approach] + (approach - samples[:approach]) * DT * 1.5
     color, paint = car_paint(rng)
     timeline.objects.append(
-        SceneObject("car", distances + gap, -LANE, color=color, start=start, stop=len(distances))
-    )
+        SceneObject(
+            "car", distances + gap, -LANE, color=color, start=start, stop=len(distances),
+            explains=(begin, reaction_end(go)),
+        )
+    )  # fmt: skip
     timeline.describe_subject(begin, reaction_end(go), color=paint)
 
 
 def stop_sign(timeline: Timeline, rates: ScenarioRates) -> None:
-    _, rest, go = stop_and_go(timeline, STOP_SIGN, wait=timeline.rng.uniform(1.0, 2.5))
-    timeline.objects.append(SceneObject("stop_sign", rest + 2.5, -LANE - 2.6))
+    begin, rest, go = stop_and_go(timeline, STOP_SIGN, wait=timeline.rng.uniform(1.0, 2.5))
+    timeline.objects.append(
+        SceneObject("stop_sign", rest + 2.5, -LANE - 2.6, explains=(begin, reaction_end(go)))
+    )
     timeline.crossings.append(rest + 7.0)
     maybe_turn_after(timeline, rest, go, rates)
 
 
-def add_traffic_light(timeline: Timeline, at: float, green_from: int = 0) -> None:
-    """A traffic light on the right kerb at ``at`` metres, red until sample ``green_from``."""
-    timeline.objects.append(SceneObject("traffic_light", at, -LANE - 2.8, green_from=green_from))
+def add_traffic_light(
+    timeline: Timeline, at: float, green_from: int = 0, explains: tuple[int, int] | None = None
+) -> None:
+    """A traffic light on the right kerb at ``at`` metres, red until sample ``green_from``, the cause
+    of the labels over ``explains`` (`.timeline.SceneObject`)."""
+    timeline.objects.append(
+        SceneObject("traffic_light", at, -LANE - 2.8, green_from=green_from, explains=explains)
+    )
 
 
 def red_light(timeline: Timeline, rates: ScenarioRates) -> None:
-    _, rest, go = stop_and_go(timeline, RED_LIGHT, wait=timeline.rng.uniform(2.0, 5.0))
-    add_traffic_light(timeline, rest + LIGHT_AHEAD, green_from=go - round(0.4 / DT))
+    begin, rest, go = stop_and_go(timeline, RED_LIGHT, wait=timeline.rng.uniform(2.0, 5.0))
+    add_traffic_light(
+        timeline, rest + LIGHT_AHEAD, green_from=go - round(0.4 / DT), explains=(begin, reaction_end(go))
+    )
     timeline.crossings.append(rest + 7.0)
     maybe_turn_after(timeline, rest, go, rates)
 
@@ -160,8 +172,11 @@ def crossing_vehicle(timeline: Timeline, rates: ScenarioRates) -> None:
     first, last = int(np.argmax(visible)), int(len(visible) - np.argmax(visible[::-1]))
     color, paint = car_paint(rng)
     timeline.objects.append(
-        SceneObject("car", center, lateral, heading=np.pi / 2, color=color, start=first, stop=last)
-    )
+        SceneObject(
+            "car", center, lateral, heading=np.pi / 2, color=color, start=first, stop=last,
+            explains=(begin, reaction_end(go)),
+        )
+    )  # fmt: skip
     # It starts on the side opposite to its direction (offsets are positive to the left).
     timeline.describe_subject(begin, reaction_end(go), color=paint, side=side_index(-side))
     maybe_turn_after(timeline, rest, go, rates)
@@ -169,13 +184,12 @@ def crossing_vehicle(timeline: Timeline, rates: ScenarioRates) -> None:
 
 def crossing_pedestrian(timeline: Timeline, rates: ScenarioRates) -> None:
     rng = timeline.rng
-    begin = timeline.samples
     braking = stopping_time(timeline.current_speed, 2.5)
     pace = rng.uniform(1.2, 1.6)
     # The pedestrian steps off the kerb as the ego starts braking and clears its lane before it goes.
     clear = (SIDEWALK + 0.3) / pace
     wait = max(clear - braking, 1.0) + 0.5
-    _, rest, go = stop_and_go(timeline, CROSSING_PEDESTRIAN, wait=wait)
+    begin, rest, go = stop_and_go(timeline, CROSSING_PEDESTRIAN, wait=wait)
     samples = np.arange(timeline.samples + round(8.0 / DT))
     side = rng.choice([-1.0, 1.0])
     walked = np.clip((samples - begin) * DT * pace, 0.0, 2 * SIDEWALK)
@@ -187,6 +201,7 @@ def crossing_pedestrian(timeline: Timeline, rates: ScenarioRates) -> None:
             color=clothes(rng),
             start=max(begin - round(6.0 / DT), 0),
             stop=len(samples),
+            explains=(begin, reaction_end(go)),
         )
     )
     timeline.describe_subject(begin, reaction_end(go), side=side_index(-side))
@@ -208,7 +223,9 @@ def swerve_around(timeline: Timeline, parked_offset: float, label: int) -> int:
     timeline.segment(2.5, speed=timeline.cruise_speed, offset=-LANE)
     timeline.relabel(begin, timeline.samples, label)
     color, paint = car_paint(rng)
-    timeline.objects.append(SceneObject("car", car_at, parked_offset, color=color))
+    timeline.objects.append(
+        SceneObject("car", car_at, parked_offset, color=color, explains=(begin, timeline.samples))
+    )
     timeline.describe_subject(begin, timeline.samples, color=paint)
     return begin
 
@@ -221,8 +238,11 @@ def ambiguous_light_or_parked_car(timeline: Timeline) -> None:
         braking = stopping_time(timeline.current_speed, 2.5)
         # Where the ego will come to rest: the parked car is passed halfway through the braking.
         rest = timeline.distance + timeline.current_speed * braking / 2
-        _, _, go = stop_and_go(timeline, RED_LIGHT, wait=rng.uniform(2.0, 4.0))
-        add_traffic_light(timeline, rest + LIGHT_AHEAD, green_from=go - round(0.4 / DT))
+        light_begin, _, go = stop_and_go(timeline, RED_LIGHT, wait=rng.uniform(2.0, 4.0))
+        add_traffic_light(
+            timeline, rest + LIGHT_AHEAD, green_from=go - round(0.4 / DT),
+            explains=(light_begin, reaction_end(go)),
+        )  # fmt: skip
         timeline.objects.append(SceneObject("car", rest - 14.0, SHOULDER, color=car_color(rng)))
         timeline.crossings.append(rest + 7.0)
     else:

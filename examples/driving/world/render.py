@@ -97,6 +97,8 @@ class Sprite:
     width: float
     color: tuple[float, float, float]
     green: bool = False
+    cause: bool = False
+    """Whether the ego's reaction at this frame is about this object (its label's cause)."""
 
 
 def render_frame(
@@ -167,9 +169,13 @@ def point_segment_distance(
     return np.sqrt(((relative - t[..., None] * unit[None]) ** 2).sum(-1))
 
 
-def draw_sprite(image: np.ndarray, camera: Camera, sprite: Sprite) -> None:
+def sprite_parts(
+    camera: Camera, sprite: Sprite
+) -> list[tuple[tuple[float, float], tuple[float, float], np.ndarray]]:
+    """The upright rectangles the camera sees of ``sprite``, back to front: ``((top, bottom), (left,
+    right), colour)`` in pixels (sub-pixel, not clipped to the image); none outside ``(1 m, FAR)``."""
     if not 1.0 < sprite.forward < FAR:
-        return
+        return []
     cy, cx = camera.center
     scale = camera.focal / sprite.forward
     u = cx - sprite.lateral * scale
@@ -177,6 +183,7 @@ def draw_sprite(image: np.ndarray, camera: Camera, sprite: Sprite) -> None:
     if sprite.kind == "traffic_light":
         red, green = (LAMP_OFF, GREEN_LAMP) if sprite.green else (RED_LAMP, LAMP_OFF)
         parts += [(0.75, 4.05, 4.8, red), (0.75, 3.1, 3.85, green)]
+    rectangles = []
     for width, bottom, top, color in parts:
         if sprite.kind == "car" and color is None:
             width = sprite.width
@@ -185,7 +192,28 @@ def draw_sprite(image: np.ndarray, camera: Camera, sprite: Sprite) -> None:
         half = width * scale / 2
         v_top = cy + (CAMERA_HEIGHT - top) * scale
         v_bottom = cy + (CAMERA_HEIGHT - bottom) * scale
-        paint(image, (v_top, v_bottom), (u - half, u + half), np.asarray(color or sprite.color))
+        rectangles.append(((v_top, v_bottom), (u - half, u + half), np.asarray(color or sprite.color)))
+    return rectangles
+
+
+def draw_sprite(image: np.ndarray, camera: Camera, sprite: Sprite) -> None:
+    for rows, cols, color in sprite_parts(camera, sprite):
+        paint(image, rows, cols, color)
+
+
+def sprite_box(camera: Camera, sprite: Sprite) -> tuple[float, float, float, float] | None:
+    """The box around what the camera sees of ``sprite``, clipped to the image: ``(top, bottom, left,
+    right)`` in pixels (sub-pixel; row 0 is the top edge); None where none of it is in view."""
+    rectangles = sprite_parts(camera, sprite)
+    if not rectangles:
+        return None
+    top = max(min(rows[0] for rows, _, _ in rectangles), 0.0)
+    bottom = min(max(rows[1] for rows, _, _ in rectangles), float(camera.height))
+    left = max(min(cols[0] for _, cols, _ in rectangles), 0.0)
+    right = min(max(cols[1] for _, cols, _ in rectangles), float(camera.width))
+    if bottom <= top or right <= left:
+        return None
+    return top, bottom, left, right
 
 
 def paint(image: np.ndarray, rows: tuple[float, float], cols: tuple[float, float], color: np.ndarray) -> None:

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .render import CAR_LENGTH, CAR_WIDTH, Appearance, Camera, Sprite, render_frame
+from .render import CAR_LENGTH, CAR_WIDTH, Appearance, Camera, Sprite, render_frame, sprite_box
 from .route import Route, build_route, road_segments
 from .scenario import build_timeline
 from .timeline import DT, ScenarioRates, SceneObject
@@ -69,6 +69,9 @@ class Drive:
     """``(n,)`` int64: the paint (`.labels.CAR_COLOR_NAMES`) of the car a reaction is about, else -1."""
     subject_sides: np.ndarray
     """``(n,)`` int64: the side (`.labels.SIDES`) a crossing road user comes from, else -1."""
+    cause_boxes: np.ndarray
+    """``(n, 4)`` float32: the box ``(top, bottom, left, right)`` in pixels around the object a frame's
+    cause is about (`.render.sprite_box`), NaN where the frame has no cause or its object is out of view."""
 
 
 def ego_poses(route: Route, distance: np.ndarray, offset: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -114,10 +117,22 @@ def sprites_at(
         if obj.kind == "car":
             angle = float(route.pose(s)[1]) + obj.heading - heading
             width = abs(CAR_LENGTH * np.sin(angle)) + abs(CAR_WIDTH * np.cos(angle))
+        cause = obj.explains is not None and obj.explains[0] <= sample < obj.explains[1]
         sprites.append(
-            Sprite(obj.kind, float(lateral), float(forward), width, obj.color, sample >= obj.green_from)
+            Sprite(
+                obj.kind, float(lateral), float(forward), width, obj.color, sample >= obj.green_from, cause
+            )
         )
     return sprites
+
+
+def cause_box(camera: Camera, sprites: list[Sprite]) -> np.ndarray:
+    """``(4,)`` float32: `sprite_box` of the sprite a frame's cause is about, NaN if none is in view."""
+    for sprite in sprites:
+        box = sprite_box(camera, sprite) if sprite.cause else None
+        if box is not None:
+            return np.array(box, np.float32)
+    return np.full(4, np.nan, np.float32)
 
 
 def simulate_drive(config: WorldConfig, seed: int | np.random.SeedSequence) -> Drive:
@@ -139,11 +154,13 @@ def simulate_drive(config: WorldConfig, seed: int | np.random.SeedSequence) -> D
     appearance = Appearance.sample(rng)
     frames = np.empty((n, config.height, config.width, 3), np.uint8)
     trajectories = np.empty((n, len(window), 2), np.float32)
+    boxes = np.empty((n, 4), np.float32)
     for i, sample in enumerate(samples):
         position, heading = positions[sample], float(headings[sample])
         trajectories[i] = to_ego_frame(positions[sample + window], position, heading)
         sprites = sprites_at(timeline.objects, route, int(sample), position, heading)
         frames[i] = render_frame(camera, ground, position, heading, segments, along, sprites, appearance, rng)
+        boxes[i] = cause_box(camera, sprites)
     return Drive(
         frames=frames,
         causes=script["label"][samples],
@@ -154,4 +171,5 @@ def simulate_drive(config: WorldConfig, seed: int | np.random.SeedSequence) -> D
         positions=positions[samples].astype(np.float32),
         subject_colors=script["subject_color"][samples],
         subject_sides=script["subject_side"][samples],
+        cause_boxes=boxes,
     )

@@ -29,7 +29,8 @@ class SceneObject:
     ``s`` and ``offset`` are floats for a static object, or arrays indexed by the fine timeline's sample
     for a moving one (the last value holds after the array ends). The object is seen from sample
     ``start`` to ``stop``; a traffic light is red before sample ``green_from`` and green from it on.
-    ``heading`` is relative to the route (0 along it, pi/2 across).
+    ``heading`` is relative to the route (0 along it, pi/2 across). ``explains`` is ``[start, stop)``,
+    the samples whose cause label is about this object (its reaction), or None.
     """
 
     kind: str
@@ -40,6 +41,7 @@ class SceneObject:
     green_from: int = 0
     start: int = 0
     stop: int | None = None
+    explains: tuple[int, int] | None = None
 
 
 @dataclass
