@@ -113,12 +113,16 @@ def test_attention_study_on_a_trained_model(trained, capsys):
     for row in rows:
         assert 0 <= float(row["map"]) <= 100
         if row["pooling"] == "attention":
-            assert 0 <= float(row["box_mass"]) <= 100 and 0 < float(row["box_share"]) < 100
-            assert 0 <= float(row["box_hit"]) <= 100 and 0 < float(row["box_chance"]) <= 100
+            assert 0 <= float(row["box_mass"]) <= 100
+            assert 0 < float(row["box_share"]) < 100
+            assert 0 <= float(row["box_hit"]) <= 100
+            assert 0 < float(row["box_chance"]) <= 100
         else:
             assert row["box_mass"] == ""
     tables = (out / "attention.md").read_text()
-    assert "| mean | " in tables and "| attention | " in tables and "| all | " in tables
+    assert "| mean | " in tables
+    assert "| attention | " in tables
+    assert "| all | " in tables
     assert (out / "attention.png").stat().st_size > 1000
     # Another study's table is not replaced without --overwrite.
     capsys.readouterr()
@@ -134,6 +138,9 @@ def test_demo_with_attention_fits_both_poolings_and_explain_draws_where_it_looks
     assert list(results["test"]["side_by_side"]) == [
         "beef[block]+attention", "beef[block]", "multihead", "layer[layer3]",
     ]  # fmt: skip
+    printed = capsys.readouterr().out
+    assert "BLOCK of the predicted trajectory and layer3, attention-pooled" in printed
+    assert "BLOCK of the predicted trajectory and layer3   " in printed  # the mean-pooled row as well
     assert main(["explain", "--out", str(tmp_path), "--frames", "2", *TINY]) == 0
     assert (tmp_path / "explain-drive0-frame0.png").stat().st_size > 1000
 

@@ -29,11 +29,17 @@ def test_a_panel_outlines_the_cause_and_lays_the_attention_over_the_frame(test_d
     attention = np.random.default_rng(1).random((len(test_data), 3, 4))
     figure, axes = plt.subplots(1, 2)
     draw_panel(axes, test_data, index, predictions_for(test_data, attention))
-    frame, overlay = axes[0].images
+    (frame,) = axes[0].images
     np.testing.assert_array_equal(frame.get_array(), test_data.frames[index])
-    # The attention, scaled to its peak, covers the whole frame: cell (i, j) over its part of it.
-    np.testing.assert_allclose(overlay.get_array(), attention[index] / attention[index].max())
-    assert overlay.get_extent() == [-0.5, width - 0.5, height - 0.5, -0.5]
+    # The attention, scaled to its peak, covers the whole frame: a 3 x 4 map of a 36 x 64 frame has
+    # stride 16, its cells centred on pixels 0, 16, 32 (rows) and 0, 16, 32, 48 (columns), their edges
+    # halfway between (imshow draws pixel p's centre at p).
+    assert (height, width) == (36, 64)
+    (overlay,) = axes[0].collections
+    np.testing.assert_allclose(overlay.get_array().reshape(3, 4), attention[index] / attention[index].max())
+    corners = overlay.get_coordinates()
+    np.testing.assert_allclose(corners[:, 0, 1], np.array([0, 8.5, 24.5, 36]) - 0.5)
+    np.testing.assert_allclose(corners[0, :, 0], np.array([0, 8.5, 24.5, 40.5, 64]) - 0.5)
     (box,) = [patch for patch in axes[0].patches if isinstance(patch, Rectangle)]
     top, bottom, left, right = test_data.cause_boxes[index]
     assert box.get_xy() == (left - 0.5, top - 0.5)
@@ -43,5 +49,6 @@ def test_a_panel_outlines_the_cause_and_lays_the_attention_over_the_frame(test_d
     background = int(np.flatnonzero(test_data.causes == 0)[0])
     figure, axes = plt.subplots(1, 2)
     draw_panel(axes, test_data, background, predictions_for(test_data))
-    assert len(axes[0].images) == 1 and not axes[0].patches
+    assert len(axes[0].images) == 1
+    assert not axes[0].patches
     plt.close(figure)

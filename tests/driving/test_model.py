@@ -74,7 +74,7 @@ def test_the_driver_returns_the_maps_asked_for_averaged_over_time():
         outputs = model.driver(frames.double(), blinker, maps=("layer2", "layer3"))
     assert sorted(name for name in outputs if name.endswith("_map")) == ["layer2_map", "layer3_map"]
     for name in ("layer2", "layer3"):
-        b, c, t, h, w = activations[name].shape
+        _b, _c, t, _h, _w = activations[name].shape
         by_hand = sum(activations[name][:, :, step] for step in range(t)) / t
         torch.testing.assert_close(outputs[f"{name}_map"], by_hand, rtol=1e-12, atol=1e-12)
         # The map's space average is the pooled vector the mean-pooling explainers read.
@@ -85,13 +85,20 @@ def test_the_driver_returns_the_maps_asked_for_averaged_over_time():
 def test_spatial_attention_is_a_softmax_weighted_sum_of_the_positions():
     torch.manual_seed(0)
     attention = SpatialAttention(layer_dim=6).double()
-    trajectory, feature_map = torch.randn(3, 26, dtype=torch.float64), torch.randn(3, 6, 4, 5, dtype=torch.float64)
+    trajectory, feature_map = (
+        torch.randn(3, 26, dtype=torch.float64),
+        torch.randn(3, 6, 4, 5, dtype=torch.float64),
+    )
     weights = attention.weights(trajectory, feature_map)
     assert weights.shape == (3, 4, 5)
     # Brute force: score every position with the scorer alone, softmax over the 20, weigh the positions.
     for b in range(3):
         scores = torch.stack(
-            [attention.pool.scorer([trajectory[b], feature_map[b, :, i, j]])[0] for i in range(4) for j in range(5)]
+            [
+                attention.pool.scorer([trajectory[b], feature_map[b, :, i, j]])[0]
+                for i in range(4)
+                for j in range(5)
+            ]
         )
         expected = torch.softmax(scores, 0)
         torch.testing.assert_close(weights[b].flatten(), expected, rtol=1e-12, atol=1e-12)
@@ -113,11 +120,14 @@ def test_beef_with_attention_fuses_the_attended_feature_and_trains_end_to_end():
     weights = explainer.attention_weights(outputs)
     torch.testing.assert_close(weights.sum((1, 2)), torch.ones(2, dtype=torch.float64))
     outputs["logits"].sum().backward()
-    assert explainer.attention.pool.scorer.projections.linears[0].weight.grad.abs().sum() > 0  # the scorer learns
+    assert (
+        explainer.attention.pool.scorer.projections.linears[0].weight.grad.abs().sum() > 0
+    )  # the scorer learns
     assert model.driver.backbone.layer3[0].conv1[0][0].weight.grad.abs().sum() > 0
     # Pooled by mean, nothing attends and the driver computes no map.
     plain = DrivingModel(PRESET.backbone, ModelConfig())
-    assert plain.maps == () and plain.explainer.attention_weights(plain(*inputs())) is None
+    assert plain.maps == ()
+    assert plain.explainer.attention_weights(plain(*inputs())) is None
     assert set(LAYER_NAMES) <= set(outputs)
 
 
@@ -131,6 +141,9 @@ def test_the_spatial_attention_is_ban_s_bilinear_attention_with_the_trajectory_a
                                (ban.glimpse_logits, out)):  # fmt: skip
             target.weight.copy_(source.weight)
             target.bias.copy_(source.bias)
-    trajectory, feature_map = torch.randn(3, 26, dtype=torch.float64), torch.randn(3, 6, 4, 5, dtype=torch.float64)
+    trajectory, feature_map = (
+        torch.randn(3, 26, dtype=torch.float64),
+        torch.randn(3, 6, 4, 5, dtype=torch.float64),
+    )
     maps = ban(trajectory[:, None], feature_map.flatten(2).transpose(1, 2))  # (3, 1, 1, 20)
     torch.testing.assert_close(attention.weights(trajectory, feature_map).flatten(1), maps[:, 0, 0])

@@ -214,12 +214,23 @@ def test_a_sprite_box_is_its_projection_and_holds_what_is_painted():
     # By hand, the pinhole model: the body spans 0.2 m to 1.45 m above the ground, 1.8 m wide.
     focal, (cy, cx) = 32 / np.tan(np.deg2rad(35.0)), camera.center
     u, scale = cx - 1.0 * focal / 12.0, focal / 12.0
-    expected = (cy + (CAMERA_HEIGHT - 1.45) * scale, cy + (CAMERA_HEIGHT - 0.2) * scale, u - 0.9 * scale, u + 0.9 * scale)
+    expected = (
+        cy + (CAMERA_HEIGHT - 1.45) * scale,
+        cy + (CAMERA_HEIGHT - 0.2) * scale,
+        u - 0.9 * scale,
+        u + 0.9 * scale,
+    )
     np.testing.assert_allclose(sprite_box(camera, car), expected, rtol=1e-12)
     rng = np.random.default_rng(0)
     kinds = ("car", "pedestrian", "stop_sign", "traffic_light")
     for _ in range(40):
-        sprite = Sprite(str(rng.choice(kinds)), float(rng.uniform(-12, 12)), float(rng.uniform(1.5, 60)), 2.0, (1.0, 1.0, 1.0))
+        sprite = Sprite(
+            str(rng.choice(kinds)),
+            float(rng.uniform(-12, 12)),
+            float(rng.uniform(1.5, 60)),
+            2.0,
+            (1.0, 1.0, 1.0),
+        )
         image = np.zeros((36, 64, 3))
         draw_sprite(image, camera, sprite)
         painted = np.argwhere(image.sum(-1) > 0)
@@ -228,10 +239,13 @@ def test_a_sprite_box_is_its_projection_and_holds_what_is_painted():
             assert len(painted) == 0
             continue
         top, bottom, left, right = box
-        assert 0 <= top < bottom <= 36 and 0 <= left < right <= 64
+        assert 0 <= top < bottom <= 36
+        assert 0 <= left < right <= 64
         # The painted pixels are the pixels the box touches (the parts' union is not a rectangle).
-        assert painted[:, 0].min() == int(np.floor(top)) and painted[:, 0].max() == int(np.ceil(bottom)) - 1
-        assert painted[:, 1].min() == int(np.floor(left)) and painted[:, 1].max() == int(np.ceil(right)) - 1
+        assert painted[:, 0].min() == int(np.floor(top))
+        assert painted[:, 0].max() == int(np.ceil(bottom)) - 1
+        assert painted[:, 1].min() == int(np.floor(left))
+        assert painted[:, 1].max() == int(np.ceil(right)) - 1
     assert sprite_box(camera, Sprite("car", 0.0, 95.0, 1.8, (1, 1, 1))) is None  # beyond the far plane
     assert sprite_box(camera, Sprite("car", 30.0, 5.0, 1.8, (1, 1, 1))) is None  # off to the left
 
@@ -243,5 +257,9 @@ def test_a_drive_records_the_box_of_each_frame_s_cause(drives):
         assert not in_view[drive.causes == 0].any()  # no cause, no box
         assert in_view[drive.causes > 0].mean() > 0.5  # most causes are in view
         top, bottom, left, right = drive.cause_boxes[in_view].T
-        assert (0 <= top).all() and (top < bottom).all() and (bottom <= 36).all()
-        assert (0 <= left).all() and (left < right).all() and (right <= 64).all()
+        assert (top >= 0).all()
+        assert (top < bottom).all()
+        assert (bottom <= 36).all()
+        assert (left >= 0).all()
+        assert (left < right).all()
+        assert (right <= 64).all()

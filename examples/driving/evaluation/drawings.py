@@ -5,7 +5,7 @@ frame of the span. Each panel shows the camera frame, the predicted (blue) and t
 seen from above (past dashed, future solid), and the predicted cause with its probability beside the
 annotated one. Where the world records the cause's object, its box is outlined (dashed, green); where
 the explainer attends (``predictions["attention"]``, ``(n, h, w)``), its attention over the layer's map
-is laid over the frame, each cell on the part of the frame it is centred on (`.attention`).
+is laid over the frame, each cell on the pixels nearest its centre (`.attention.cell_edges`).
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ import numpy as np
 from ..data.samples import DrivingData
 from ..training.files import write_atomically
 from ..world.labels import BLINKERS, CAUSES
+from .attention import cell_edges, cell_stride
 
 CAUSE_PHRASES = (
     "nothing",
@@ -66,10 +67,12 @@ def draw_panel(axes: Any, data: DrivingData, index: int, predictions: dict[str, 
     height, width = data.frames.shape[1:3]
     if "attention" in predictions:
         weights = predictions["attention"][index]
-        image_axis.imshow(
-            weights / weights.max(), cmap="magma", alpha=0.55, vmin=0.0, vmax=1.0,
-            extent=(-0.5, width - 0.5, height - 0.5, -0.5), interpolation="nearest",
-        )  # fmt: skip
+        stride = cell_stride(weights.shape, (height, width))
+        rows, cols = cell_edges(weights.shape[0], height, stride), cell_edges(weights.shape[1], width, stride)
+        # imshow puts pixel p's centre at p, so a pixel edge e is drawn at e - 0.5.
+        image_axis.pcolormesh(
+            cols - 0.5, rows - 0.5, weights / weights.max(), cmap="magma", alpha=0.55, vmin=0.0, vmax=1.0
+        )
         image_axis.set_xlim(-0.5, width - 0.5)
         image_axis.set_ylim(height - 0.5, -0.5)
     if data.cause_boxes is not None and np.isfinite(data.cause_boxes[index]).all():

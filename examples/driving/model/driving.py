@@ -34,7 +34,7 @@ GRU_HIDDEN = 256
 BASELINES = ("driver", "multihead", "multihead_blinker", "layer")
 METHODS = ("beef", *BASELINES)
 POOLINGS = ("mean", "attention")
-ATTENTION_SCORER = {"fusion": "mlb", "mm_dim": 64}
+ATTENTION_SCORER: dict[str, Any] = {"fusion": "mlb", "mm_dim": 64}
 """How `SpatialAttention` scores a position against the trajectory: MLB (ReLU on both projections, no
 output activation), which is BAN's bilinear attention (`fusionlib.BilinearAttention`) with the trajectory
 as its single query token."""
@@ -56,7 +56,9 @@ class ModelConfig:
         if self.pooling not in POOLINGS:
             raise ValueError(f"unknown pooling {self.pooling!r}; choose one of {list(POOLINGS)}")
         if self.pooling != "mean" and self.method != "beef":
-            raise ValueError(f"pooling={self.pooling!r} is BEEF's option; method {self.method!r} pools by mean")
+            raise ValueError(
+                f"pooling={self.pooling!r} is BEEF's option; method {self.method!r} pools by mean"
+            )
 
     @property
     def label(self) -> str:

@@ -23,8 +23,8 @@ from ..evaluation.attention import summarize_boxes
 from ..evaluation.drawings import explanation_strip
 from ..evaluation.metrics import FOREGROUND, mean_average_precision
 from ..model.driving import POOLINGS, DrivingModel, Explainer, ModelConfig
-from ..world.labels import CAUSES
 from ..training.files import write_csv_atomically, write_json_atomically, write_text_atomically
+from ..world.labels import CAUSES
 from .features import (
     EXPLAINER_BATCH,
     EXPLAINER_STEPS,
@@ -115,31 +115,37 @@ def run_attention_study(
     return AttentionStudyResult(rows, first[0], first[1], test_features)
 
 
+BOX_MEASURES = {
+    "mass": "attention in the box (%)",
+    "share": "uniform (%)",
+    "average_mass": "its average map (%)",
+    "hit": "top cell on the box (%)",
+    "chance": "chance (%)",
+    "average_hit": "the average map's (%)",
+}
+"""The measures of `.evaluation.attention.summarize_boxes` and their columns in the tables."""
+
+
 def _box_text(values: dict[str, Any]) -> str:
     if "box_mass" not in values:
         return ""
     return (
-        f", attention in the cause's box {values['box_mass']:.1f}% (uniform {values['box_share']:.1f}%), "
-        f"top cell on it {values['box_hit']:.1f}% (chance {values['box_chance']:.1f}%)"
+        f", attention in the cause's box {values['box_mass']:.1f}% (uniform {values['box_share']:.1f}%, "
+        f"its average map {values['box_average_mass']:.1f}%), top cell on it {values['box_hit']:.1f}% "
+        f"(chance {values['box_chance']:.1f}%, the average map's {values['box_average_hit']:.1f}%)"
     )
 
 
 def summary_table(rows: list[dict[str, Any]]) -> str:
     """Markdown: per pooling, mAP and the box measures, mean ± std over seeds."""
-    columns = {
-        "map": "test mAP",
-        "box_mass": "attention in the box (%)",
-        "box_share": "uniform in the box (%)",
-        "box_hit": "top cell on the box (%)",
-        "box_chance": "chance (%)",
-    }
+    columns = {"map": "test mAP", **{f"box_{key}": name for key, name in BOX_MEASURES.items()}}
     lines = ["| pooling | " + " | ".join(columns.values()) + " |", "|" + "---|" * (len(columns) + 1)]
     for pooling in dict.fromkeys(row["pooling"] for row in rows):
         group = [row for row in rows if row["pooling"] == pooling]
         cells = []
         for key in columns:
             values = np.array([row[key] for row in group if key in row], np.float64)
-            cells.append(f"{values.mean():.2f} ± {values.std():.2f}" if len(values) else "–")
+            cells.append(f"{values.mean():.2f} ± {values.std():.2f}" if len(values) else "n/a")
         lines.append(f"| {pooling} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -149,16 +155,13 @@ def cause_table(rows: list[dict[str, Any]]) -> str:
     attending = [row for row in rows if "box_by_cause" in row]
     names = list(attending[0]["box_by_cause"])
     lines = [
-        "| cause | frames in view | attention in the box (%) | uniform (%) | top cell on it (%) | chance (%) |",
-        "|---|---|---|---|---|---|",
+        "| cause | frames in view | " + " | ".join(BOX_MEASURES.values()) + " |",
+        "|" + "---|" * (len(BOX_MEASURES) + 2),
     ]
     for name in names:
         entries = [row["box_by_cause"][name] for row in attending if name in row["box_by_cause"]]
-        means = {key: np.mean([entry[key] for entry in entries]) for key in ("mass", "share", "hit", "chance")}
-        lines.append(
-            f"| {name} | {entries[0]['frames']} | {means['mass']:.1f} | {means['share']:.1f} | "
-            f"{means['hit']:.1f} | {means['chance']:.1f} |"
-        )
+        means = [np.mean([entry[key] for entry in entries]) for key in BOX_MEASURES]
+        lines.append(f"| {name} | {entries[0]['frames']} | " + " | ".join(f"{m:.1f}" for m in means) + " |")
     return "\n".join(lines)
 
 

@@ -123,7 +123,8 @@ DESCRIPTIONS = {
 
 
 def method_description(config: ModelConfig) -> str:
-    return DESCRIPTIONS[config.method].format(fusion=config.fusion.upper(), layer=config.layer)
+    description = DESCRIPTIONS[config.method].format(fusion=config.fusion.upper(), layer=config.layer)
+    return description + (", attention-pooled" if config.pooling == "attention" else "")
 
 
 def headline_table(headline: Headline) -> str:

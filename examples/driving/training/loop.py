@@ -252,7 +252,9 @@ def without_steps(config: dict[str, Any]) -> dict[str, Any]:
     """A run's configuration without its number of steps (training on is the same run), in the current
     layout (`current_layout`)."""
     config = current_layout(config)
-    training = {name: value for name, value in config["preset"].get("training", {}).items() if name != "steps"}
+    training = {
+        name: value for name, value in config["preset"].get("training", {}).items() if name != "steps"
+    }
     return {**config, "preset": {**config["preset"], "training": training}}
 
 
