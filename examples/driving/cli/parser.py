@@ -186,7 +186,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="where BEEF's explainer looks: pooled by mean and by attention on a trained model's frozen driver",
     )  # fmt: skip
     attention.add_argument("--checkpoint", type=Path, help="the trained model (default: OUT/checkpoint.pt)")
-    attention.add_argument("--seeds", type=positive_int, default=3, help="explainer seeds per pooling")
+    attention.add_argument(
+        "--seeds", type=positive_int, default=3, help="explainer seeds per pooling: --seed, --seed + 1, ..."
+    )
     attention.add_argument(
         "--explainer-steps", type=positive_int, default=EXPLAINER_STEPS, help="steps per explainer"
     )
