@@ -40,6 +40,11 @@ output activation), which is BAN's bilinear attention (`fusionlib.BilinearAttent
 as its single query token."""
 
 
+def check_pooling(pooling: str) -> None:
+    if pooling not in POOLINGS:
+        raise ValueError(f"unknown pooling {pooling!r}; choose one of {list(POOLINGS)}")
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     """Which explainer, on which layer, with which fusion and pooling of the layer (for ``beef``):
@@ -53,8 +58,7 @@ class ModelConfig:
 
     def __post_init__(self) -> None:
         check_choices("method", self.method, METHODS, self.layer, self.fusion)
-        if self.pooling not in POOLINGS:
-            raise ValueError(f"unknown pooling {self.pooling!r}; choose one of {list(POOLINGS)}")
+        check_pooling(self.pooling)
         if self.pooling != "mean" and self.method != "beef":
             raise ValueError(
                 f"pooling={self.pooling!r} is BEEF's option; method {self.method!r} pools by mean"
@@ -170,8 +174,7 @@ class FusionExplainer(Explainer):
         **options: Any,
     ) -> None:
         super().__init__()
-        if pooling not in POOLINGS:
-            raise ValueError(f"unknown pooling {pooling!r}; choose one of {list(POOLINGS)}")
+        check_pooling(pooling)
         self.layer, self.detach_trajectory = layer, detach_trajectory
         self.attention = SpatialAttention(layer_dim) if pooling == "attention" else None
         self.maps = (layer,) if self.attention is not None else ()
