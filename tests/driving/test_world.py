@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from examples.driving.data.samples import describe, drive_seed, generate_split
+from examples.driving.data.samples import MEAN, STD, describe, drive_seed, generate_split
 from examples.driving.world.episodes import EPISODES
 from examples.driving.world.labels import (
     CAUSES,
@@ -153,6 +153,20 @@ def test_windows_are_zero_padded_at_a_drive_start(train_data, preset):
     assert (frames[1].abs().amax(dim=(0, 2, 3)) > 0).all()
     assert batch["trajectory"].shape == (2, 13, 2)
     assert batch["cause"].dtype.is_floating_point is False
+
+
+def test_batch_frames_are_each_pixel_normalised_and_masked_before_a_drive_start(train_data):
+    indices = [3, int(train_data.drive(1)[0]) + 1, len(train_data) - 1]
+    frames = train_data.batch(indices)["frames"]
+    frame_indices, valid = train_data.window_indices(np.asarray(indices))
+    for row, (window, present) in enumerate(zip(frame_indices, valid)):
+        for step, (index, keep) in enumerate(zip(window, present)):
+            pixel = train_data.frames[index].astype(np.float64) / 255.0  # (height, width, 3)
+            expected = (pixel - MEAN.astype(np.float64)) / STD.astype(np.float64) * float(keep)
+            # float32 arithmetic on values below 5 in magnitude: a few units of its 1.2e-7 epsilon.
+            np.testing.assert_allclose(
+                frames[row, :, step].numpy(), expected.transpose(2, 0, 1), rtol=0, atol=2e-6
+            )
 
 
 def test_bad_world_settings_are_refused():

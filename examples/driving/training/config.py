@@ -183,16 +183,16 @@ PRESETS = {
         evaluation=EvaluationSpec(val_drives=4, test_drives=8),
     ),
     # The main job's (``demo``): the tiny world, seen 5 frames at a time (1.3 s at 3 fps), by a network
-    # whose first stage has 8 channels, trained with a warm-up, a cosine decay and the explanation loss
-    # weighted 3 against the driving loss. About twice as cheap to train and to run as tiny
-    # (docs/driving.md, "The main job's recipe", has every recipe tried and its spread over seeds).
+    # whose first stage has 8 channels, trained on batches of 32 (cheaper per sample than batches of 16)
+    # with a warm-up, a cosine decay and the explanation loss weighted 3 against the driving loss
+    # (docs/driving.md, "Measured", has every recipe tried and its spread over seeds).
     "main": Preset(
         name="main",
         world=WorldSpec(height=36, width=64, context=4, drive_seconds=120.0),
         backbone=BackboneSpec(stem_mid=8, widths=(8, 24, 48, 96), blocks=(1, 1, 1, 1)),
         training=TrainingSpec(
-            batch_size=16,
-            steps=900,
+            batch_size=32,
+            steps=800,
             learning_rate=1e-3,
             train_drives=32,
             warmup_steps=50,
