@@ -158,11 +158,14 @@ def test_windows_are_zero_padded_at_a_drive_start(train_data, preset):
 def test_batch_frames_are_each_pixel_normalised_and_masked_before_a_drive_start(train_data):
     indices = [3, int(train_data.drive(1)[0]) + 1, len(train_data) - 1]
     frames = train_data.batch(indices)["frames"]
-    frame_indices, valid = train_data.window_indices(np.asarray(indices))
-    for row, (window, present) in enumerate(zip(frame_indices, valid)):
-        for step, (index, keep) in enumerate(zip(window, present)):
-            pixel = train_data.frames[index].astype(np.float64) / 255.0  # (height, width, 3)
-            expected = (pixel - MEAN.astype(np.float64)) / STD.astype(np.float64) * float(keep)
+    context = train_data.context
+    for row, sample in enumerate(indices):
+        for step in range(context + 1):
+            # Brute force: the frame ``context - step`` before the sample, zero where it is another drive's.
+            index = sample - context + step
+            same_drive = index >= 0 and train_data.drive_index[index] == train_data.drive_index[sample]
+            pixel = train_data.frames[max(index, 0)].astype(np.float64) / 255.0  # (height, width, 3)
+            expected = (pixel - MEAN.astype(np.float64)) / STD.astype(np.float64) * float(same_drive)
             # float32 arithmetic on values below 5 in magnitude: a few units of its 1.2e-7 epsilon.
             np.testing.assert_allclose(
                 frames[row, :, step].numpy(), expected.transpose(2, 0, 1), rtol=0, atol=2e-6

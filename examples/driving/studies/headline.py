@@ -9,8 +9,8 @@ it comes first, and BEEF beside it).
 
 The main job's joint steps leave the explainer short of training (800 steps of 32 show it 25,600
 samples), and where the last steps leave it varies with the seed; fitted for 3,000 steps of 64 on frozen
-outputs it converges, and what still varies across seeds is the driver (docs/driving.md has the
-measurements).
+outputs it converges, and what still varies across seeds is what the driver has learned in its steps
+(docs/driving.md has the measurements).
 """
 
 from __future__ import annotations
