@@ -75,7 +75,7 @@ def test_a_cell_is_centred_where_the_backbone_centres_it():
     from examples.driving.training.config import PRESETS
 
     torch.manual_seed(0)
-    network = R2Plus1D(PRESETS["main"].backbone).eval().double()
+    network = R2Plus1D(PRESETS["tiny"].backbone).eval().double()
     frames = torch.randn(1, 3, 5, *IMAGE, dtype=torch.float64, requires_grad=True)
     layer3 = network(frames)["layer3"]
     assert layer3.shape[-2:] == GRID
@@ -84,6 +84,20 @@ def test_a_cell_is_centred_where_the_backbone_centres_it():
     assert cols.min() > 0  # not clipped by the frame on either side
     assert cols.max() < IMAGE[1] - 1
     assert (cols.min() + cols.max()) / 2 == 8 * 4
+    assert cols.max() - cols.min() + 1 == 51  # its receptive field, as attention.py says
+    # With the stem's pool (the main preset), layer 3 is a stride-16 map, centred as well; its receptive
+    # field is wider than the 36x64 frame, so a larger frame shows where it is centred.
+    pooled = R2Plus1D(PRESETS["main"].backbone).eval().double()
+    assert PRESETS["main"].backbone.stem_pool
+    assert pooled(frames)["layer3"].shape[-2:] == (3, 4)
+    assert cell_stride((3, 4), IMAGE) == 16
+    large = torch.randn(1, 3, 5, 40, 160, dtype=torch.float64, requires_grad=True)
+    (gradient,) = torch.autograd.grad(pooled(large)["layer3"][0, :, :, 1, 4].sum(), large)
+    _, cols = gradient.abs().sum((0, 1, 2)).nonzero().T
+    assert cols.min() > 0
+    assert cols.max() < 160 - 1
+    assert (cols.min() + cols.max()) / 2 == 16 * 4
+    assert cols.max() - cols.min() + 1 == 99
 
 
 def test_mass_share_hit_and_chance():

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import os
 import subprocess
@@ -11,7 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from examples.driving.cli.parser import main
+from examples.driving.cli.commands import resolve_preset
+from examples.driving.cli.parser import build_parser, main
+from examples.driving.training.config import get_preset
 from examples.driving.training.loop import CHECKPOINT
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -237,6 +240,21 @@ def test_bad_input_is_one_clear_line(args, message, capsys, tmp_path):
     assert error.startswith("error: ")
     assert message in error
     assert "Traceback" not in error
+
+
+def test_the_stem_pool_is_the_presets_unless_the_command_line_says_otherwise():
+    parser = build_parser()
+    assert resolve_preset(parser.parse_args(["demo"]), default_preset="main").backbone.stem_pool
+    assert not resolve_preset(parser.parse_args(["demo"])).backbone.stem_pool  # tiny
+    main_without = resolve_preset(parser.parse_args(["demo", "--no-stem-pool"]), default_preset="main")
+    assert main_without.backbone == dataclasses.replace(get_preset("main").backbone, stem_pool=False)
+    assert resolve_preset(parser.parse_args(["demo", "--stem-pool"])).backbone.stem_pool
+    tiny = get_preset("tiny")  # as a checkpoint of it was trained: without the pool
+    assert resolve_preset(parser.parse_args(["evaluate", "--no-stem-pool"]), trained=tiny) == tiny
+    with pytest.raises(
+        ValueError, match=r"--stem-pool cannot change a trained model's network \(trained without it\)"
+    ):
+        resolve_preset(parser.parse_args(["evaluate", "--stem-pool"]), trained=tiny)
 
 
 def test_a_corrupt_or_mismatched_checkpoint_is_one_clear_line(tmp_path, trained, capsys):

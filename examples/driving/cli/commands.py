@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from pathlib import Path
 from typing import Any
@@ -79,6 +80,12 @@ def resolve_preset(
                 f"--frame-size cannot change a trained model's frames ({trained.world.height}x{trained.world.width})"
             )
         changes["height"], changes["width"] = parse_frame_size(args.frame_size)
+    if args.stem_pool is not None and args.stem_pool != preset.backbone.stem_pool:
+        if trained is not None:
+            flag = "--stem-pool" if args.stem_pool else "--no-stem-pool"
+            trained_with = "with" if trained.backbone.stem_pool else "without"
+            raise ValueError(f"{flag} cannot change a trained model's network (trained {trained_with} it)")
+        changes["backbone"] = dataclasses.replace(preset.backbone, stem_pool=args.stem_pool)
     return preset.replace(**{name: value for name, value in changes.items() if value is not None})
 
 

@@ -68,6 +68,10 @@ def common_options() -> OneLineParser:
     group.add_argument(
         "--frame-size", help="frame heightxwidth in pixels, e.g. 36x64 (default: the preset's)"
     )
+    group.add_argument(
+        "--stem-pool", action=argparse.BooleanOptionalAction,
+        help="a stride-2 max-pool after the network's stem (default: the preset's; main: on, tiny and paper: off)",
+    )  # fmt: skip
     group.add_argument("--steps", type=positive_int, help="training steps (default: the preset's)")
     group.add_argument("--batch-size", type=positive_int, help="samples per step (default: the preset's)")
     group.add_argument("--lr", type=positive_float, help="Adam learning rate (default: the preset's)")

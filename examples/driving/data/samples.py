@@ -72,10 +72,8 @@ class DrivingData:
         ``blinker (b,)``, ``trajectory (b, 13, 2)``, ``cause (b,)``."""
         indices = np.asarray(indices, dtype=np.int64)
         frame_indices, valid = self.window_indices(indices)
-        frames = (self.frames[frame_indices].astype(np.float32) / 255.0 - MEAN) / STD
-        frames *= valid[:, :, None, None, None]
         return {
-            "frames": torch.from_numpy(frames).permute(0, 4, 1, 2, 3),
+            "frames": normalised_frames(self.frames[frame_indices], valid),
             "blinker": torch.from_numpy(self.blinkers[indices]),
             "trajectory": torch.from_numpy(self.trajectories[indices]),
             "cause": torch.from_numpy(self.causes[indices]),
@@ -90,6 +88,25 @@ class DrivingData:
         if not 0 <= index < self.num_drives:
             raise ValueError(f"drive must be in [0, {self.num_drives}), got {index}")
         return np.flatnonzero(self.drive_index == index)
+
+
+def normalised_frames(pixels: np.ndarray, valid: np.ndarray) -> torch.Tensor:
+    """Frames as the network reads them: ``(pixel / 255 - MEAN) / STD`` per channel, and 0 where
+    ``valid`` is False (a frame before the drive's start).
+
+    Shape: ``pixels (b, t, h, w, 3)`` uint8, ``valid (b, t)`` -> ``(b, 3, t, h, w)`` float32, a view of
+    channels-last memory. Computed by torch as ``pixel · scale - offset`` on rows of ``w · 3`` values
+    (a channel's ``scale = 1 / (255 · STD)`` and ``offset = MEAN / STD`` repeated along the row): rows
+    that long keep its kernels vectorised, where numpy's passes over an axis of 3 took a tenth of a
+    training step. The result is within a few float32 roundings of the formula.
+    """
+    b, t, h, w, channels = pixels.shape
+    scale = torch.from_numpy(np.tile(1.0 / (255.0 * STD.astype(np.float64)), w).astype(np.float32))
+    offset = torch.from_numpy(np.tile(MEAN.astype(np.float64) / STD, w).astype(np.float32))
+    rows = torch.from_numpy(pixels).reshape(b, t, h, w * channels).to(torch.float32)
+    rows.mul_(scale).sub_(offset)
+    rows.masked_fill_(~torch.from_numpy(valid)[:, :, None, None], 0.0)
+    return rows.reshape(b, t, h, w, channels).permute(0, 4, 1, 2, 3)
 
 
 def concatenate(drives: list[Drive], context: int) -> DrivingData:

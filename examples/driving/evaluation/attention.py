@@ -3,8 +3,9 @@
 An attention map ``(h, w)`` weighs the cells of a layer's map. The backbone's stride-2 convolutions are
 centred (padding ``k // 2``), so in a map ``s`` times smaller than the ``H x W`` frame, cell ``(i, j)`` is
 centred on pixel ``(s·i, s·j)`` (`cell_stride`); it is taken to see the pixels nearer its centre than any
-other cell's (`cell_edges`). Its receptive field is far wider (at the main preset's layer 3, 51 pixels of
-the 64): this is the part of the frame it is centred on. The box is the one the world records for the
+other cell's (`cell_edges`); the stem's max-pool (``BackboneSpec.stem_pool``) is centred as well. Its
+receptive field is far wider (at the ``tiny`` preset's layer 3, 51 pixels of the 64; at the ``main``
+preset's, whose stem pools, 99: the whole frame): this is the part of the frame it is centred on. The box is the one the world records for the
 frame's cause (`.world.simulate.Drive.cause_boxes`).
 
 - ``mass``: the attention inside the box, ``Σ_ij a_ij · |cell_ij ∩ box| / |cell_ij|`` (each cell's

@@ -11,7 +11,9 @@ computed from (in, out) of the block.
 
 The temporal ``3x1x1`` convolutions run as 2-D convolutions over ``(t, h·w)``, the same sums: with so
 few channels oneDNN's 3-D kernels are slower, backward most of all (a training step of the ``main``
-preset is 1.12x faster at one thread and 1.23x at two: ``python -m benchmarks.driving_step``).
+preset is 1.07x as fast at one thread and 1.08x to 1.34x at two, against ``nn.Conv3d``; the features'
+forward, channels last, 0.95x to 1.07x, on a par: ``python -m benchmarks.driving_step``, two runs at one
+thread and three at two).
 """
 
 from __future__ import annotations
@@ -28,11 +30,14 @@ LAYER_NAMES = ("stem", "layer1", "layer2", "layer3", "layer4")
 
 @dataclass(frozen=True)
 class BackboneSpec:
-    """Sizes of an R(2+1)D network: channels of the stem and of each stage, blocks per stage."""
+    """Sizes of an R(2+1)D network: channels of the stem and of each stage, blocks per stage, and
+    whether a ``1x3x3`` max-pool of stride 2 follows the stem (``stem_pool``: as in 2-D ResNets, so the
+    stages work at a quarter of the frame's size; torchvision's video ResNets have none)."""
 
     stem_mid: int
     widths: tuple[int, int, int, int]
     blocks: tuple[int, int, int, int]
+    stem_pool: bool = False
 
     def layer_dims(self) -> dict[str, int]:
         """Channels of each exposed activation (the dim of its pooled vector)."""
@@ -112,7 +117,8 @@ class R2Plus1D(nn.Module):
     Shape:
         - Input: ``(b, 3, t, h, w)`` normalised frames, oldest first.
         - Output: ``{"stem": (b, c0, t, h/2, w/2), "layer1": ..., "layer4": (b, c4, t/8, h/16, w/16)}``
-          (each stride-2 stage rounds its sizes up).
+          (each stride-2 stage rounds its sizes up); with ``spec.stem_pool``, ``layer1`` to ``layer4``
+          are half as high and wide again (``layer4``: ``h/32, w/32``).
     """
 
     def __init__(self, spec: BackboneSpec) -> None:
@@ -136,14 +142,28 @@ class R2Plus1D(nn.Module):
             stages.append(nn.Sequential(*blocks))
             in_channels = width
         self.layer1, self.layer2, self.layer3, self.layer4 = stages
+        self.pool: nn.Module = (
+            nn.MaxPool3d((1, 3, 3), (1, 2, 2), (0, 1, 1)) if spec.stem_pool else nn.Identity()
+        )
 
     def forward(self, frames: torch.Tensor) -> dict[str, torch.Tensor]:
-        activations = {"stem": self.stem(frames)}
-        x = activations["stem"]
+        activations = {"stem": self.stem(frames.contiguous(memory_format=frame_layout(self.training)))}
+        x = self.pool(activations["stem"])
         for name in LAYER_NAMES[1:]:
             x = getattr(self, name)(x)
             activations[name] = x
         return activations
+
+
+def frame_layout(training: bool) -> torch.memory_format:
+    """The memory layout the backbone runs in, which its convolutions pass on to every layer: channels
+    last, where oneDNN's convolutions and the max-pool are faster, except in training at more than one
+    thread, where ATen's channels-last batch norm slows down instead of speeding up (the reduction of
+    its statistics, which inference does not compute; ``python -m benchmarks.driving_step`` times a
+    training step and the features on both)."""
+    if training and torch.get_num_threads() > 1:
+        return torch.contiguous_format
+    return torch.channels_last_3d
 
 
 def pool_activations(activations: dict[str, torch.Tensor], names: Sequence[str]) -> dict[str, torch.Tensor]:
@@ -157,9 +177,10 @@ def spatial_maps(activations: dict[str, torch.Tensor], names: Sequence[str]) -> 
     return {f"{name}_map": activations[name].mean(dim=2) for name in names}
 
 
-def output_size(size: int, stages: int = 3) -> int:
-    """Size of one spatial axis after the stem and ``stages`` stride-2 stages (each halves, rounding up)."""
+def output_size(size: int, stages: int = 3, stem_pool: bool = False) -> int:
+    """Size of one spatial axis after the stem, its pool (``stem_pool``) and ``stages`` stride-2 stages
+    (each halves, rounding up)."""
     size = (size + 1) // 2
-    for _ in range(stages):
+    for _ in range(stages + int(stem_pool)):
         size = (size + 1) // 2
     return size

@@ -7,7 +7,7 @@ from scratch on those outputs, with the same steps, batch and seed: the same dri
 for each. BEEF's fitted explainer becomes the main job's model (``--method`` may name a baseline instead: then
 it comes first, and BEEF beside it).
 
-The main job's joint steps leave the explainer short of training (800 steps of 32 show it 25,600
+The main job's joint steps leave the explainer short of training (1,600 steps of 32 show it 51,200
 samples), and where the last steps leave it varies with the seed; fitted for 3,000 steps of 64 on frozen
 outputs it converges, and what still varies across seeds is what the driver has learned in its steps
 (docs/driving.md has the measurements).

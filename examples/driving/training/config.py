@@ -83,11 +83,13 @@ class Preset:
     def check(self) -> None:
         """Raise if the frames are too small for the network's four stride-2 reductions, the schedule is
         unknown, or a sample sees fewer than 2 past frames."""
-        world, training = self.world, self.training
-        if output_size(world.height) < 2 or output_size(world.width) < 2:
+        world, training, pool = self.world, self.training, self.backbone.stem_pool
+        if output_size(world.height, stem_pool=pool) < 2 or output_size(world.width, stem_pool=pool) < 2:
+            reduction = 2 ** (4 + int(pool))
             raise ValueError(
                 f"preset {self.name!r}: frames of {world.height}x{world.width} pixels leave less than 2x2 "
-                f"positions after the backbone's 16x reduction; use frames of at least 24x24"
+                f"positions after the backbone's {reduction}x reduction; use frames of at least "
+                f"{reduction + 1}x{reduction + 1}"
             )
         if training.schedule not in SCHEDULES:
             raise ValueError(
@@ -183,23 +185,27 @@ PRESETS = {
         evaluation=EvaluationSpec(val_drives=4, test_drives=8),
     ),
     # The main job's (``demo``): the tiny world, seen 5 frames at a time (1.3 s at 3 fps), by a network
-    # whose first stage has 8 channels, trained on batches of 32 (cheaper per sample than batches of 16)
-    # with a warm-up, a cosine decay and the explanation loss weighted 3 against the driving loss
-    # (docs/driving.md, "Measured", has every recipe tried and its spread over seeds).
+    # whose first stage has 8 channels and whose stages work at a quarter of the frame's size (the stem's
+    # max-pool: a step costs half as much), trained long enough that every seed's driver learns the
+    # causes (1600 batches of 32; after 800 or 1200 some had not), with a warm-up, a cosine decay and
+    # the explanation loss weighted 3 against the driving loss (docs/driving.md, "Measured", has every
+    # recipe tried and its spread over seeds).
     "main": Preset(
         name="main",
         world=WorldSpec(height=36, width=64, context=4, drive_seconds=120.0),
-        backbone=BackboneSpec(stem_mid=8, widths=(8, 24, 48, 96), blocks=(1, 1, 1, 1)),
+        backbone=BackboneSpec(stem_mid=8, widths=(8, 24, 48, 96), blocks=(1, 1, 1, 1), stem_pool=True),
         training=TrainingSpec(
             batch_size=32,
-            steps=800,
+            steps=1600,
             learning_rate=1e-3,
             train_drives=32,
             warmup_steps=50,
             schedule="cosine",
             explanation_weight=3.0,
         ),
-        evaluation=EvaluationSpec(val_drives=4, test_drives=8),
+        # 40 test drives: on 8, each cause had 3 to 8 events, and which of them a driver missed moved
+        # the mAP as much as the driver did.
+        evaluation=EvaluationSpec(val_drives=4, test_drives=40),
     ),
     # The paper's network (R(2+1)D-18 sizes), frames and context; its run length is the official code's.
     "paper": Preset(

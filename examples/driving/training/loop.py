@@ -67,6 +67,7 @@ class RunConfig:
                 stem_mid=backbone["stem_mid"],
                 widths=tuple(backbone["widths"]),
                 blocks=tuple(backbone["blocks"]),
+                stem_pool=backbone.get("stem_pool", False),
             ),
             training=TrainingSpec(**preset["training"]),
             evaluation=EvaluationSpec(**preset["evaluation"]),
@@ -131,7 +132,9 @@ def train(
     torch.manual_seed(run.seed)
     model = DrivingModel(preset.backbone, run.model)
     weights = class_weights(data.class_frequencies()) if model.explainer is not None else torch.ones(1)
-    optimizer = torch.optim.Adam(model.parameters(), lr=preset.training.learning_rate)
+    # Fused: one kernel for all the parameters, where Adam's default on CPU loops over its 84 tensors
+    # (a twentieth of a step of the main preset).
+    optimizer = torch.optim.Adam(model.parameters(), lr=preset.training.learning_rate, fused=True)
     losses: list[list[float]] = []
     start = 0
     path = Path(out) / CHECKPOINT if out is not None else None
