@@ -19,11 +19,10 @@ in alternating rounds in one process, with a third: the example's backbone in th
 from __future__ import annotations
 
 import argparse
-import contextlib
 import copy
 import statistics
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -51,21 +50,17 @@ def as_plain_conv3d(model: nn.Module) -> nn.Module:
     return plain
 
 
-@contextlib.contextmanager
-def layout(memory_format: torch.memory_format) -> Iterator[None]:
-    """The example's backbone run in ``memory_format``, whatever `backbone.frame_layout` picks."""
-    chosen = backbone.frame_layout
-    backbone.frame_layout = lambda training: memory_format
-    try:
-        yield
-    finally:
-        backbone.frame_layout = chosen
-
-
 def in_layout(call: Callable[[], None], memory_format: torch.memory_format) -> Callable[[], None]:
+    """``call`` with the example's backbone run in ``memory_format``, whatever `backbone.frame_layout`
+    picks (the backbone looks it up at each forward)."""
+
     def run() -> None:
-        with layout(memory_format):
+        chosen = backbone.frame_layout
+        backbone.frame_layout = lambda training: memory_format
+        try:
             call()
+        finally:
+            backbone.frame_layout = chosen
 
     return run
 

@@ -8,6 +8,7 @@ official HDD loader. Train, validation and test drives come from disjoint seeds:
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 from collections.abc import Iterator, Sequence
@@ -101,12 +102,21 @@ def normalised_frames(pixels: np.ndarray, valid: np.ndarray) -> torch.Tensor:
     training step. The result is within a few float32 roundings of the formula.
     """
     b, t, h, w, channels = pixels.shape
-    scale = torch.from_numpy(np.tile(1.0 / (255.0 * STD.astype(np.float64)), w).astype(np.float32))
-    offset = torch.from_numpy(np.tile(MEAN.astype(np.float64) / STD, w).astype(np.float32))
+    scale, offset = row_normalisation(w)
     rows = torch.from_numpy(pixels).reshape(b, t, h, w * channels).to(torch.float32)
     rows.mul_(scale).sub_(offset)
     rows.masked_fill_(~torch.from_numpy(valid)[:, :, None, None], 0.0)
     return rows.reshape(b, t, h, w, channels).permute(0, 4, 1, 2, 3)
+
+
+@functools.cache
+def row_normalisation(width: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """`normalised_frames`' ``scale`` and ``offset`` along a row of ``width`` pixels (``width · 3``
+    values), computed in float64 and rounded once; the same every step, so kept."""
+    std, mean = STD.astype(np.float64), MEAN.astype(np.float64)
+    scale = np.tile(1.0 / (255.0 * std), width).astype(np.float32)
+    offset = np.tile(mean / std, width).astype(np.float32)
+    return torch.from_numpy(scale), torch.from_numpy(offset)
 
 
 def concatenate(drives: list[Drive], context: int) -> DrivingData:

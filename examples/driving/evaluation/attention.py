@@ -5,8 +5,8 @@ centred (padding ``k // 2``), so in a map ``s`` times smaller than the ``H x W``
 centred on pixel ``(s·i, s·j)`` (`cell_stride`); it is taken to see the pixels nearer its centre than any
 other cell's (`cell_edges`); the stem's max-pool (``BackboneSpec.stem_pool``) is centred as well. Its
 receptive field is far wider (at the ``tiny`` preset's layer 3, 51 pixels of the 64; at the ``main``
-preset's, whose stem pools, 99: the whole frame): this is the part of the frame it is centred on. The box is the one the world records for the
-frame's cause (`.world.simulate.Drive.cause_boxes`).
+preset's, whose stem pools, 99: the whole frame): this is the part of the frame it is centred on. The
+box is the one the world records for the frame's cause (`.world.simulate.Drive.cause_boxes`).
 
 - ``mass``: the attention inside the box, ``Σ_ij a_ij · |cell_ij ∩ box| / |cell_ij|`` (each cell's
   weight spread evenly over its pixels);

@@ -7,9 +7,10 @@ from scratch on those outputs, with the same steps, batch and seed: the same dri
 for each. BEEF's fitted explainer becomes the main job's model (``--method`` may name a baseline instead: then
 it comes first, and BEEF beside it).
 
-The main job's joint steps leave the explainer short of training (1,600 steps of 32 show it 51,200
-samples), and where the last steps leave it varies with the seed; fitted for 3,000 steps of 64 on frozen
-outputs it converges, and what still varies across seeds is what the driver has learned in its steps
+Fitted for 3,000 steps of 64 on frozen outputs, each explainer converges, whatever the joint steps
+left it at: shorter joint runs left BEEF's explainer short of training, and where the last steps left
+it varied with the seed; at the main preset's 1,600 steps of 32 the joint explainer ends at most 0.53
+points from the fitted one (15 runs). What still varies across seeds is what the driver has learned
 (docs/driving.md has the measurements).
 """
 

@@ -81,8 +81,8 @@ class Preset:
     evaluation: EvaluationSpec
 
     def check(self) -> None:
-        """Raise if the frames are too small for the network's four stride-2 reductions, the schedule is
-        unknown, or a sample sees fewer than 2 past frames."""
+        """Raise if the frames are too small for the network's stride-2 reductions (four, five with the
+        stem's pool), the schedule is unknown, or a sample sees fewer than 2 past frames."""
         world, training, pool = self.world, self.training, self.backbone.stem_pool
         if output_size(world.height, stem_pool=pool) < 2 or output_size(world.width, stem_pool=pool) < 2:
             reduction = 2 ** (4 + int(pool))

@@ -133,7 +133,7 @@ def train(
     model = DrivingModel(preset.backbone, run.model)
     weights = class_weights(data.class_frequencies()) if model.explainer is not None else torch.ones(1)
     # Fused: one kernel for all the parameters, where Adam's default on CPU loops over its 84 tensors
-    # (a twentieth of a step of the main preset).
+    # (about 5 ms of a 75 ms step of the main preset at two threads; fused, under 2 ms).
     optimizer = torch.optim.Adam(model.parameters(), lr=preset.training.learning_rate, fused=True)
     losses: list[list[float]] = []
     start = 0
