@@ -331,3 +331,57 @@ def test_a_checkpoint_that_is_a_folder_is_named_before_training(tmp_path, cache,
         assert f"{out / CHECKPOINT} is not a file (a folder?)" in error
     assert not trained  # refused before any training, not after it
     assert (out / CHECKPOINT / "kept.txt").read_text() == "a folder of the user's"
+
+
+def test_a_lock_planted_as_a_link_is_refused_and_its_target_kept(tmp_path, cache, capsys):
+    outside = tmp_path / "outside.txt"
+    outside.write_text("PRECIOUS")
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / ".run.lock").symlink_to(outside)
+    assert _train(out, cache) == 2
+    error = capsys.readouterr().err
+    assert f"{out / '.run.lock'} is a symbolic link" in error, error
+    assert outside.read_text() == "PRECIOUS"  # followed, it became "pid <n>"
+    assert not (out / CHECKPOINT).exists()
+
+
+def test_a_dangling_link_as_the_lock_creates_nothing_at_its_target(tmp_path, cache, capsys):
+    target = tmp_path / "elsewhere" / "created.txt"
+    target.parent.mkdir()
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / ".run.lock").symlink_to(target)
+    assert _train(out, cache) == 2
+    assert "is a symbolic link" in capsys.readouterr().err
+    assert not target.exists()
+
+
+@pytest.mark.parametrize("kind", ["folder", "fifo"])
+def test_a_lock_that_is_not_a_regular_file_is_named(tmp_path, cache, capsys, kind):
+    import os
+
+    out = tmp_path / "run"
+    out.mkdir()
+    lock = out / ".run.lock"
+    if kind == "folder":
+        lock.mkdir()
+    else:
+        if not hasattr(os, "mkfifo"):
+            pytest.skip("no named pipes on this system")
+        os.mkfifo(lock)
+    assert _train(out, cache) == 2  # a FIFO must not block the open either
+    error = capsys.readouterr().err
+    assert str(lock) in error
+    assert ("is a folder" if kind == "folder" else "is not a regular file") in error, error
+    assert sorted(p.name for p in out.iterdir()) == [".run.lock"]
+
+
+def test_an_out_folder_where_nothing_can_be_written_is_named(tmp_path, cache, capsys):
+    from pathlib import Path
+
+    if not Path("/proc/self").is_dir():
+        pytest.skip("no /proc on this system")
+    assert _train(Path("/proc/self"), cache) == 2
+    error = capsys.readouterr().err
+    assert error.startswith("error: /proc/self"), error

@@ -14,6 +14,7 @@ import csv
 import io
 import json
 import os
+import stat
 import tempfile
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
@@ -85,14 +86,19 @@ def write_csv_atomically(path: Path, header: Sequence[str], rows: Iterable[Seque
 @contextlib.contextmanager
 def run_lock(out: Path) -> Iterator[None]:
     """Hold ``out``'s lock while the block runs; `OutputError` at once if another process holds it. The
-    lock is the operating system's (``flock``), so a killed run leaves no stale lock behind."""
-    out.mkdir(parents=True, exist_ok=True)
+    lock is the operating system's (``flock``), so a killed run leaves no stale lock behind. The lock
+    file is opened without following a link, and refused, by path, when it is a link, a folder or
+    anything but a regular file: a planted ``.run.lock`` never redirects the write elsewhere."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise OutputError(f"--out {out} cannot be created ({error.strerror}); choose another --out") from None
     path = out / LOCK_NAME
-    handle = open(path, "a+")  # noqa: SIM115 (held open for the block)
+    handle = _open_lock(path)
     try:
         if not _try_lock(handle):
             handle.seek(0)
-            holder = handle.read().strip() or "another process"
+            holder = handle.read(200).strip() or "another process"
             raise OutputError(
                 f"another run ({holder}) is writing to {out}; wait for it to finish or choose another --out"
             )
@@ -103,6 +109,29 @@ def run_lock(out: Path) -> Iterator[None]:
         yield
     finally:
         handle.close()  # closing releases the lock
+
+
+def _open_lock(path: Path) -> IO[str]:
+    """``path`` opened for reading and writing, created if absent, never through a link."""
+    if path.is_symlink():
+        raise OutputError(
+            f"{path} is a symbolic link; a run's lock must be a file of its own: remove it or choose "
+            "another --out"
+        )
+    if path.exists() and not path.is_file():
+        kind = "a folder" if path.is_dir() else "not a regular file"
+        raise OutputError(f"{path} is {kind}; a run's lock must be a file: remove it or choose another --out")
+    flags = os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0)
+    try:
+        descriptor = os.open(path, flags | getattr(os, "O_NONBLOCK", 0), 0o644)
+    except OSError as error:  # a link planted between the check and the open (ELOOP), a read-only place
+        raise OutputError(
+            f"{path}: the run's lock cannot be opened ({error.strerror}); choose another --out"
+        ) from None
+    if not stat.S_ISREG(os.fstat(descriptor).st_mode):  # a FIFO or device named .run.lock
+        os.close(descriptor)
+        raise OutputError(f"{path} is not a regular file; remove it or choose another --out")
+    return os.fdopen(descriptor, "r+")
 
 
 def _try_lock(handle: IO[str]) -> bool:
