@@ -99,7 +99,13 @@ def read_events(root: Path) -> dict[str, np.ndarray]:
         raise DatasetError(
             path, f"'inv_layer_ix' must be a dict of layer name to id, got {type(layers).__name__}"
         )
-    cause_names = {"cause", "Cause", str(layers.get("cause", 1))}
+    cause_layer = layers.get("cause", 1)
+    if isinstance(cause_layer, bool) or not isinstance(cause_layer, (int, str)):
+        raise DatasetError(
+            path,
+            f"'inv_layer_ix'['cause'] must be a layer id (a number or a name), got a {type(cause_layer).__name__}",
+        )
+    cause_names = {"cause", "Cause", str(cause_layer)}
     cause = np.array([str(layer) in cause_names for layer in columns["layer"].tolist()], dtype=bool)
     return {
         "session_id": np.array([str(v) for v in columns["session_id"][cause].tolist()]),
@@ -113,7 +119,7 @@ def _event_column(path: Path, name: str, values: np.ndarray, dtype: type) -> np.
     """An event column as numbers; a value that is not one is named with its row among the cause events."""
     try:
         converted = np.array([float(v) for v in values.tolist()], dtype=np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         bad = next(i for i, v in enumerate(values.tolist()) if not _is_number(v))
         raise DatasetError(
             path, f"'events_pd' column {name!r} must be numeric, cause event {bad} holds {values[bad]!r}"
@@ -130,7 +136,7 @@ def _event_column(path: Path, name: str, values: np.ndarray, dtype: type) -> np.
 def _is_number(value: object) -> bool:
     try:
         float(value)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         return False
     return True
 

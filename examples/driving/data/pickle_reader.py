@@ -21,11 +21,26 @@ from .errors import DatasetError
 
 __all__ = ["Call", "Global", "read_pickle_tree"]
 
-MAX_BYTES = 1 << 30
-"""The largest file read (1 GiB; HDD's annotation index is a few MB)."""
+MAX_BYTES = 256 << 20
+"""The largest file read (256 MiB; HDD's annotation index is a few MB: 100,000 events pickle to 4 MB)."""
+
+MAX_OPCODES = 2_000_000
+"""The most opcodes run (100,000 events pickle to about 100,000: each opcode makes at most one value, so
+this bounds the time and memory a crafted file of small opcodes costs, about 30 s and 350 MB)."""
+
+MAX_STACK = 1_000_000
+"""The most values on the stack at once, marks included."""
+
+MAX_MEMO = 1_000_000
+"""The most memo entries."""
 
 MAX_DEPTH = 100
 """The deepest nesting of tuples accepted (a DataFrame's pickle nests a handful)."""
+
+MAX_TUPLE_NODES = 100_000
+"""The most items a tuple or frozenset holds, counted through the tuples inside it as often as each is
+reached: hashing one (as a dict key) walks them all, so a tuple that holds one inner tuple twice, 100 deep,
+would take 2**100 steps."""
 
 _UNSET: Any = object()
 
@@ -80,9 +95,10 @@ class _Reader:
         self.stack: list[Any] = []
         self.marks: list[int] = []
         self.memo: dict[int, Any] = {}
-        # How deep each tuple and frozenset nests (by id, the object kept alive beside it): hashing one as
-        # a dict key recurses in C, and a million nested tuples would overflow the stack.
-        self.depths: dict[int, tuple[Any, int]] = {}
+        # How deep each tuple and frozenset nests and how many items a walk through it meets (by id, the
+        # object kept alive beside it): hashing one as a dict key recurses in C, and a million nested
+        # tuples would overflow the stack.
+        self.shapes: dict[int, tuple[Any, int, int]] = {}
 
     def fail(self, position: int, message: str) -> DatasetError:
         return DatasetError(self.path, f"malformed pickle at byte {position}: {message}")
@@ -101,8 +117,14 @@ class _Reader:
         return items
 
     def run(self, data: bytes) -> Any:
-        for opcode, arg, offset in pickletools.genops(io.BytesIO(data)):
+        for count, (opcode, arg, offset) in enumerate(pickletools.genops(io.BytesIO(data))):
             name, position = opcode.name, offset or 0
+            if count >= MAX_OPCODES:
+                raise self.fail(
+                    position, f"more than {MAX_OPCODES} opcodes, more than an annotation index has"
+                )
+            if len(self.stack) > MAX_STACK:
+                raise self.fail(position, f"more than {MAX_STACK} values on the stack at once")
             if name == "STOP":
                 if len(self.stack) != 1:
                     raise self.fail(position, f"STOP with {len(self.stack)} values on the stack, expected 1")
@@ -158,6 +180,8 @@ class _Reader:
         elif name in ("PUT", "BINPUT", "LONG_BINPUT", "MEMOIZE"):
             if not stack:
                 raise self.fail(position, f"{name} with an empty stack")
+            if len(self.memo) >= MAX_MEMO:
+                raise self.fail(position, f"more than {MAX_MEMO} memo entries")
             self.memo[len(self.memo) if name == "MEMOIZE" else int(arg)] = stack[-1]
         elif name in ("GET", "BINGET", "LONG_BINGET"):
             if int(arg) not in self.memo:
@@ -212,11 +236,19 @@ class _Reader:
             raise self.fail(position, f"opcode {name} is not allowed in a data file")
 
     def nested(self, container: tuple[Any, ...] | frozenset[Any], position: int) -> Any:
-        """``container``, refused when it nests more than `MAX_DEPTH` tuples or frozensets deep."""
-        depth = 1 + max((self.depths.get(id(item), (None, 0))[1] for item in container), default=0)
+        """``container``, refused when it nests more than `MAX_DEPTH` tuples or frozensets deep, or when a
+        walk through it meets more than `MAX_TUPLE_NODES` items."""
+        inner = [self.shapes.get(id(item), (None, 0, 1)) for item in container]
+        depth = 1 + max((shape[1] for shape in inner), default=0)
         if depth > MAX_DEPTH:
             raise self.fail(position, f"tuples nested more than {MAX_DEPTH} deep")
-        self.depths[id(container)] = (container, depth)
+        nodes = 1 + sum(shape[2] for shape in inner)
+        if nodes > MAX_TUPLE_NODES:
+            raise self.fail(
+                position,
+                f"a tuple that holds more than {MAX_TUPLE_NODES} items, counting shared inner tuples each time",
+            )
+        self.shapes[id(container)] = (container, depth, nodes)
         return container
 
     def target(self, kind: type, position: int) -> Any:
@@ -247,6 +279,12 @@ class _Reader:
         return into
 
 
+def _shown(error: BaseException, limit: int = 200) -> str:
+    """An error's message, cut to ``limit`` characters (a crafted argument can be megabytes long)."""
+    text = str(error)
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
 def read_pickle_tree(path: Path) -> Any:
     """The value pickled in ``path`` as plain values (``int``, ``float``, ``str``, ``bytes``, ``tuple``,
     ``list``, ``dict``, ``set``), `Global` and `Call` nodes; nothing is imported or called.
@@ -262,8 +300,9 @@ def read_pickle_tree(path: Path) -> Any:
         return _Reader(path).run(data)
     except DatasetError:
         raise
-    except (ValueError, UnicodeDecodeError, TypeError) as error:
-        # genops' own complaints: an unknown opcode, a truncated argument, a bad string encoding.
-        raise DatasetError(path, f"unreadable pickle ({error})") from None
+    except (ValueError, UnicodeDecodeError, TypeError, OverflowError) as error:
+        # genops' own complaints: an unknown opcode, a truncated argument, a bad string encoding, a decimal
+        # integer of more digits than Python converts.
+        raise DatasetError(path, f"unreadable pickle ({_shown(error)})") from None
     except RecursionError:
         raise DatasetError(path, "unreadable pickle (values nested too deep)") from None

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,11 +36,19 @@ _RANGE_INDEX = ("pandas.RangeIndex", "pandas.core.indexes.range.RangeIndex")
 _NDARRAY_BACKED = ("pandas._libs.arrays.__pyx_unpickle_NDArrayBacked",)
 _CATEGORICAL = ("pandas.Categorical", "pandas.core.arrays.categorical.Categorical")
 _CATEGORICAL_DTYPE = ("pandas.CategoricalDtype", "pandas.core.dtypes.dtypes.CategoricalDtype")
-_DTYPE_DESCRIPTION = re.compile(r"[biuf]\d{1,2}|b1|O\d?|[US]\d{1,6}")
+_DTYPE_DESCRIPTION = re.compile(r"b1|[iu][1248]|f[248]|O[48]?|[US][1-9]\d{0,5}")
 _PLAIN = (str, int, float, bool, bytes, type(None))
+_LABELS = (str, int, float, bool, type(None))
+_NOT_DECODED: Any = object()
 MAX_ROWS = 100_000_000
 MAX_COLUMNS = 10_000
 _DEPTH = 64
+_INTEGER_BITS = 64
+"""An integer value wider than numpy's int64 and uint64 holds no event's field, and printing a 5,000-digit
+one is refused by Python: such a value is refused when decoded."""
+_FREE_VALUES = 1_000_000
+"""Values decoded beyond one per byte of the file: each real value costs at least a byte, so a file that
+decodes to more repeats shared values (``a = [a, a]`` nested 40 deep names 2**40 paths in 1.7 KB)."""
 
 
 @dataclass(frozen=True)
@@ -52,19 +61,46 @@ class Frame:
 
 
 class _Decoder:
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, size: int) -> None:
         self.path = path
+        self.budget = size + _FREE_VALUES
+        self.left = self.budget
+        # Each shared node (a memo entry the file refers to twice) is decoded once, by id; the tree that
+        # holds the nodes keeps them alive while the decoder runs.
+        self.decoded: dict[int, Any] = {}
 
     def fail(self, message: str) -> DatasetError:
         return DatasetError(self.path, message)
 
+    def charge(self, values: int) -> None:
+        """Count ``values`` decoded; refused past the budget (the file's bytes and `_FREE_VALUES`)."""
+        self.left -= values
+        if self.left < 0:
+            raise self.fail(
+                f"the file decodes to more than {self.budget} values, more than its size allows: it "
+                "repeats shared values"
+            )
+
     # ------------------------------------------------------------------------------------ plain values
     def plain(self, node: Any, depth: int = 0) -> Any:
-        """A value made only of Python literals and containers; numpy scalars become Python numbers."""
+        """A value made only of Python literals and containers; numpy scalars become Python numbers. A
+        node the file shares is decoded once and shared in the result."""
         if depth > _DEPTH:
             raise self.fail(f"values nested more than {_DEPTH} deep (or a container that holds itself)")
+        if isinstance(node, int) and not isinstance(node, bool) and node.bit_length() > _INTEGER_BITS:
+            raise self.fail(f"an integer of {node.bit_length()} bits, wider than the 64 an index holds")
         if isinstance(node, _PLAIN):
+            self.charge(1)
             return node
+        known = self.decoded.get(id(node), _NOT_DECODED)
+        if known is not _NOT_DECODED:
+            return known
+        self.charge(1 + (len(node) if isinstance(node, (list, tuple, set, frozenset, dict)) else 0))
+        decoded = self.plain_node(node, depth)
+        self.decoded[id(node)] = decoded
+        return decoded
+
+    def plain_node(self, node: Any, depth: int) -> Any:
         if isinstance(node, (list, tuple, set, frozenset)):
             return type(node)(self.plain(item, depth + 1) for item in node)
         if isinstance(node, dict):
@@ -88,17 +124,35 @@ class _Decoder:
         if isinstance(node, bytes):
             return node
         if isinstance(node, str):
-            return node.encode("latin-1")
+            return self.latin1(node)
         if isinstance(node, Call) and node.named("_codecs.encode") and len(node.args) == 2:
             text, encoding = node.args
             if isinstance(text, str) and encoding in ("latin1", "latin-1"):
-                return text.encode("latin-1")
+                return self.latin1(text)
         raise self.fail(f"expected raw bytes, found {self.describe(node)}")
+
+    def latin1(self, text: str) -> bytes:
+        try:
+            return text.encode("latin-1")
+        except UnicodeEncodeError as error:
+            raise self.fail(
+                f"raw data stored as text holds {text[error.start]!r} at {error.start}, which is not a byte "
+                "(latin-1)"
+            ) from None
 
     def integer(self, node: Any, what: str, low: int = 0, high: int = MAX_ROWS) -> int:
         if isinstance(node, bool) or not isinstance(node, int) or not low <= node <= high:
-            raise self.fail(f"{what} must be an integer in [{low}, {high}], got {node!r}")
+            raise self.fail(f"{what} must be an integer in [{low}, {high}], got {self.shown(node)}")
         return node
+
+    def shown(self, value: Any) -> str:
+        """``value`` for a message: a short literal as it is, anything else by its kind (the repr of a
+        crafted integer or string could be megabytes, or refused by Python)."""
+        if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > _INTEGER_BITS:
+            return f"an integer of {value.bit_length()} bits"
+        if isinstance(value, (*_PLAIN,)) and len(repr(value)) <= 80:
+            return repr(value)
+        return self.describe(value)
 
     # ---------------------------------------------------------------------------------------- arrays
     def dtype(self, node: Any) -> np.dtype:
@@ -107,7 +161,7 @@ class _Decoder:
         description = node.args[0]
         if not isinstance(description, str) or not _DTYPE_DESCRIPTION.fullmatch(description):
             raise self.fail(
-                f"numpy dtype {description!r} is not a plain number, boolean, string or object dtype"
+                f"numpy dtype {self.shown(description)} is not a plain number, boolean, string or object dtype"
             )
         dtype = np.dtype(description)
         if dtype.itemsize == 0:
@@ -119,7 +173,7 @@ class _Decoder:
         elif order == ">" and dtype.itemsize > 1:
             dtype = dtype.newbyteorder(">")
         elif order not in ("<", ">", "|", "="):
-            raise self.fail(f"numpy dtype {description!r} has byte order {order!r}")
+            raise self.fail(f"numpy dtype {description!r} has byte order {self.shown(order)}")
         return dtype
 
     def ndarray(self, node: Call) -> np.ndarray:
@@ -142,9 +196,13 @@ class _Decoder:
         """The array of ``shape`` and dtype made from ``raw``, once its length is the shape's."""
         if not isinstance(shape, tuple):
             raise self.fail(f"a numpy array's shape must be a tuple, got {self.describe(shape)}")
+        if len(shape) > 32:
+            raise self.fail(f"a numpy array of {len(shape)} dimensions, more than numpy's 32")
         dims = tuple(self.integer(d, "a numpy array's dimension") for d in shape)
         count = math.prod(dims)
         dtype = self.dtype(dtype_node)
+        if dtype.kind != "O":  # an object array's values are counted as they are decoded
+            self.charge(count)
         if dtype.kind == "O":
             if not isinstance(raw, list) or len(raw) != count:
                 held = len(raw) if isinstance(raw, list) else self.describe(raw)
@@ -163,13 +221,16 @@ class _Decoder:
             array = np.frombuffer(data, dtype=dtype).copy()
         return array.reshape(dims, order="F" if fortran else "C")
 
-    def array(self, node: Any) -> np.ndarray:
+    def array(self, node: Any, depth: int = 0) -> np.ndarray:
         """A block's or an index's values: a numpy array, pandas' string array or a categorical."""
+        if depth > _DEPTH:
+            raise self.fail(f"arrays wrapped more than {_DEPTH} deep")
         if isinstance(node, Call) and node.named(*_FROMBUFFER):
             return self.ndarray(node)
         if isinstance(node, Call) and node.named(*_NDARRAY_RECONSTRUCT):
             if not (node.args and node.args[0] == Global("numpy", "ndarray")):
-                raise self.fail(f"expected a numpy.ndarray, found a reconstruction of {node.args[:1]}")
+                shown = self.describe(node.args[0]) if node.args else "nothing"
+                raise self.fail(f"expected a numpy.ndarray, found a reconstruction of {shown}")
             return self.ndarray(node)
         if isinstance(node, Call) and node.named(*_NDARRAY_BACKED):
             # pandas' StringArray and Categorical (NDArray-backed): the state is (dtype, ndarray[, attrs]).
@@ -177,11 +238,11 @@ class _Decoder:
             if not (isinstance(state, tuple) and len(state) >= 2) or not node.args:
                 raise self.fail("a pandas array without its (dtype, values) state")
             if isinstance(node.args[0], Global) and str(node.args[0]) in _CATEGORICAL:
-                return self.categorical({"_dtype": state[0], "_codes": state[1]})
-            return self.array(state[1])
+                return self.categorical({"_dtype": state[0], "_codes": state[1]}, depth + 1)
+            return self.array(state[1], depth + 1)
         categorical = self.instance(node, _CATEGORICAL)
         if categorical is not None:
-            return self.categorical(categorical)
+            return self.categorical(categorical, depth + 1)
         if (
             isinstance(node, Call)
             and isinstance(node.function, Global)
@@ -210,16 +271,18 @@ class _Decoder:
             return node.state
         return None
 
-    def categorical(self, state: Any) -> np.ndarray:
+    def categorical(self, state: Any, depth: int = 0) -> np.ndarray:
         if not isinstance(state, dict):
             raise self.fail("a categorical column's state must be a dict")
-        codes = self.array(state.get("_ndarray", state.get("_codes")))
+        codes = self.array(state.get("_ndarray", state.get("_codes")), depth + 1)
         dtype_state = self.instance(state.get("_dtype"), _CATEGORICAL_DTYPE)
         if not isinstance(dtype_state, dict) or (
             "categories" not in dtype_state and "_categories" not in dtype_state
         ):
             raise self.fail("a categorical column without its categories")
-        categories = self.index(dtype_state.get("categories", dtype_state.get("_categories")), MAX_COLUMNS)
+        categories = self.index(
+            dtype_state.get("categories", dtype_state.get("_categories")), MAX_COLUMNS, depth + 1
+        )
         if (
             codes.ndim != 1
             or codes.dtype.kind not in "iu"
@@ -227,11 +290,12 @@ class _Decoder:
             or (codes < -1).any()
         ):
             raise self.fail(f"a categorical column's codes must be integers in [-1, {len(categories)})")
+        self.charge(len(codes))
         values = np.empty(len(codes), dtype=object)
         values[:] = [None if code < 0 else categories[code] for code in codes.tolist()]
         return values
 
-    def index(self, node: Any, limit: int = MAX_ROWS) -> np.ndarray | range:
+    def index(self, node: Any, limit: int = MAX_ROWS, depth: int = 0) -> np.ndarray | range:
         """An axis: ``_new_Index(cls, {'data': ...})``, or a RangeIndex's start, stop and step as a
         ``range`` (never made into an array: a crafted one could name 10**8 labels); at most ``limit``."""
         if not (isinstance(node, Call) and node.named(*_NEW_INDEX) and len(node.args) == 2):
@@ -249,7 +313,7 @@ class _Decoder:
             if len(labels) > limit:
                 raise self.fail(f"an axis of {len(labels)} labels, more than the {limit} an index may have")
             return labels
-        values = self.array(attributes.get("data"))
+        values = self.array(attributes.get("data"), depth + 1)
         if values.ndim != 1:
             raise self.fail(f"an Index must be 1-D, got shape {values.shape}")
         return values
@@ -266,7 +330,8 @@ class _Decoder:
             blocks, axes = manager.args  # pandas >= 2: BlockManager(blocks, axes)
             if not isinstance(blocks, (tuple, list)) or not isinstance(axes, (tuple, list)):
                 raise self.fail("a DataFrame's BlockManager needs a tuple of blocks and a list of axes")
-            return self.assemble([self.block(b) for b in blocks], axes)
+            names, rows = self.axes(axes)  # first: each block's placement is checked against them
+            return self.assemble([self.block(b, len(names)) for b in blocks], names, rows)
         manager_state = self.instance(manager, _MANAGER)
         if manager_state is None:
             raise self.fail(
@@ -277,29 +342,40 @@ class _Decoder:
         layout = extra.get("0.14.1") if isinstance(extra, dict) else None
         if not isinstance(layout, dict) or not isinstance(layout.get("blocks"), list):
             raise self.fail("a BlockManager state of an unknown pandas version (expected the 0.14.1 layout)")
+        axes = layout.get("axes")
+        if not isinstance(axes, list):
+            raise self.fail("a BlockManager state without its axes")
+        names, rows = self.axes(axes)
         blocks = []
         for block in layout["blocks"]:
             if not isinstance(block, dict) or "values" not in block or "mgr_locs" not in block:
                 raise self.fail("each block needs 'values' and 'mgr_locs'")
-            blocks.append((self.array(block["values"]), self.placement(block["mgr_locs"])))
-        axes = layout.get("axes")
-        if not isinstance(axes, list):
-            raise self.fail("a BlockManager state without its axes")
-        return self.assemble(blocks, axes)
+            blocks.append((self.array(block["values"]), self.placement(block["mgr_locs"], len(names))))
+        return self.assemble(blocks, names, rows)
 
-    def block(self, node: Any) -> tuple[np.ndarray, list[int]]:
+    def axes(self, axes: Any) -> tuple[np.ndarray | range, int]:
+        """The column labels and the number of rows."""
+        if len(axes) != 2:
+            raise self.fail(f"a DataFrame has two axes, this one has {len(axes)}")
+        return self.index(axes[0], MAX_COLUMNS), len(self.index(axes[1]))
+
+    def block(self, node: Any, columns: int) -> tuple[np.ndarray, Sequence[int]]:
         if not (isinstance(node, Call) and node.named(*_BLOCK) and len(node.args) >= 2):
             raise self.fail(f"expected a pandas block, found {self.describe(node)}")
-        return self.array(node.args[0]), self.placement(node.args[1])
+        return self.array(node.args[0]), self.placement(node.args[1], columns)
 
-    def placement(self, node: Any) -> list[int]:
-        """A block's column positions: a slice or an integer array."""
+    def placement(self, node: Any, columns: int) -> Sequence[int]:
+        """A block's column positions, a slice or an integer array, each checked to be one of the
+        ``columns`` before anything is made from it (a crafted slice could name 10**8)."""
         if isinstance(node, Call) and node.named("builtins.slice", "__builtin__.slice"):
             start, stop, step = (*node.args, None, None, None)[:3]
             start = 0 if start is None else self.integer(start, "a block's first column")
             stop = self.integer(stop, "a block's last column")
             step = 1 if step is None else self.integer(step, "a block's column step", 1)
-            return list(range(start, stop, step))
+            positions = range(start, stop, step)
+            if len(positions) and positions[-1] >= columns:
+                raise self.fail(f"a block places a column at {positions[-1]}, outside the {columns} columns")
+            return positions
         locations = self.array(node)
         if locations.ndim != 1 or locations.dtype.kind not in "iu":
             raise self.fail(
@@ -307,10 +383,9 @@ class _Decoder:
             )
         return [int(v) for v in locations]
 
-    def assemble(self, blocks: list[tuple[np.ndarray, list[int]]], axes: Any) -> Frame:
-        if len(axes) != 2:
-            raise self.fail(f"a DataFrame has two axes, this one has {len(axes)}")
-        names, rows = self.index(axes[0], MAX_COLUMNS), len(self.index(axes[1]))
+    def assemble(
+        self, blocks: list[tuple[np.ndarray, Sequence[int]]], names: np.ndarray | range, rows: int
+    ) -> Frame:
         columns: dict[int, np.ndarray] = {}
         for values, locations in blocks:
             grid = values if values.ndim == 2 else values.reshape(1, -1)
@@ -330,6 +405,9 @@ class _Decoder:
         if missing:
             raise self.fail(f"columns at {missing} are in no block")
         labels = tuple(self.plain(name) for name in (names if isinstance(names, range) else names.tolist()))
+        for label in labels:
+            if not isinstance(label, _LABELS):
+                raise self.fail(f"a column label must be a string or a number, got {self.describe(label)}")
         if len(set(labels)) != len(labels):
             raise self.fail(f"duplicate column names in {labels}")
         return Frame(labels, {label: columns[position] for position, label in enumerate(labels)}, rows)
@@ -339,8 +417,15 @@ def read_pickled_index(path: Path) -> tuple[Frame, dict[Any, Any]]:
     """``saved_index.pkl``: the ``events_pd`` frame and the other entries as plain values.
     `DatasetError` names the path and what is wrong."""
     tree = read_pickle_tree(path)
-    decoder = _Decoder(path)
+    decoder = _Decoder(path, path.stat().st_size)
     if not isinstance(tree, dict) or "events_pd" not in tree:
         raise DatasetError(path, f"expected a dict with the key 'events_pd', found {decoder.describe(tree)}")
-    frame = decoder.frame(tree["events_pd"])
-    return frame, {key: decoder.plain(value) for key, value in tree.items() if key != "events_pd"}
+    try:
+        frame = decoder.frame(tree["events_pd"])
+        others = {key: decoder.plain(value) for key, value in tree.items() if key != "events_pd"}
+    except DatasetError:
+        raise
+    except (TypeError, ValueError, OverflowError, ArithmeticError, RecursionError, UnicodeError) as error:
+        # A shape no check above foresaw: still the file's fault, and named as such.
+        raise DatasetError(path, f"malformed annotation index ({type(error).__name__}: {error})") from None
+    return frame, others
