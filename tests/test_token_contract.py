@@ -22,7 +22,8 @@ SPECS = {
     "AttentionPool": (
         lambda: fl.AttentionPool(3, 4, glimpses=2, fusion="mlb", mm_dim=6),
         TokenSpec((3, 4), lambda m, s, k: m(s[0][:, 0], s[1], k[1]), (None,),
-                  maps=lambda m, s, k: m.attention(s[0][:, 0], s[1], k[1]), maps_over=1),
+                  maps=lambda m, s, k: m.attention(s[0][:, 0], s[1], k[1]), maps_over=1,
+                  lengths=(1, 6)),  # set 0 is the query vector: one token, always real
     ),
     "BilinearAttention": (
         lambda: fl.BilinearAttention(3, 4, glimpses=2, hidden=2, k=2),
@@ -98,3 +99,62 @@ def test_the_contract_rejects_a_module_that_lets_padding_in():
         assert_token_contract(FillsWithMinusInfinity(), spec, skip=["padding_invariance"])
     with pytest.raises(ValueError, match="unknown checks in skip"):
         assert_token_contract(AveragesThePadding(), spec, skip=["padding"])
+
+
+class MasksAfterProjecting(nn.Module):
+    """Projects the tokens, then zeroes the padding: the outputs are right, the weights' gradients NaN
+    when the padding is."""
+
+    def __init__(self):
+        super().__init__()
+        self.linear = nn.Linear(3, 2)
+
+    def forward(self, tokens, mask):
+        projected = torch.where(mask[..., None], self.linear(tokens), 0)
+        return projected.sum(-2) / mask.sum(-1, keepdim=True).clamp_min(1)
+
+
+class ReadsTheMaskAsALength(nn.Module):
+    """Takes the first ``mask.sum()`` tokens: right only when the padding is at the end."""
+
+    def __init__(self):
+        super().__init__()
+        self.linear = nn.Linear(3, 2)
+
+    def forward(self, tokens, mask):
+        counts = mask.sum(-1, keepdim=True)
+        first = torch.arange(tokens.shape[-2]) < counts
+        pooled = torch.where(first[..., None], torch.nan_to_num(tokens), 0).sum(-2) / counts.clamp_min(1)
+        return self.linear(pooled)
+
+
+def test_the_contract_rejects_padding_that_reaches_the_weights_gradients():
+    spec = TokenSpec((3,), lambda m, s, k: m(s[0], k[0]), (None,))
+    with pytest.raises(AssertionError, match=r"parameter 'linear.weight' got another gradient .* nan"):
+        assert_token_contract(MasksAfterProjecting(), spec)
+
+
+def test_the_contract_rejects_a_module_that_only_works_with_right_padding():
+    spec = TokenSpec((3,), lambda m, s, k: m(s[0], k[0]), (None,))
+    with pytest.raises(AssertionError):
+        assert_token_contract(ReadsTheMaskAsALength(), spec)
+
+
+def test_the_contract_batch_pads_the_first_slot_and_the_middle():
+    from fusionlib.testing.token_contract import _row_masks
+
+    masks = _row_masks(7)
+    assert masks[:, 0].tolist() == [True, True, True, False]  # a row whose first slot is padding
+    assert masks[3].tolist() == [False, True, True, False, True, True, False]
+    assert masks[1].tolist() == [True, True, True, False, False, False, False]
+
+
+def test_mults_weights_get_finite_gradients_when_its_padding_is_nan():
+    torch.manual_seed(0)
+    mult = fl.MulT((3, 4, 2), 2, dim=4, heads=2, layers=1).double()
+    masks = [torch.arange(n) < torch.tensor([[n], [2]]).flatten()[:, None] for n in (5, 6, 7)]
+    streams = [torch.randn(2, n, d, dtype=torch.float64) for n, d in zip((5, 6, 7), (3, 4, 2))]
+    poisoned = [torch.where(m[..., None], x, float("nan")) for x, m in zip(streams, masks)]
+    mult(*poisoned, masks=masks).sum().backward()
+    for name, parameter in mult.named_parameters():
+        assert parameter.grad is None or torch.isfinite(parameter.grad).all(), name

@@ -3,11 +3,15 @@ token sets (fusionlib's own and a user's).
 
 ``assert_token_contract(module, spec)`` runs, in float64:
 
-- **padding changes nothing**: random values, then NaN, in every padded token give the same outputs,
-  bit for bit, and zero gradient to the padded values;
+- **padding changes nothing**: random values, then NaN, in every padded token give the same outputs
+  and the same parameter gradients, bit for bit, and zero gradient to the padded values (a module that
+  projects its tokens before zeroing the padding passes NaN into its weights' gradients);
 - **integer masks**: 0/1 integer masks give what bool masks give;
 - **each row as if alone**: a row's outputs equal those of the same row cut to its real tokens and
   called without masks (within float64 rounding);
+
+The batch pads rows at the end, in the first slot and in the middle, so that a module that reads a mask
+as a length (right padding only) fails as one that ignores it does.
 - **empty rows**: a row whose tokens of one set are all padding gives finite outputs and gradients;
 - **maps** (where the spec can read them): each sums to 1 or 0 over its last axis and is 0 on padding.
 
@@ -60,20 +64,42 @@ def _outputs(result: Any) -> tuple[Tensor, ...]:
     return tuple(result) if isinstance(result, (tuple, list)) else (result,)
 
 
+ROWS = 4
+
+
+def _row_masks(count: int) -> Tensor:
+    """``(ROWS, count)``: all real; padding at the end; a single real token; padding in the first slot
+    and every third one after it (in the middle of the row)."""
+    positions = torch.arange(count)
+    scattered = positions % 3 != 0 if count > 1 else torch.ones(1, dtype=torch.bool)
+    return torch.stack([positions < count, positions < max(1, count // 2), positions < 1, scattered])
+
+
 def _batch(spec: TokenSpec, seed: int) -> tuple[list[Tensor], list[Tensor]]:
-    """Three rows: all real, some padding, a single real token in each set."""
+    """`ROWS` rows of each set, padded as `_row_masks` pads them."""
     generator = torch.Generator().manual_seed(seed)
     lengths = spec.lengths or tuple(5 + i for i in range(len(spec.widths)))
     sets = [
-        torch.randn(3, n, d, dtype=torch.float64, generator=generator) for n, d in zip(lengths, spec.widths)
+        torch.randn(ROWS, n, d, dtype=torch.float64, generator=generator)
+        for n, d in zip(lengths, spec.widths)
     ]
-    masks = [torch.arange(n) < torch.tensor([n, max(1, n // 2), 1])[:, None] for n in lengths]
-    return sets, masks
+    return sets, [_row_masks(n) for n in lengths]
+
+
+def _parameter_gradients(module: nn.Module, outputs: tuple[Tensor, ...]) -> dict[str, Tensor]:
+    """The gradient of the outputs' sum with respect to each parameter (zeros where none flows)."""
+    parameters = {name: p for name, p in module.named_parameters() if p.requires_grad}
+    total = sum(out.sum() for out in outputs if out.requires_grad)
+    if not parameters or not isinstance(total, Tensor):
+        return {}
+    grads = torch.autograd.grad(total, list(parameters.values()), allow_unused=True, retain_graph=True)
+    return {name: torch.zeros_like(p) if g is None else g for (name, p), g in zip(parameters.items(), grads)}
 
 
 def _check_padding_invariance(module: nn.Module, spec: TokenSpec) -> None:
     sets, masks = _batch(spec, 1)
     clean = _outputs(spec.call(module, sets, list(masks)))
+    clean_gradients = _parameter_gradients(module, clean)
     for poison in (1e6, float("nan")):
         poisoned = [torch.where(m[..., None], x, poison).requires_grad_() for x, m in zip(sets, masks)]
         outputs = _outputs(spec.call(module, poisoned, list(masks)))
@@ -81,6 +107,12 @@ def _check_padding_invariance(module: nn.Module, spec: TokenSpec) -> None:
             if not torch.equal(got, expected):
                 raise AssertionError(
                     f"output {index} changed when the padding held {poison}: padding must change nothing"
+                )
+        for name, gradient in _parameter_gradients(module, outputs).items():
+            if not torch.equal(gradient, clean_gradients[name]):
+                raise AssertionError(
+                    f"parameter {name!r} got another gradient when the padding held {poison}: padding must "
+                    "reach no weight (zero it before it is projected)"
                 )
         total = sum(out.sum() for out in outputs if out.requires_grad)
         if isinstance(total, Tensor):
@@ -115,11 +147,12 @@ def _real(out: Tensor, axes: int | tuple[int, ...] | None, masks: list[Tensor]) 
     return real
 
 
-def _cut(out: Tensor, axes: int | tuple[int, ...] | None, counts: list[int]) -> Tensor:
+def _cut(out: Tensor, axes: int | tuple[int, ...] | None, real: list[Tensor]) -> Tensor:
+    """``out`` at the real tokens only, ``real[i]`` the positions of set ``i``'s real tokens."""
     sets = _axes(axes)
     offset = 1 if isinstance(axes, int) else 0
     for position, index in enumerate(sets):
-        out = out.narrow(out.dim() - offset - len(sets) + position, 0, counts[index])
+        out = out.index_select(out.dim() - offset - len(sets) + position, real[index])
     return out
 
 
@@ -135,13 +168,13 @@ def _check_integer_masks(module: nn.Module, spec: TokenSpec) -> None:
 def _check_rows_alone(module: nn.Module, spec: TokenSpec) -> None:
     sets, masks = _batch(spec, 3)
     batched = _outputs(spec.call(module, sets, list(masks)))
-    for row in range(3):
-        counts = [int(m[row].sum()) for m in masks]
+    for row in range(ROWS):
+        real = [m[row].nonzero().flatten() for m in masks]
         alone = _outputs(
-            spec.call(module, [x[row : row + 1, :n] for x, n in zip(sets, counts)], [None] * len(sets))
+            spec.call(module, [x[row : row + 1, r] for x, r in zip(sets, real)], [None] * len(sets))
         )
         for index, (out, single, axes) in enumerate(zip(batched, alone, spec.token_axes)):
-            part = _cut(out[row : row + 1], axes, counts)
+            part = _cut(out[row : row + 1], axes, real)
             # float64, the same operations on fewer tokens: a few units of 2^-52 on values of order 1.
             if not torch.allclose(part, single, rtol=1e-9, atol=1e-9):
                 difference = (part - single).abs().max().item()

@@ -32,7 +32,7 @@ from .._validation import (
     check_probability,
 )
 from ._checks import check_tokens
-from ._masks import token_mask
+from ._masks import token_mask, zero_padding
 from ._module import TokenModule
 from .cross_attention import CrossAttention
 
@@ -204,7 +204,9 @@ class MulT(TokenModule):
             for stream, mask in zip(streams, stream_masks)
         ]
         projected = []
-        for stream, projection, rate in zip(streams, self.projections, self.input_dropouts):
+        for stream, mask, projection, rate in zip(streams, stream_masks, self.projections, self.input_dropouts):
+            # Zeroed before the projection: padding (NaN included) must not reach the weights' gradients.
+            stream = zero_padding(stream, mask)
             stream = F.dropout(stream, rate, self.training) if rate else stream
             projected.append(projection(stream))
         readouts: list[Tensor] = []
