@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import Any
 
 import torch
@@ -10,7 +10,7 @@ from torch import Tensor
 
 from ._names import labels
 
-__all__ = ["check_each", "dtype_mismatch"]
+__all__ = ["check_each", "dtype_mismatch", "labelled_dtype_mismatch"]
 
 
 def check_each(
@@ -69,17 +69,32 @@ def _raise_input_error(
 def dtype_mismatch(fusion: Any, inputs: Sequence[Any]) -> str | None:
     """Why a call failed, where an input's dtype is not the fusion's (torch's own error names neither the
     input nor the fix), else ``None``. Run after the call raised, so that a valid call pays nothing."""
-    parameter = next(fusion.parameters(), None)
-    if parameter is None or torch.is_autocast_enabled(parameter.device.type):
-        return None
     names = getattr(fusion, "input_names", None)
-    for label, x in zip(labels(names, len(inputs)), inputs):
+    return labelled_dtype_mismatch(fusion, zip(labels(names, len(inputs)), inputs))
+
+
+def _autocast_enabled(device_type: str) -> bool:
+    try:
+        return torch.is_autocast_enabled(device_type)
+    except RuntimeError:  # a device with no autocast (meta)
+        return False
+
+
+def labelled_dtype_mismatch(
+    module: Any, inputs: Iterable[tuple[str, Any]], kind: str = "fusion"
+) -> str | None:
+    """`dtype_mismatch` for ``(label, input)`` pairs: the first floating-point or integer tensor whose
+    dtype is not the ``module``'s parameters' (a ``kind`` such as ``"fusion"`` or ``"token module"``)."""
+    parameter = next(module.parameters(), None)
+    if parameter is None or _autocast_enabled(parameter.device.type):
+        return None
+    for label, x in inputs:
         if isinstance(x, Tensor) and x.dtype != parameter.dtype:
-            owner, wanted = type(fusion).__name__, parameter.dtype
+            owner, wanted = type(module).__name__, parameter.dtype
             if not x.is_floating_point():
-                return f"{owner}: {label} has dtype {x.dtype}; fusions take floating-point inputs (x.to({wanted}))"
+                return f"{owner}: {label} has dtype {x.dtype}; {kind}s take floating-point inputs (x.to({wanted}))"
             return (
-                f"{owner}: {label} has dtype {x.dtype}, the fusion's parameters {wanted}; convert the inputs "
-                f"(x.to({wanted})) or the fusion (fusion.to({x.dtype}))"
+                f"{owner}: {label} has dtype {x.dtype}, the {kind}'s parameters {wanted}; convert the inputs "
+                f"(x.to({wanted})) or the {kind} ({kind.split()[-1]}.to({x.dtype}))"
             )
     return None

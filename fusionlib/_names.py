@@ -20,8 +20,9 @@ from ._validation import describe_mask
 
 __all__ = ["RESERVED_NAMES", "call_inputs", "labels", "ordered_inputs", "ordered_present", "split_input_dims"]
 
-RESERVED_NAMES = frozenset({"present"})
-"""Names a modality cannot take: the call's own keywords."""
+RESERVED_NAMES = frozenset({"present", "self"})
+"""Names a modality cannot take: the call's own keywords, and ``self``, which a keyword call could not
+pass (``forward(self, ...)`` takes it first)."""
 
 
 def split_input_dims(owner: str, input_dims: Any) -> tuple[tuple[str, ...] | None, Any]:
@@ -38,7 +39,7 @@ def split_input_dims(owner: str, input_dims: Any) -> tuple[tuple[str, ...] | Non
             )
         if name in RESERVED_NAMES:
             raise ValueError(
-                f"{owner}: {name!r} cannot name a modality (it is the call's own keyword), "
+                f"{owner}: {name!r} cannot name a modality (the call itself takes an argument of that name), "
                 f"got input_dims={dict(input_dims)!r}"
             )
     return names, tuple(input_dims.values())
@@ -67,12 +68,10 @@ def ordered_inputs(
             f"input_dims={{'video': 256, 'trajectory': 26}}; this fusion was built with sizes only, "
             f"got names {sorted(map(str, given))}"
         )
-    if len(given) == len(names):
+    if len(given) == len(names) and all(name in given for name in names):
         # The commonest call, every name once: as many keys as names, each found, leaves no unknown one.
-        try:
-            return tuple([given[name] for name in names])
-        except KeyError:
-            pass
+        # Membership first, never an index of a name the mapping may lack: a defaultdict would add it.
+        return tuple([given[name] for name in names])
     unknown = [key for key in given if key not in names]
     if unknown:
         raise ValueError(

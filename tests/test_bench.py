@@ -115,7 +115,7 @@ def test_cli_gemm_peak_and_fraction(capsys):
     [
         (["nofusion"], "nofusion"),
         (["mlb", "--preset", "huge"], "unknown preset 'huge'"),
-        (["mlb", "--batch", "0"], "batch sizes must be positive"),
+        (["mlb", "--batch", "0"], "argument --batch: must be a whole number of at least 1, got '0'"),
         (["mlb", "--preset", "none"], "--preset none needs --input-dims and --output-dim"),
     ],
 )

@@ -162,15 +162,12 @@ def nothing_measured(monkeypatch):
 @pytest.mark.parametrize("seconds", ["nan", "inf", "-1", "0", "soon"])
 def test_a_min_run_time_that_is_not_a_positive_finite_number_is_refused(seconds, capsys, nothing_measured):
     # nan and inf hung with no output; -1 was accepted.
-    with pytest.raises(SystemExit) as caught:
-        main(["mlb", "--min-run-time", seconds, "--no-peak"])
-    assert caught.value.code == 2
+    assert main(["mlb", "--min-run-time", seconds, "--no-peak"]) == 2
     assert "--min-run-time" in capsys.readouterr().err
 
 
 def test_an_empty_sweep_is_refused(capsys, nothing_measured):
-    with pytest.raises(SystemExit):
-        main(["mlb", "--sweep", "mm_dim=[]", *QUICK])
+    assert main(["mlb", "--sweep", "mm_dim=[]", *QUICK]) == 2
     assert "--sweep mm_dim needs at least one value" in capsys.readouterr().err
 
 

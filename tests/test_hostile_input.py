@@ -331,3 +331,45 @@ def test_a_renamed_option_is_shown_by_the_default_filters_in_a_script(tmp_path):
     )
     result = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, check=True)
     assert f"{script}:2: DeprecationWarning: MFH: the option 'dropout_pre_lin'" in result.stderr
+
+
+# ------------------------------------------------------------------------------- inputs by name, round 4
+def test_a_defaultdict_of_inputs_is_read_by_membership_never_indexed():
+    from collections import defaultdict
+
+    fusion = fl.create("mlb", input_dims={"v": 3, "t": 4}, output_dim=2, mm_dim=6, missing_inputs=True)
+    inputs = defaultdict(lambda: None, {"v": torch.randn(2, 3), "tt_typo": torch.randn(2, 4)})
+    with pytest.raises(ValueError, match="unknown input 'tt_typo'; the declared inputs are 'v', 't'"):
+        fusion(inputs)
+    assert sorted(inputs) == ["tt_typo", "v"]  # the caller's mapping is left as it was
+    # Every declared name given: the same call as a plain dict.
+    full = defaultdict(lambda: None, {"v": torch.randn(2, 3), "t": torch.randn(2, 4)})
+    torch.testing.assert_close(fusion(full), fusion(dict(full)), rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("reserved", ["self", "present"])
+def test_a_modality_named_as_the_calls_own_argument_is_refused_when_built(reserved):
+    with pytest.raises(ValueError, match=rf"'{reserved}' cannot name a modality"):
+        fl.create("mlb", input_dims={reserved: 3, "t": 4}, output_dim=2)
+
+
+def test_interop_names_a_repeated_input_name():
+    from fusionlib.interop import InteropError, from_reference
+
+    options = {"type": "MLB", "input_dims": [3, 4], "output_dim": 2, "mm_dim": 6}
+    with pytest.raises(InteropError, match=r"input_names must be distinct, got 'a' twice in \['a', 'a'\]"):
+        from_reference(options, input_names=["a", "a"])
+
+
+@pytest.mark.parametrize("call", ["from_reference", "convert_state_dict", "reference_state_dict"])
+def test_interop_names_a_state_dict_key_that_is_not_a_string(call):
+    from fusionlib import interop
+
+    options = {"type": "MLB", "input_dims": [3, 4], "output_dim": 2, "mm_dim": 6}
+    if call == "reference_state_dict":
+        fusion = interop.from_reference(options)
+        convert = lambda: interop.reference_state_dict(fusion, {0: torch.zeros(1)})  # noqa: E731
+    else:
+        convert = lambda: getattr(interop, call)(options, {0: torch.zeros(1)})  # noqa: E731
+    with pytest.raises(interop.InteropError, match=r"state_dict keys must be strings .* the int key 0"):
+        convert()

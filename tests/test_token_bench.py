@@ -101,4 +101,45 @@ def test_rounds_are_counted_and_must_be_odd(capsys, monkeypatch):
     assert len(calls) == 10
     assert all(abs(seconds - 0.01) < 1e-12 for seconds in calls)
     assert main([*arguments, "--rounds", "4"]) == 2
-    assert "--rounds must be a positive odd number, got 4" in capsys.readouterr().err
+    assert "argument --rounds: must be odd (the median round is reported), got '4'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("option", "message"),
+    [
+        (["--batch", "-1"], "argument --batch: must be a whole number of at least 1, got '-1'"),
+        (["--batch", "0"], "argument --batch: must be a whole number of at least 1, got '0'"),
+        (["--batch", "two"], "argument --batch: expected a whole number, got 'two'"),
+        (["--threads", "0"], "argument --threads: must be a whole number of at least 1, got '0'"),
+        (["--min-run-time", "nan"], "argument --min-run-time: must be a finite number of seconds above 0"),
+        (["--min-run-time", "inf"], "argument --min-run-time: must be a finite number of seconds above 0"),
+        (["--min-run-time", "0"], "argument --min-run-time: must be a finite number of seconds above 0"),
+        (["--rounds", "-3"], "argument --rounds: must be a whole number of at least 1, got '-3'"),
+    ],
+)
+def test_the_tokens_commands_numbers_are_checked_before_anything_runs(capsys, option, message):
+    assert main(["tokens", "self_attention_pool", *option]) == 2
+    error = capsys.readouterr().err
+    assert message in error, error
+    assert "Traceback" not in error
+
+
+def test_a_batch_too_large_for_memory_is_refused_before_allocating(capsys):
+    import tracemalloc
+
+    tracemalloc.start()
+    try:
+        assert main(["tokens", "self_attention_pool", "--batch", "1000000000"]) == 2
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    error = capsys.readouterr().err
+    assert "error: self_attention_pool at batch 1000000000 (mcan_small): its inputs alone need" in error
+    assert "TiB" in error
+    assert "choose a smaller batch" in error
+    assert peak < 64 << 20
+
+
+def test_the_fusion_benchmark_refuses_a_batch_too_large_for_memory(capsys):
+    assert main(["mlb", "--preset", "beef", "--batch", "1000000000", "--no-peak", "--no-progress"]) == 2
+    assert "error: mlb at batch 1000000000: its inputs alone need 1.0 TiB" in capsys.readouterr().err

@@ -16,6 +16,7 @@ import torch
 
 from .. import __version__, list_fusions
 from . import run_benchmark
+from .arguments import positive_int, positive_seconds
 from .machine import gemm_peak
 from .presets import PRESETS
 from .runner import DTYPES, MODES, PASS_ALIASES, PASSES, build_cases
@@ -64,17 +65,6 @@ def parse_sweep(text: str) -> tuple[str, list[Any]]:
     return name, values
 
 
-def positive_seconds(text: str) -> float:
-    """A finite number of seconds above 0 (``nan`` and ``inf`` would time forever, 0 or less never)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"must be a finite number of seconds above 0, got {text!r}")
-    return value
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=program_name(), description=DESCRIPTION, formatter_class=_DefaultsHelp
@@ -115,8 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="NAME=V1,V2",
         help="one run per value of a hyperparameter (block.rank=1,2,4 for one fusion's)",
     )
-    parser.add_argument("--batch", type=int, nargs="+", default=[1, 16, 256], help="batch sizes")
-    parser.add_argument("--threads", type=int, nargs="+", default=[1], help="thread counts")
+    parser.add_argument("--batch", type=positive_int, nargs="+", default=[1, 16, 256], help="batch sizes")
+    parser.add_argument("--threads", type=positive_int, nargs="+", default=[1], help="thread counts")
     parser.add_argument("--dtype", nargs="+", default=["float32"], choices=list(DTYPES), help="dtypes")
     parser.add_argument(
         "--pass",
@@ -159,7 +149,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         from .tokens import main as tokens_main
 
         return tokens_main(argv[1:])
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exit:  # argparse printed the usage and "error: argument --name: ..."
+        return int(exit.code or 0)
     try:
         import_modules(args.imports)
         check_plotting(args)

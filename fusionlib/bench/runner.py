@@ -19,6 +19,7 @@ from torch import nn
 from .. import create, get_fusion_class, list_fusions, registered_name
 from ..analytics import count_parameters
 from ..testing.tolerances import fusion_tolerance
+from .arguments import check_inputs_fit
 from .memory import peak_step_memory, saved_for_backward
 from .presets import get_preset
 from .reference import reference_for
@@ -282,6 +283,7 @@ def build_cases(
             raise ValueError(f"{name} with {hp or 'its defaults'}: {error}") from None
         _check_on_meta(Case(name, dims, out, hp, 2, dtypes[0], passes[0], mode, 1, preset or "custom"))
         for batch in batches:
+            check_inputs_fit(f"{name} at batch {batch}", int(batch) * sum(dims), DTYPES[dtypes[0]])
             for dtype in dtypes:
                 for pass_name in passes:
                     for count in threads:

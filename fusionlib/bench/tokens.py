@@ -23,6 +23,7 @@ from torch import Tensor, nn
 from .. import tokens
 from ..analytics import count_parameters
 from ..tokens.plain import plain_formulation
+from .arguments import check_inputs_fit, positive_int, positive_odd_int, positive_seconds
 from .memory import peak_step_memory
 from .runner import timed
 
@@ -202,6 +203,12 @@ def token_cases(modules: Sequence[str], presets: Sequence[str] | None, batches: 
             if presets and preset not in presets:
                 continue
             for batch in batches:
+                lengths, widths = TOKEN_PRESETS[preset].lengths, TOKEN_PRESETS[preset].widths
+                check_inputs_fit(
+                    f"{name} at batch {batch} ({preset})",
+                    batch * sum(n * d for n, d in zip(lengths, widths)),
+                    torch.float32,
+                )
                 for pass_name in passes:
                     for dtype in dtypes:
                         for count in threads:
@@ -228,21 +235,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--preset", nargs="+", choices=list(TOKEN_PRESETS), help="presets (default: each module's)"
     )
-    parser.add_argument("--batch", type=int, nargs="+", default=[1, 16, 64])
+    parser.add_argument("--batch", type=positive_int, nargs="+", default=[1, 16, 64])
     parser.add_argument("--pass", dest="passes", nargs="+", default=["forward", "forward+backward"],
                         choices=["forward", "forward+backward"])  # fmt: skip
     parser.add_argument("--dtype", nargs="+", default=["float32"], choices=["float32", "bfloat16"])
-    parser.add_argument("--threads", type=int, nargs="+", default=[1])
-    parser.add_argument("--min-run-time", type=float, default=0.3)
-    parser.add_argument("--rounds", type=int, default=3,
+    parser.add_argument("--threads", type=positive_int, nargs="+", default=[1])
+    parser.add_argument("--min-run-time", type=positive_seconds, default=0.3)
+    parser.add_argument("--rounds", type=positive_odd_int, default=3,
                         help="alternating rounds per case (odd; the median round is reported)")  # fmt: skip
     parser.add_argument("--json", type=Path, help="write the rows as JSON (refuses to replace a file)")
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exit:  # argparse printed the usage and "error: argument --name: ..."
+        return int(exit.code or 0)
     try:
         if args.json is not None and args.json.exists():
             raise ValueError(f"--json {args.json} exists (another run's results?); choose another name")
-        if args.rounds < 1 or args.rounds % 2 == 0:
-            raise ValueError(f"--rounds must be a positive odd number, got {args.rounds}")
         cases = token_cases(args.modules or list(TOKEN_MODULES), args.preset, args.batch, args.passes,
                             args.dtype, args.threads)  # fmt: skip
     except ValueError as error:

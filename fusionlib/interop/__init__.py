@@ -37,7 +37,7 @@ import torch
 from torch import Tensor, nn
 
 from .. import Fusion, create
-from .convert import fusionlib_to_reference, reference_to_fusionlib, split_prefix
+from .convert import check_state_dict, fusionlib_to_reference, reference_to_fusionlib, split_prefix
 from .dialects import SOURCES
 from .errors import InteropError
 from .options import spec_from_fusion, spec_from_options
@@ -108,10 +108,8 @@ def from_reference(
         The fusion; in eval mode it computes the reference fusion's outputs (up to float rounding).
     """
     spec = spec_from_options(options, source)
-    if state_dict is not None and not isinstance(state_dict, Mapping):
-        raise InteropError(
-            f"state_dict must be a mapping of names to tensors (or None), got {type(state_dict).__name__}"
-        )
+    if state_dict is not None:
+        state_dict = check_state_dict(state_dict)
     config = spec.fusion_config()
     if input_names is not None:
         names, dims = tuple(input_names), config["input_dims"]
@@ -119,6 +117,9 @@ def from_reference(
             raise InteropError(
                 f"input_names must name each of the {len(dims)} inputs (input_dims={list(dims)}), got {list(names)}"
             )
+        repeated = sorted({name for name in names if names.count(name) > 1}, key=names.index)
+        if repeated:
+            raise InteropError(f"input_names must be distinct, got {repeated[0]!r} twice in {list(names)}")
         config["input_dims"] = dict(zip(names, dims))
     fusion = create(config.pop("name"), **config, device=device, dtype=dtype)
     if state_dict is not None:

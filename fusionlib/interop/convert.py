@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
+from typing import Any
 
 from torch import Tensor
 
@@ -10,15 +11,27 @@ from .errors import InteropError
 from .layouts import Rule, layout
 from .options import ReferenceSpec
 
-__all__ = ["fusionlib_to_reference", "reference_to_fusionlib", "split_prefix"]
+__all__ = ["check_state_dict", "fusionlib_to_reference", "reference_to_fusionlib", "split_prefix"]
 
 
-def split_prefix(state_dict: Mapping[str, Tensor], prefix: str) -> dict[str, Tensor]:
-    """The entries under ``prefix``, with the prefix removed."""
+def check_state_dict(state_dict: Any) -> Mapping[str, Tensor]:
+    """``state_dict`` if it is a mapping whose keys are all strings (``InteropError`` naming the first
+    key that is not)."""
     if not isinstance(state_dict, Mapping):
         raise InteropError(
             f"state_dict must be a mapping of names to tensors, got {type(state_dict).__name__}"
         )
+    for key in state_dict:
+        if not isinstance(key, str):
+            raise InteropError(
+                f"state_dict keys must be strings (parameter names), got the {type(key).__name__} key {key!r}"
+            )
+    return state_dict
+
+
+def split_prefix(state_dict: Mapping[str, Tensor], prefix: str) -> dict[str, Tensor]:
+    """The entries under ``prefix``, with the prefix removed."""
+    state_dict = check_state_dict(state_dict)
     return {key[len(prefix) :]: value for key, value in state_dict.items() if key.startswith(prefix)}
 
 

@@ -139,6 +139,10 @@ class MultiHeadAttention(nn.Module):
         leading = torch.broadcast_shapes(x.shape[:-2], context.shape[:-2])
         x = x.expand(*leading, *x.shape[-2:])
         context = context.expand(*leading, *context.shape[-2:])
+        if context.shape[-2] == 0:  # no key at all: exactly 0, as for a row whose keys are all padding
+            out = x.new_zeros(*x.shape[:-1], self.output.out_features)
+            weights = x.new_zeros(*leading, self.heads, x.shape[-2], 0) if need_weights else None
+            return out, weights
         q, k, v = (
             rearrange(layer(source), "... t (h e) -> ... h t e", h=self.heads)
             for layer, source in ((self.query, x), (self.key, context), (self.value, context))

@@ -35,18 +35,25 @@ def lengths_mask(lengths: Tensor, count: int) -> Tensor:
 
 
 def token_mask(
-    owner: str, name: str, mask: Tensor | None, lengths: Tensor | None, count: int
+    owner: str,
+    name: str,
+    mask: Tensor | None,
+    lengths: Tensor | None,
+    count: int,
+    lengths_name: str | None = None,
 ) -> Tensor | None:
     """``mask`` or ``lengths`` as a bool ``(*, count)`` mask (``None`` when neither is given: every token
-    is real), with errors naming ``owner``, the argument and what it received.
+    is real), with errors naming ``owner``, the argument (``name``, and ``lengths_name`` for the lengths:
+    by default ``name`` with ``mask`` replaced by ``lengths``) and what it received.
 
     ``mask``: bool, or an integer tensor of 0 and 1; ``lengths``: an integer tensor ``(*,)`` of values in
     ``[0, count]``. Giving both is an error (they could disagree).
     """
+    lengths_name = _lengths_name(name) if lengths_name is None else lengths_name
     if mask is not None and lengths is not None:
-        raise ValueError(f"{owner}: give {name} or {_lengths_name(name)}, not both")
+        raise ValueError(f"{owner}: give {name} or {lengths_name}, not both")
     if lengths is not None:
-        return _from_lengths(owner, _lengths_name(name), lengths, count)
+        return _from_lengths(owner, lengths_name, lengths, count)
     if mask is None:
         return None
     if not isinstance(mask, Tensor) or mask.is_floating_point() or mask.is_complex():
@@ -59,7 +66,7 @@ def token_mask(
         raise ValueError(f"{owner}: {name} must have shape (*, {count}), got {tuple(mask.shape)}")
     if mask.dtype == torch.bool:
         return mask
-    if not torch.compiler.is_compiling() and bool(((mask != 0) & (mask != 1)).any()):
+    if _values_readable(mask) and bool(((mask != 0) & (mask != 1)).any()):
         raise ValueError(
             f"{owner}: {name} must hold only 0 and 1, got values {sorted(mask.unique().tolist())}"
         )
@@ -71,7 +78,7 @@ def _from_lengths(owner: str, name: str, lengths: Tensor, count: int) -> Tensor:
         received = f"dtype {lengths.dtype}" if isinstance(lengths, Tensor) else type(lengths).__name__
         raise TypeError(f"{owner}: {name} must be an integer tensor of shape (*,), got {received}")
     if (
-        not torch.compiler.is_compiling()
+        _values_readable(lengths)
         and lengths.numel()
         and bool(((lengths < 0) | (lengths > count)).any())
     ):
@@ -80,6 +87,12 @@ def _from_lengths(owner: str, name: str, lengths: Tensor, count: int) -> Tensor:
             f"{int(lengths.min())} to {int(lengths.max())}"
         )
     return lengths_mask(lengths, count)
+
+
+def _values_readable(tensor: Tensor) -> bool:
+    """Whether a check may read ``tensor``'s values: not in a compiled graph (a data-dependent branch
+    would break it) nor on the ``meta`` device (which holds none)."""
+    return not torch.compiler.is_compiling() and tensor.device.type != "meta"
 
 
 def _lengths_name(mask_name: str) -> str:

@@ -3,7 +3,8 @@ scorer given by registry name or as a built fusion."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import inspect
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any, ClassVar
 
 import torch
@@ -11,6 +12,7 @@ from torch import Tensor, nn
 
 from .._base import Fusion
 from .._config import json_safe
+from .._input_checks import labelled_dtype_mismatch
 from .._registry import create
 from ._dropout import drop_tokens
 
@@ -29,6 +31,29 @@ class TokenModule(nn.Module):
         super().__init_subclass__(**kwargs)
         if not cls.__name__.startswith("_"):
             TokenModule.classes[cls.__name__] = cls
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        try:  # free when nothing is raised (Python 3.11); the dtype check runs only after a failure
+            return super().__call__(*args, **kwargs)
+        except (RuntimeError, TypeError) as error:  # TypeError: an inner module's or fusion's own check
+            mismatch = labelled_dtype_mismatch(self, self._token_arguments(args, kwargs), "token module")
+            if mismatch is None:
+                raise
+            raise TypeError(mismatch) from error
+
+    def _token_arguments(self, args: tuple[Any, ...], kwargs: dict[str, Any]) -> Iterator[tuple[str, Any]]:
+        """The token sets of a call, by the names ``forward`` gives them (masks and lengths left out)."""
+        try:
+            bound = inspect.signature(self.forward).bind(*args, **kwargs)
+        except TypeError:
+            return
+        for name, value in bound.arguments.items():
+            if "mask" in name or "lengths" in name:
+                continue
+            if isinstance(value, tuple) and name in _variadic(self.forward):
+                yield from ((f"{name}[{i}]", item) for i, item in enumerate(value))
+            else:
+                yield name, value
 
     def _record(self, **options: Any) -> None:
         self._options = options
@@ -53,6 +78,14 @@ class TokenModule(nn.Module):
 
     def extra_repr(self) -> str:
         return ", ".join(f"{key}={_config_value(value)!r}" for key, value in self._options.items())
+
+
+def _variadic(function: Callable[..., Any]) -> set[str]:
+    return {
+        name
+        for name, parameter in inspect.signature(function).parameters.items()
+        if parameter.kind is inspect.Parameter.VAR_POSITIONAL
+    }
 
 
 def from_config(config: Mapping[str, Any]) -> TokenModule:

@@ -44,8 +44,11 @@ READOUTS = ("last", "mean")
 def read_out(tokens: Tensor, mask: Tensor | None, how: str) -> Tensor:
     """``(*, T, D) -> (*, D)``: the last real token, or the mean of the real tokens; zeros where a row has
     none."""
+    if tokens.shape[-2] == 0:  # no token at all: nothing is real
+        return tokens.new_zeros(*tokens.shape[:-2], tokens.shape[-1])
     if mask is None:
         return tokens[..., -1, :] if how == "last" else tokens.mean(-2)
+    mask = mask.expand(tokens.shape[:-1])  # a mask may have fewer leading dims than the tokens
     weights = mask.to(tokens.dtype)
     if how == "mean":
         return (tokens * weights.unsqueeze(-1)).sum(-2) / weights.sum(-1, keepdim=True).clamp_min(1)
@@ -204,7 +207,9 @@ class MulT(TokenModule):
             for stream, mask in zip(streams, stream_masks)
         ]
         projected = []
-        for stream, mask, projection, rate in zip(streams, stream_masks, self.projections, self.input_dropouts):
+        for stream, mask, projection, rate in zip(
+            streams, stream_masks, self.projections, self.input_dropouts
+        ):
             # Zeroed before the projection: padding (NaN included) must not reach the weights' gradients.
             stream = zero_padding(stream, mask)
             stream = F.dropout(stream, rate, self.training) if rate else stream
@@ -257,7 +262,7 @@ class MulT(TokenModule):
             for i, (x, width) in enumerate(zip(inputs, self.input_dims))
         ]
         stream_masks = [
-            token_mask(owner, f"masks[{i}]", mask, length, x.shape[-2])
+            token_mask(owner, f"masks[{i}]", mask, length, x.shape[-2], f"lengths[{i}]")
             for i, (x, mask, length) in enumerate(zip(streams, masks, lengths))
         ]
         try:

@@ -13,7 +13,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .._validation import check_positive_int, check_probability
+from .._validation import check_mask_broadcasts, check_positive_int, check_probability
 from ..layers import linear_call
 from ._checks import check_tokens
 from ._masks import masked_softmax, token_mask, zero_padding
@@ -101,6 +101,8 @@ class SelfAttentionPool(TokenModule):
         owner = type(self).__name__
         tokens = check_tokens(owner, "tokens", tokens, self.token_dim)
         mask = token_mask(owner, "mask", mask, lengths, tokens.shape[-2])
+        if mask is not None:
+            check_mask_broadcasts(owner, "mask", mask, tokens.shape[:-2], "the tokens")
         tokens = zero_padding(tokens, mask)
         hidden = F.relu(linear_call(self.score_hidden, tokens))
         hidden = F.dropout(hidden, self.dropout, self.training) if self.dropout else hidden
