@@ -29,6 +29,7 @@ from ._declaration import (
     declared_values,
     unknown_options_message,
 )
+from ._frames import own_method
 from ._input_checks import check_each, dtype_mismatch
 from ._memory import check_fits
 from ._missing import AbsentInputs
@@ -120,6 +121,7 @@ class Fusion(nn.Module, AbsentInputs, ClosedForms, metaclass=FusionMeta):
     def __init_subclass__(cls, *, free_form: bool | None = None, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
         declare(cls, free_form, Fusion.__init__)
+        own_method(cls, "forward")  # each fusion's compiled variants of its own (`fusionlib._frames`)
 
     def __new__(cls, *args: Any, **kwargs: Any) -> Fusion:
         # Python would name the private base whose __init__ it called and no valid option; this names the

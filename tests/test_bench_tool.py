@@ -14,6 +14,8 @@ import fusionlib.bench.cli as cli
 from fusionlib.bench import Report, run_benchmark
 from fusionlib.bench.cli import main
 
+from .conftest import import_extra
+
 QUICK = ["--batch", "1", "--min-run-time", "0.01", "--no-progress"]
 
 
@@ -172,6 +174,7 @@ def test_an_empty_sweep_is_refused(capsys, nothing_measured):
 
 
 def test_a_plot_of_a_sweep_of_lists_is_refused_before_measuring(tmp_path, capsys, nothing_measured):
+    import_extra("matplotlib", "bench")  # without it, --plot is refused for that first
     args = ["cat_mlp", "--sweep", "dimensions=[[4],[8]]", f"--plot={tmp_path / 'plots'}", "--no-peak", *QUICK]
     assert main(args) == 2
     assert "--plot draws cost against --sweep dimensions, which needs numbers" in capsys.readouterr().err
@@ -190,6 +193,8 @@ def test_a_plot_of_a_sweep_of_lists_is_refused_before_measuring(tmp_path, capsys
 def test_an_output_path_that_cannot_take_the_results_is_refused_before_measuring(
     tmp_path, capsys, nothing_measured, flag, make, message
 ):
+    if flag == "--plot":
+        import_extra("matplotlib", "bench")  # without it, --plot is refused for that first
     path = tmp_path / "out"
     make(path)
     assert main(["mlb", f"{flag}={path}", "--no-peak", *QUICK]) == 2

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 import pytest
 import torch
 from hypothesis import given
@@ -76,8 +78,12 @@ def test_the_same_seed_gives_the_same_state_dict(config, seed):
     assert all(torch.equal(first[k], second[k]) for k in first)
 
 
+# Some torch builds set the CPU to flush subnormals to zero; hypothesis then cannot draw them.
+SUBNORMALS = sys.float_info.min / 2 > 0
+
+
 @pytest.mark.parametrize("dtype", [torch.float32, torch.bfloat16])
-@given(st.floats(-1e-30, 1e-30) | st.just(0.0) | st.floats(-1e3, 1e3))
+@given(st.floats(-1e-30, 1e-30, allow_subnormal=SUBNORMALS) | st.just(0.0) | st.floats(-1e3, 1e3))
 def test_signed_sqrt_gradient_is_finite(dtype, z):
     x = torch.tensor([z], dtype=dtype, requires_grad=True)
     F.signed_sqrt(x).sum().backward()

@@ -49,5 +49,7 @@ def test_the_token_contract_holds_at_drawn_sizes(x_dim, y_dim, heads, glimpses, 
     torch.manual_seed(0)
     module, spec = builders(x_dim, y_dim, heads, glimpses)[name]
     count = len(spec.widths)
+    if name == "AttentionPool":  # its first set is the query vector: one token, always real
+        lengths = (1, lengths[1])
     spec = TokenSpec(spec.widths, spec.call, spec.token_axes, lengths=lengths[:count])
     assert_token_contract(module, spec)

@@ -10,6 +10,8 @@ from examples.vqa.__main__ import main
 from examples.vqa.data import FILLERS, make_split
 from examples.vqa.models import MODELS
 
+from .conftest import import_extra
+
 
 def test_each_question_names_the_shape_of_exactly_one_real_region():
     split = make_split(200, seed=3)
@@ -48,6 +50,7 @@ def test_every_model_ignores_the_padding():
 
 
 def test_the_command_writes_its_files_and_refuses_a_used_folder(tmp_path, capsys):
+    import_extra("matplotlib", "examples")  # the attention picture
     out = tmp_path / "run"
     arguments = ["--seeds", "0", "1", "--epochs", "1", "--train", "256", "--test", "64", "--out", str(out)]
     assert main(arguments) == 0

@@ -77,11 +77,7 @@ def _from_lengths(owner: str, name: str, lengths: Tensor, count: int) -> Tensor:
     if not isinstance(lengths, Tensor) or lengths.is_floating_point() or lengths.dtype == torch.bool:
         received = f"dtype {lengths.dtype}" if isinstance(lengths, Tensor) else type(lengths).__name__
         raise TypeError(f"{owner}: {name} must be an integer tensor of shape (*,), got {received}")
-    if (
-        _values_readable(lengths)
-        and lengths.numel()
-        and bool(((lengths < 0) | (lengths > count)).any())
-    ):
+    if _values_readable(lengths) and lengths.numel() and bool(((lengths < 0) | (lengths > count)).any()):
         raise ValueError(
             f"{owner}: {name} must be in [0, {count}] (the number of tokens), got values from "
             f"{int(lengths.min())} to {int(lengths.max())}"

@@ -12,6 +12,7 @@ from torch import Tensor, nn
 
 from .._base import Fusion
 from .._config import json_safe
+from .._frames import own_method
 from .._input_checks import labelled_dtype_mismatch
 from .._registry import create
 from ._dropout import drop_tokens
@@ -29,6 +30,7 @@ class TokenModule(nn.Module):
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
+        own_method(cls, "__call__")  # each module's compiled variants of its own (`fusionlib._frames`)
         if not cls.__name__.startswith("_"):
             TokenModule.classes[cls.__name__] = cls
 

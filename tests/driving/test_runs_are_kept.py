@@ -385,3 +385,41 @@ def test_an_out_folder_where_nothing_can_be_written_is_named(tmp_path, cache, ca
     assert _train(Path("/proc/self"), cache) == 2
     error = capsys.readouterr().err
     assert error.startswith("error: /proc/self"), error
+
+
+def test_a_full_disk_is_named_and_the_previous_file_kept(tmp_path, monkeypatch):
+    import errno
+
+    from examples.driving.training.files import OutputError, write_atomically
+
+    path = tmp_path / "results.json"
+    path.write_text("the previous run")
+
+    def fills_the_disk(handle):
+        handle.write(b"half")
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    with pytest.raises(OutputError, match=r"results.json could not be written \(No space left on device\); the previous file is kept"):  # fmt: skip
+        write_atomically(path, fills_the_disk)
+    assert path.read_text() == "the previous run"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["results.json"]  # no temporary left
+
+
+def test_torchs_short_write_on_a_full_disk_is_named(tmp_path, monkeypatch):
+    import shutil
+    from collections import namedtuple
+
+    from examples.driving.training import files
+
+    def short_write(handle):  # what torch.save raises when the disk fills under it
+        raise RuntimeError("[enforce fail at inline_container.cc:672] . unexpected pos 509568 vs 509464")
+
+    usage = namedtuple("usage", "total used free")
+    monkeypatch.setattr(shutil, "disk_usage", lambda folder: usage(600_000, 600_000, 0))
+    with pytest.raises(files.OutputError, match=r"checkpoint.pt could not be written \(no space left on the device\); nothing was written"):  # fmt: skip
+        files.write_atomically(tmp_path / "checkpoint.pt", short_write)
+    # With room left, the same error is torch's own (a bug to report, not a full disk).
+    monkeypatch.setattr(shutil, "disk_usage", lambda folder: usage(10**12, 0, 10**12))
+    with pytest.raises(RuntimeError, match="unexpected pos"):
+        files.write_atomically(tmp_path / "checkpoint.pt", short_write)
+    assert list(tmp_path.iterdir()) == []

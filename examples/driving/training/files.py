@@ -14,6 +14,7 @@ import csv
 import io
 import json
 import os
+import shutil
 import stat
 import tempfile
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -31,6 +32,8 @@ __all__ = [
 ]
 
 LOCK_NAME = ".run.lock"
+_FULL_BELOW = 1 << 20
+"""Free bytes under which a failed write is put down to a full disk."""
 
 
 class OutputError(ValueError):
@@ -57,17 +60,37 @@ def write_atomically(path: Path, write: Callable[[IO[bytes]], Any]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     if path.exists() and not path.is_file():
         raise OutputError(f"{path} is not a file (a folder?); move it away or choose another --out")
-    descriptor, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        descriptor, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError as error:
+        raise OutputError(f"{path} cannot be written ({error.strerror}); choose another --out") from None
     try:
         with os.fdopen(descriptor, "wb") as handle:
             write(handle)
             handle.flush()
             os.fsync(handle.fileno())
         os.replace(temporary, path)
-    except BaseException:
+    except BaseException as error:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(temporary)
-        raise
+        reason = _write_failure(error, path.parent)
+        if reason is None:
+            raise
+        kept = "the previous file is kept" if path.exists() else "nothing was written"
+        raise OutputError(f"{path} could not be written ({reason}); {kept}") from error
+
+
+def _write_failure(error: BaseException, folder: Path) -> str | None:
+    """Why writing into ``folder`` failed, where the cause is the file system's (a full disk, a quota, a
+    read-only mount); ``None`` for any other error. torch's serializer reports a short write as a
+    ``RuntimeError`` with no errno, so a full disk is also recognised by the space left."""
+    if isinstance(error, OSError) and error.errno is not None:
+        return os.strerror(error.errno)
+    if isinstance(error, (OSError, RuntimeError)):
+        with contextlib.suppress(OSError):
+            if shutil.disk_usage(folder).free < _FULL_BELOW:
+                return "no space left on the device"
+    return None
 
 
 def write_text_atomically(path: Path, text: str) -> None:
