@@ -48,9 +48,12 @@ def test_compiled_fullgraph_input_errors_carry_the_message():
     fusion = build("block")
     compiled = torch.compile(fusion, backend="aot_eager", fullgraph=True)
     compiled(*make_inputs(fusion, (2,)))
-    # With fullgraph=True Dynamo reports any exception of the traced code as Unsupported, with its text.
-    with pytest.raises(RuntimeError, match="input 1 must have last dimension 9"):
+    # With fullgraph=True Dynamo reports any exception of the traced code as Unsupported, with its text
+    # (whole, or as the pieces of its format string, as torch versions differ).
+    with pytest.raises(RuntimeError) as raised:
         compiled(torch.randn(2, 6), torch.randn(2, 10))
+    for piece in ("BLOCK", "input 1", " must have last dimension ", "9"):
+        assert piece in str(raised.value), str(raised.value)
     torch._dynamo.reset()
 
 
