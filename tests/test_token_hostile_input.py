@@ -87,3 +87,40 @@ def test_every_token_module_is_in_the_dtype_table():
     from fusionlib.tokens import TokenModule
 
     assert set(_token_modules()) == set(TokenModule.classes)
+
+
+@pytest.mark.parametrize("name", ["CrossAttention", "CoAttention", "MulT"])
+def test_second_derivatives_under_torchs_math_attention_match_the_written_out_scores(name):
+    from torch.nn.attention import SDPBackend, sdpa_kernel
+
+    torch.manual_seed(0)
+    module = (
+        {
+            "CrossAttention": lambda: fl.CrossAttention(3, 4, dim=4, heads=2, layers=2, dropout=0.0),
+            "CoAttention": lambda: fl.CoAttention(3, 4, dim=4, heads=2, layers=1, dropout=0.0),
+            "MulT": lambda: make_mult(),
+        }[name]()
+        .double()
+        .eval()
+    )
+    x = torch.randn(2, 5, 3 if name != "MulT" else 7, dtype=torch.float64)
+    y = torch.randn(2, 6, 4 if name != "MulT" else 5, dtype=torch.float64)
+    y_mask = torch.tensor([[1, 1, 0, 1, 1, 1], [1, 0, 0, 0, 0, 0]], dtype=torch.bool)
+
+    def second(maps: bool) -> torch.Tensor:
+        leaf = x.clone().requires_grad_()
+        if name == "MulT":
+            out = module(leaf, y, torch.randn(2, 4, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(1)),
+                         masks=[None, y_mask, None], return_attention=maps)  # fmt: skip
+        else:
+            out = module(leaf, y, None, y_mask, return_attention=maps)
+        out = out[0] if isinstance(out, tuple) else out
+        (grad,) = torch.autograd.grad(out.pow(2).sum(), leaf, create_graph=True)
+        return torch.autograd.grad(grad.pow(2).sum() + grad.sum(), leaf)[0]
+
+    with sdpa_kernel(SDPBackend.MATH):
+        through_sdpa = second(maps=False)
+    # Asking for the maps writes the scores out (softmax(QKᵀ)V): every derivative is autograd's own.
+    written_out = second(maps=True)
+    assert written_out.abs().max() > 1e-8  # a second derivative far above float64 rounding
+    torch.testing.assert_close(through_sdpa, written_out, rtol=1e-9, atol=1e-12)
