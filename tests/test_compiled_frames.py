@@ -4,7 +4,7 @@ compiled in a process run eagerly."""
 
 from __future__ import annotations
 
-import torch
+import torch._dynamo
 
 import fusionlib as fl
 from fusionlib.tokens import TokenModule
@@ -25,7 +25,6 @@ def test_every_token_module_class_has_a_call_of_its_own():
 
 
 def test_more_fusion_classes_than_the_recompile_limit_all_compile():
-    import torch._dynamo
 
     names = fl.list_fusions()
     limit = torch._dynamo.config.recompile_limit
