@@ -25,8 +25,9 @@ MAX_BYTES = 256 << 20
 """The largest file read (256 MiB; HDD's annotation index is a few MB: 100,000 events pickle to 4 MB)."""
 
 MAX_OPCODES = 2_000_000
-"""The most opcodes run (100,000 events pickle to about 100,000: each opcode makes at most one value, so
-this bounds the time and memory a crafted file of small opcodes costs, about 30 s and 350 MB)."""
+"""The most opcodes run (100,000 events pickle to 100,724). Each opcode makes at most one value, so this
+and `MAX_STACK` bound what a crafted file of small opcodes costs: a 1.9 MiB file that keeps a million
+sets on the stack was refused after 13 s, at a peak of 216 MiB (measured under tracemalloc)."""
 
 MAX_STACK = 1_000_000
 """The most values on the stack at once, marks included."""
