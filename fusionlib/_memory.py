@@ -46,12 +46,6 @@ def _available_host_bytes() -> int | None:
         return None
 
 
-def _default_device() -> torch.device:
-    """Where a tensor made now without a device goes. ``torch.get_default_device()`` misses an enclosing
-    ``with torch.device(...)`` before torch 2.5; the device of an empty tensor (no memory) never does."""
-    return torch.empty(0).device
-
-
 def _human(size: float) -> str:
     """``size`` bytes in the largest binary unit that keeps it at or above 1 (callers pass >= 256 MiB)."""
     units = ("bytes", "KiB", "MiB", "GiB", "TiB")
@@ -110,7 +104,7 @@ def check_fits(
     dtype: torch.dtype | None,
 ) -> None:
     """``ValueError`` naming the fusion, the hyperparameter and the sizes, if the parameters cannot fit."""
-    target = torch.device(device) if device is not None else _default_device()
+    target = torch.device(device) if device is not None else torch.get_default_device()
     if target.type == "meta":
         return
     try:

@@ -409,13 +409,7 @@ def check_compile(factory: Factory) -> None:
     import torch._dynamo
 
     fusion = _eval(factory())
-    # Where this torch has the setting (2.6 and later): reaching the recompile limit fails the check.
-    strict = (
-        {"fail_on_recompile_limit_hit": True}
-        if hasattr(torch._dynamo.config, "fail_on_recompile_limit_hit")
-        else {}
-    )
-    with torch._dynamo.config.patch(**strict):
+    with torch._dynamo.config.patch(fail_on_recompile_limit_hit=True):
         compiled = torch.compile(_calling(fusion), backend="aot_eager", fullgraph=True)
         with torch.no_grad():
             for leading in [(3,), (2, 5)]:
