@@ -1,9 +1,12 @@
 """Warnings that point at the user's line, not at fusionlib's.
 
-Python shows a warning at the frame ``stacklevel`` names, and the default filters show a
-``DeprecationWarning`` only where that frame is in ``__main__``: a fixed ``stacklevel`` is right for one
-call path (``fl.MLB(...)``) and wrong for another (``fl.create(...)``, a subclass, interop), which then
-points into fusionlib and is hidden. The level is counted instead, past every frame of the package.
+Python shows a warning at the frame ``stacklevel`` names: a fixed ``stacklevel`` is right for one call
+path (``fl.MLB(...)``) and wrong for another (``fl.create(...)``, a subclass, interop), which then points
+into fusionlib. The level is counted instead, past every frame of the package.
+
+Deprecations are ``FutureWarning``s, as in timm, torchmetrics and Hugging Face: the default filters
+show a ``DeprecationWarning`` only where the warned-at frame is in ``__main__``, so one raised at a line
+of the user's own package (their model's module) printed nothing.
 """
 
 from __future__ import annotations
@@ -32,8 +35,8 @@ def warn_at_user_code(message: str, category: type[Warning]) -> None:
 
 
 def deprecated(message: str) -> None:
-    """A ``DeprecationWarning`` at the user's line, saying which release removes what it warns about."""
+    """A ``FutureWarning`` at the user's line, saying which release removes what it warns about."""
     warn_at_user_code(
         f"{message} (deprecated in fusionlib 0.2, removed in {REMOVED_IN}; CHANGELOG.md has the policy)",
-        DeprecationWarning,
+        FutureWarning,
     )

@@ -19,7 +19,7 @@ are errors in the editor, not at run time.
 ``"projection_width"``...): the skeleton reads roles, never names, and an option named like a slot
 (``dropout_*``, ``activ_*``) without one is refused when the class is created. ``examples`` are the
 small values the test suite and `fusionlib.testing.fusion_hyperparameters` draw from; ``renamed_from``
-lists former names, still accepted with a ``DeprecationWarning``.
+lists former names, still accepted with a ``FutureWarning``.
 """
 
 from __future__ import annotations
@@ -63,7 +63,7 @@ class Option:
         doc: one line for the options table of the documentation.
         check: validates and normalises a value.
         examples: small valid values for tests and hypothesis strategies.
-        renamed_from: former names, accepted with a ``DeprecationWarning``.
+        renamed_from: former names, accepted with a ``FutureWarning``.
         roles: the skeleton slots the option fills (keys of `ROLES`); ``()``: the fusion's own option;
             ``None``: not declared (the class's creation infers it from a role's name, with a warning).
         name: the attribute name, set when the class is created.

@@ -63,7 +63,7 @@ def test_the_skeleton_applies_a_dropout_by_its_role():
 
 
 def test_an_option_named_after_a_role_but_declared_without_one_still_fills_it_with_a_warning():
-    with pytest.warns(DeprecationWarning, match=r"'dropout_output' declares no role; it fills 'output_dropout'") as caught:  # fmt: skip
+    with pytest.warns(FutureWarning, match=r"'dropout_output' declares no role; it fills 'output_dropout'") as caught:  # fmt: skip
         product = _mlb_like(dropout_output=options.probability(default=0.0, doc="d"))
     assert caught[0].filename == __file__
     assert product.slots["output_dropout"] == "dropout_output"
@@ -81,7 +81,7 @@ def test_a_free_form_fusion_cannot_declare_a_role_the_skeleton_applies():
 
 
 def test_fusion_forward_without_free_form_is_taken_as_free_form_with_a_warning():
-    with pytest.warns(DeprecationWarning, match=r"writes fusion_forward without declaring .*free_form=True"):
+    with pytest.warns(FutureWarning, match=r"writes fusion_forward without declaring .*free_form=True"):
         legacy = type("Legacy", (fl.Fusion,), {"fusion_forward": lambda self, x, y: x.sum(-1, keepdim=True) + y.sum(-1, keepdim=True)})  # fmt: skip
     assert legacy.free_form
     x, y = torch.randn(2, 3), torch.randn(2, 4)
@@ -140,7 +140,7 @@ def test_options_for_refuses_what_no_fusion_takes():
 @pytest.mark.parametrize("name", ["cat_mlp", "tfn"])
 def test_a_former_option_name_builds_the_same_fusion_and_warns_at_the_users_line(name, old, new, value):
     torch.manual_seed(0)
-    with pytest.warns(DeprecationWarning, match=rf"the option {old!r} is now called {new!r}") as caught:
+    with pytest.warns(FutureWarning, match=rf"the option {old!r} is now called {new!r}") as caught:
         former = fl.create(name, (3, 4), 5, dimensions=(6,), **{old: value})
     assert [w.filename for w in caught] == [__file__]
     # The policy: a former name works for two minor releases, and the warning says which one removes it.
@@ -188,7 +188,7 @@ def test_the_contract_checks_flops_against_flop_counter():
 
 
 def test_a_num_parameters_written_whole_still_counts_with_a_warning():
-    with pytest.warns(DeprecationWarning, match=r"defines num_parameters; define the classmethod closed_form_parameters") as caught:  # fmt: skip
+    with pytest.warns(FutureWarning, match=r"defines num_parameters; define the classmethod closed_form_parameters") as caught:  # fmt: skip
 
         class Counted(fl.MLB):
             @classmethod

@@ -232,13 +232,13 @@ def test_an_old_state_dict_loads_inside_a_model():
 
 def test_the_former_option_name_still_works_with_a_warning():
     with pytest.warns(
-        DeprecationWarning, match="MFH: the option 'dropout_pre_lin' is now called 'dropout_pre_norm'"
+        FutureWarning, match="MFH: the option 'dropout_pre_lin' is now called 'dropout_pre_norm'"
     ):
         fusion = fl.MFH((6, 9), 5, mm_dim=4, dropout_pre_lin=0.25)
     assert fusion.hyperparameters()["dropout_pre_norm"] == 0.25
     assert "dropout_pre_lin" not in fusion.config()
     old_config = {"name": "mfh", "input_dims": [6, 9], "output_dim": 5, "mm_dim": 4, "dropout_pre_lin": 0.25}
-    with pytest.warns(DeprecationWarning, match="'dropout_pre_lin' is now called 'dropout_pre_norm'"):
+    with pytest.warns(FutureWarning, match="'dropout_pre_lin' is now called 'dropout_pre_norm'"):
         rebuilt = fl.create(**old_config)
     assert rebuilt.config() == fusion.config()
     with pytest.raises(

@@ -313,10 +313,8 @@ def test_an_attention_mask_that_does_not_broadcast_is_named():
 
 
 def test_a_renamed_option_through_create_warns_at_the_users_line():
-    # The warning pointed into _registry.py, where the default filters hide a DeprecationWarning.
-    with pytest.warns(
-        DeprecationWarning, match=r"'dropout_pre_lin' is now called 'dropout_pre_norm'"
-    ) as caught:
+    # The warning pointed into _registry.py; it must point at the user's line.
+    with pytest.warns(FutureWarning, match=r"'dropout_pre_lin' is now called 'dropout_pre_norm'") as caught:
         fl.create("mfh", (6, 9), 5, mm_dim=8, factor=2, dropout_pre_lin=0.1)
     assert [w.filename for w in caught] == [__file__]
 
@@ -330,10 +328,29 @@ def test_a_renamed_option_is_shown_by_the_default_filters_in_a_script(tmp_path):
         "import fusionlib as fl\nfl.create('mfh', (6, 9), 5, mm_dim=8, factor=2, dropout_pre_lin=0.1)\n"
     )
     result = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, check=True)
-    assert f"{script}:2: DeprecationWarning: MFH: the option 'dropout_pre_lin'" in result.stderr
+    assert f"{script}:2: FutureWarning: MFH: the option 'dropout_pre_lin'" in result.stderr
 
 
-# ------------------------------------------------------------------------------- inputs by name, round 4
+def test_a_renamed_option_in_the_users_own_package_is_shown_by_the_default_filters(tmp_path):
+    # A DeprecationWarning warned at a line outside __main__ is hidden by Python's default filters.
+    import subprocess
+    import sys
+
+    package = tmp_path / "usermodels"
+    package.mkdir()
+    (package / "__init__.py").write_text("")
+    (package / "heads.py").write_text(
+        "import fusionlib as fl\n\n\ndef head():\n    return fl.create('mfh', (6, 9), 5, mm_dim=8, factor=2, dropout_pre_lin=0.1)\n"
+    )
+    script = tmp_path / "train.py"
+    script.write_text("from usermodels.heads import head\nhead()\n")
+    result = subprocess.run(
+        [sys.executable, str(script)], capture_output=True, text=True, check=True, cwd=tmp_path
+    )
+    assert f"{package / 'heads.py'}:5: FutureWarning: MFH: the option 'dropout_pre_lin'" in result.stderr
+
+
+# ------------------------------------------------------------- inputs by name: mappings, reserved names
 def test_a_defaultdict_of_inputs_is_read_by_membership_never_indexed():
     from collections import defaultdict
 

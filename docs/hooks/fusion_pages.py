@@ -112,7 +112,7 @@ def own_options(name: str) -> str:
     rows += [f"| `{n}` | `{o.default!r}` | {o.doc} |" for n, o in cls.options.items()]
     renamed = [f"`{old}` (now `{n}`)" for n, o in cls.options.items() for old in o.renamed_from]
     if renamed:
-        rows += ["", f"Former names, still accepted with a `DeprecationWarning`: {', '.join(renamed)}."]
+        rows += ["", f"Former names, still accepted with a `FutureWarning`: {', '.join(renamed)}."]
     return "\n".join(rows)
 
 
