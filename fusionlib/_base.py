@@ -389,7 +389,7 @@ class Fusion(nn.Module, AbsentInputs, ClosedForms, metaclass=FusionMeta):
 
     def extra_repr(self) -> str:
         items = [f"input_dims={self.declared_input_dims()}", f"output_dim={self.output_dim}"]
-        items += [f"{name}={value!r}" for name, value in self._hyperparameters.items()]
+        items += [f"{name}={value!r}" for name, value in self.hyperparameters().items()]
         return wrapped(items)
 
     def hyperparameters(self) -> dict[str, Any]:

@@ -180,6 +180,16 @@ def _wrap_count(cls: Any, name: str, hook: str) -> None:
     setattr(cls, name, classmethod(counted))
 
 
+def _annotation(cls: type, name: str) -> Any:
+    """The annotation an option is declared with (its text, under postponed evaluation), from the class
+    that declares it; `inspect.Parameter.empty` where it has none."""
+    for klass in cls.__mro__:
+        annotations = klass.__dict__.get("__annotations__", {})
+        if name in annotations:
+            return annotations[name]
+    return inspect.Parameter.empty
+
+
 def _declared_init(
     cls: type, declared: Mapping[str, Option], base_init: Callable[..., None]
 ) -> Callable[..., None]:
@@ -197,7 +207,10 @@ def _declared_init(
         inspect.Parameter("self", positional),
         inspect.Parameter("input_dims", positional, annotation="Sequence[int] | Mapping[str, int]"),
         inspect.Parameter("output_dim", positional, annotation="int"),
-        *(inspect.Parameter(name, keyword, default=option.default) for name, option in declared.items()),
+        *(
+            inspect.Parameter(name, keyword, default=option.default, annotation=_annotation(cls, name))
+            for name, option in declared.items()
+        ),
         inspect.Parameter("missing_inputs", keyword, default=False, annotation="bool"),
         inspect.Parameter("modality_dropout", keyword, default=0.0, annotation="float"),
         inspect.Parameter("device", keyword, default=None, annotation="torch.device | str | None"),

@@ -257,3 +257,19 @@ def test_linear_call_runs_pruned_parametrised_and_quantised_layers_as_modules():
     assert type(quantised.linear_out) is not torch.nn.Linear
     y = torch.randn(4, 4)
     torch.testing.assert_close(quantised(x, y), fusion(x, y), rtol=0.1, atol=0.05)
+
+
+def test_the_runtime_signature_carries_each_options_annotation():
+    import inspect
+
+    import fusionlib as fl
+
+    parameters = inspect.signature(fl.BLOCK.__init__).parameters
+    assert parameters["mm_dim"].annotation == "int"
+    assert parameters["pos_norm"].annotation == "str"
+    assert parameters["dropout_input"].annotation == "float"
+    for name in fl.list_fusions():
+        cls = fl.get_fusion_class(name)
+        for option, parameter in inspect.signature(cls.__init__).parameters.items():
+            if option in cls.options:
+                assert parameter.annotation is not inspect.Parameter.empty, (name, option)

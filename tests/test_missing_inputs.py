@@ -360,3 +360,9 @@ def test_the_contract_catches_a_fusion_that_reads_its_absent_inputs():
     with pytest.raises(AssertionError, match="NaN in absent inputs reached the output"):
         check_absent_inputs(lambda: ReadsAbsentValues((6, 9), 5, missing_inputs=True))
     check_absent_inputs(lambda: ReadsAbsentValues((6, 9), 5))  # refuses None, as it should
+
+
+def test_the_repr_shows_missing_inputs_and_modality_dropout():
+    built = fl.create("mlb", (3, 4), 2, mm_dim=6, missing_inputs=True, modality_dropout=0.1)
+    assert "missing_inputs=True, modality_dropout=0.1" in repr(built).replace("\n  ", " ")
+    assert "missing_inputs" not in repr(fl.create("mlb", (3, 4), 2, mm_dim=6))
