@@ -184,7 +184,7 @@ def _annotation(cls: type, name: str) -> Any:
     """The annotation an option is declared with (its text, under postponed evaluation), from the class
     that declares it; `inspect.Parameter.empty` where it has none."""
     for klass in cls.__mro__:
-        annotations = klass.__dict__.get("__annotations__", {})
+        annotations = inspect.get_annotations(klass)
         if name in annotations:
             return annotations[name]
     return inspect.Parameter.empty
