@@ -95,7 +95,7 @@ class _Decoder:
         known = self.decoded.get(id(node), _NOT_DECODED)
         if known is not _NOT_DECODED:
             return known
-        self.charge(1 + (len(node) if isinstance(node, (list, tuple, set, frozenset, dict)) else 0))
+        self.charge(1)  # its items are counted as they are decoded
         decoded = self.plain_node(node, depth)
         self.decoded[id(node)] = decoded
         return decoded
